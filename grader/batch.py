@@ -13,6 +13,8 @@ half-recorded.
 
 from __future__ import annotations
 
+import dataclasses
+
 import os
 import time
 from collections.abc import Callable, Iterator
@@ -186,6 +188,10 @@ class BatchGrader:
 
         outcome = apply_late_policy(result, sub.submitted_at, policy, lms_late=bool(sub.meta.get("late")))
         result = with_late_note(result, outcome)
+        intake_notes = [*([sub.meta["note"]] if sub.meta.get("note") else []), *sub.meta.get("notes", [])]
+        if intake_notes:
+            # What the intake noticed (a zip's student id the LMS contradicts, no notebook at all) goes on the result.
+            result = dataclasses.replace(result, notes=[*result.notes, *intake_notes])
         old = bool(sub.meta.get("superseded"))
         name = f"{sub.student}.attempt-{sub.meta.get('attempt')}" if old else sub.student
         write_json_atomic(self.out_dir / "results" / f"{name}.json", result.to_json())

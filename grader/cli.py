@@ -18,8 +18,18 @@ from rich.table import Table
 from grader.config import Course, find_course
 from grader.errors import GraderError, UsageError
 
-console = Console(highlight=False, soft_wrap=True)
-err_console = Console(stderr=True, highlight=False, soft_wrap=True)
+def _console(stderr: bool = False) -> Console:
+    """A console that never cuts text: without a terminal (a log, a CI job, a pipe) lines are as long as they need."""
+    stream = sys.stderr if stderr else sys.stdout
+    width = None if stream.isatty() else 10_000
+    return Console(stderr=stderr, highlight=False, soft_wrap=True, width=width)
+
+
+console = _console()
+err_console = _console(stderr=True)
+
+SUBMIT_WRITTEN_WITH_WARNINGS = 9
+"""Exit status of ``rlgrade submit`` when the zip was written but some cells failed (8: refused, nothing written)."""
 
 STATUS_STYLE = {"passed": "green", "failed": "red", "error": "magenta", "timeout": "yellow", "skipped": "dim",
                 "graded": "green"}
@@ -202,35 +212,75 @@ def cmd_release(args: argparse.Namespace) -> int:
 
 
 def cmd_submit(args: argparse.Namespace) -> int:
+    from grader.config import find_course_of_notebook  # noqa: PLC0415
     from grader.submit import submit_notebook  # noqa: PLC0415
 
     path = Path(args.notebook)
     out = Path(args.out) if args.out else path.resolve().parent
-    archive = submit_notebook(path, _course(args), out, args.assignment, student_id=args.student,
-                              cell_timeout_s=args.cell_timeout)
-    console.print(f"Your notebook ran top to bottom. Upload this file: {archive}")
-    return 0
+    course = find_course_of_notebook(path, getattr(args, "course", None))
+    done = submit_notebook(path, course, out, args.assignment, student_id=args.student,
+                           cell_timeout_s=args.cell_timeout, strict=args.strict)
+    for warning in done.warnings:
+        err_console.print(f"[yellow]note:[/] {escape(warning)}")
+    if not done.failures:
+        console.print(f"Your notebook ran top to bottom. Upload this file: {done.path}")
+        return 0
+    err_console.print(f"[yellow]Written with warnings:[/] {len(done.failures)} cell(s) did not run to the end, as "
+                      "they will not when the course grades the notebook:")
+    for failure in done.failures:
+        err_console.print(f"  - {escape(failure.describe(done.titles))}")
+    if done.questions:
+        err_console.print("These questions will lose the points of the checks that need those cells: "
+                          + escape("; ".join(done.questions)) + ".")
+    err_console.print("You can upload the zip as it is (the other questions are graded as usual), or fix the "
+                      "cells and run `rlgrade submit` again.")
+    console.print(f"Upload this file: {done.path}")
+    return SUBMIT_WRITTEN_WITH_WARNINGS
 
 
 def cmd_check(args: argparse.Namespace) -> int:
-    from grader.student import check_notebook  # noqa: PLC0415
+    from grader.config import find_course_of_notebook  # noqa: PLC0415
+    from grader.student import HIDDEN_CHECKS_NOTE, check_notebook  # noqa: PLC0415
 
-    course = _course(args)
-    result = check_notebook(Path(args.notebook), course, assignment=args.assignment, question=args.question)
-    table = Table(title=f"Public checks of {result.assignment}: {Path(args.notebook).name}")
-    table.add_column("check")
-    table.add_column("status")
-    table.add_column("points", justify="right")
-    table.add_column("message")
-    for t in result.tests:
-        style = STATUS_STYLE.get(t.status, "")
-        table.add_row(escape(t.name), f"[{style}]{t.status}[/]", f"{t.score:g}/{t.max_score:g}", escape(t.output[:2000]))
+    path = Path(args.notebook)
+    course = find_course_of_notebook(path, getattr(args, "course", None))
+    marks = {"passed": "[green]PASS[/]", "failed": "[red]FAIL[/]", "error": "[magenta]ERROR[/]",
+             "timeout": "[yellow]TIMEOUT[/]", "skipped": "[dim]SKIP[/]"}
+    console.print(f"Running {escape(path.name)} from top to bottom, then its public checks"
+                  f"{' (without the training checks)' if args.skip_training else ''}...")
+
+    def on_event(kind: str, data: Any) -> None:
+        # One line per check as it finishes: a check that trains an agent takes a while.
+        if kind == "executed":
+            console.print(f"  ran {data['cells']} code cell(s)")
+        elif kind == "check":
+            took = f" ({data.duration_s:.1f} s)" if data.duration_s >= 1.0 else ""
+            console.print(f"  {marks.get(data.status, data.status)} {escape(data.name)}  "
+                          f"{data.score:g}/{data.max_score:g}{took}")
+
+    result = check_notebook(path, course, assignment=args.assignment, question=args.question,
+                            skip_training=args.skip_training, on_event=on_event)
     if result.status == "failed":
         err_console.print(f"[red]This notebook could not be checked:[/] {escape(result.error or '')}")
         return 1
-    console.print(table)
+    # The messages in full, never in a table: long messages and names must not be cut.
+    problems = [t for t in result.tests if t.status != "passed"]
+    if problems:
+        console.print("\nWhat to fix:")
+        for t in problems:
+            console.print(f"\n[bold]{escape(t.name)}[/] ({t.status}, {t.score:g}/{t.max_score:g})")
+            for line in (t.output or "(no message)").splitlines():
+                console.print(f"    {escape(line)}")
     passed = sum(t.status == "passed" for t in result.tests)
-    console.print(f"{passed} of {len(result.tests)} public checks pass. Hidden checks run when you submit.")
+    score = sum(t.score for t in result.tests)
+    most = sum(t.max_score for t in result.tests)
+    console.print(f"\n{passed} of {len(result.tests)} public checks pass ({score:g} of {most:g} points). "
+                  f"{HIDDEN_CHECKS_NOTE}")
+    sandbox = result.sandbox or {}
+    if sandbox.get("mode") != "namespaces":
+        console.print(f"[dim]Your notebook ran in a plain separate process, not in the grader's sandbox "
+                      f"({escape(str(sandbox.get('reason', 'no sandbox on this machine')))}); the checks and their "
+                      "scores are the same.[/]")
     return 0
 
 
@@ -381,6 +431,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--student", help="your student id (written in the manifest)")
     p.add_argument("--out", help="where to write the archive (default: beside the notebook)")
     p.add_argument("--cell-timeout", type=float, default=None, metavar="SECONDS")
+    p.add_argument("--strict", action="store_true",
+                   help="refuse a notebook with a cell that raises or times out (default: write it, with warnings)")
+    p.epilog = ("Exit status: 0 the zip was written; 9 it was written with warnings (cells that failed: their "
+                "questions lose points); 8 refused, nothing written (the notebook's process died, or it belongs to "
+                "another assignment); 4 not a notebook; 2 a wrong name or path.")
     p.set_defaults(func=cmd_submit)
 
     from grader.portal.cli import add_parsers  # noqa: PLC0415
@@ -391,6 +446,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("notebook")
     p.add_argument("--assignment", help="assignment name (default: read from the notebook)")
     p.add_argument("--question", help="only the checks of this question")
+    p.add_argument("--skip-training", action="store_true",
+                   help="leave out the checks that train an agent (unit checks only: seconds instead of minutes)")
     p.set_defaults(func=cmd_check)
     return parser
 

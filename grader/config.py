@@ -191,6 +191,33 @@ def find_course(explicit: str | os.PathLike[str] | None = None) -> Course:
     raise UsageError("no course found: run inside a course directory or pass --course DIR")
 
 
+def find_course_of_notebook(notebook: str | os.PathLike[str], explicit: str | os.PathLike[str] | None = None
+                            ) -> Course:
+    """The course (for a student: the released bundle) a notebook belongs to.
+
+    ``--course`` and ``$RLGRADE_COURSE`` decide when given. Otherwise the notebook's
+    own folder and the folders above it are searched for an ``assignments/``
+    folder (a bundle keeps the notebook next to it), then the current directory
+    and the bundled course, as :func:`find_course` does. The error speaks of the
+    bundle, the thing a student has.
+    """
+    if explicit or os.environ.get(COURSE_ENV_VAR):
+        return find_course(explicit)
+    folder = Path(notebook).resolve().parent
+    for candidate in (folder, *folder.parents):
+        if (candidate / "assignments").is_dir() and any((candidate / "assignments").glob("*/assignment.toml")):
+            return Course(candidate)
+    try:
+        return find_course()
+    except UsageError:
+        name = Path(notebook).name
+        raise UsageError(
+            f"cannot find the checks of {name}: rlgrade looks for the `assignments/` folder that came with the "
+            "notebook (in the assignment's download, next to its README.md), in the notebook's folder or a folder "
+            f"above it. Keep {name} in the folder you downloaded, or pass --course FOLDER (the downloaded folder)."
+        ) from None
+
+
 def _req(table: dict[str, Any], key: str, typ: type | tuple[type, ...], where: str) -> Any:
     if key not in table:
         raise ConfigError(f"{where}: missing required key {key!r}")

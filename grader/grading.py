@@ -25,9 +25,11 @@ import importlib.metadata
 import importlib.util
 import math
 import platform
+import re
 import sys
 import time
 import traceback
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
@@ -39,14 +41,55 @@ from grader.checks.outcomes import CheckFailed, CheckTimeout
 from grader.config import Assignment, CheckSpec, Course, find_course
 from grader.errors import ConfigError, NotebookError, ProtocolError, SandboxError
 from grader.kernel import CellOutcome, SandboxStudent, run_cell
-from grader.notebook import CodeCell, code_cells, read_notebook_bytes, student_id_from_path
+from grader.notebook import CodeCell, cell_questions, code_cells, read_notebook_bytes, student_id_from_path
 from grader.results import CellRun, CheckResult, SubmissionResult
 from grader.transforms.lock_cells import restore_locked_cells
-from grader.sandbox.host import Sandbox, SandboxDied, SandboxHost, SandboxPolicy, SandboxTimeout
+from grader.sandbox.host import Sandbox, SandboxDied, SandboxPolicy, SandboxTimeout, open_host
 from grader.seeding import SeedPlan
 
 MAX_RESTARTS = 3
 SUBMISSION_FILE = "submission.ipynb"
+_MISSING_RE = re.compile(r"`([A-Za-z_][A-Za-z0-9_]*)` is not defined after running the notebook")
+
+OnEvent = Callable[[str, Any], None]
+"""Progress callback of :meth:`AssignmentGrader.grade_file`: ``on_event(kind, data)``."""
+
+
+def defined_names(source: str) -> set[str]:
+    """Names a cell defines at its top level (assigned, or as a function, class or import).
+
+    IPython magics and shell escapes are left out; a cell that does not parse is
+    read line by line (``name = ...``, ``def name``), which is what a student's
+    unfinished cell usually needs.
+
+    >>> sorted(defined_names("import numpy as np\\nV_pi = f(1)\\ndef g(): pass\\nx, (y, z) = 1, (2, 3)"))
+    ['V_pi', 'g', 'np', 'x', 'y', 'z']
+    """
+    import ast  # noqa: PLC0415
+
+    code = "\n".join(line for line in source.splitlines() if not line.lstrip().startswith(("%", "!")))
+    try:
+        tree = ast.parse(code)
+    except SyntaxError:
+        found = set()
+        for line in code.splitlines():
+            m = re.match(r"^(?:def|class)\s+([A-Za-z_]\w*)|^([A-Za-z_]\w*)\s*(?::[^=]*)?=(?!=)", line)
+            if m:
+                found.add(m.group(1) or m.group(2))
+        return found
+    names: set[str] = set()
+    for node in tree.body:
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            names.add(node.name)
+        elif isinstance(node, (ast.Import, ast.ImportFrom)):
+            names.update((a.asname or a.name).split(".")[0] for a in node.names if a.name != "*")
+        elif isinstance(node, (ast.Assign, ast.AugAssign, ast.AnnAssign, ast.For, ast.With)):
+            targets = node.targets if isinstance(node, ast.Assign) else [getattr(node, "target", None)] \
+                if not isinstance(node, ast.With) else [i.optional_vars for i in node.items]
+            for target in targets:
+                if target is not None:
+                    names.update(n.id for n in ast.walk(target) if isinstance(n, ast.Name))
+    return names
 
 
 # --------------------------------------------------------------------- check modules
@@ -124,9 +167,11 @@ class _Run:
     """State of grading one submission: its sandbox, replay bookkeeping and deadline."""
 
     def __init__(self, grader: AssignmentGrader, cells: list[CodeCell], files: dict[str, bytes],
-                 plan: SeedPlan, deadline: float) -> None:
+                 plan: SeedPlan, deadline: float, questions: dict[int, str] | None = None) -> None:
         self.grader = grader
         self.cells = cells
+        self.questions = questions or {}
+        """The question of each cell (by cell index), for messages."""
         self.files = files
         self.plan = plan
         self.deadline = deadline
@@ -238,15 +283,16 @@ class AssignmentGrader:
         self.policy = SandboxPolicy(
             forbidden=(assignment.private_dir, *forbidden), preload=assignment.preload,
             python_hash_seed=probe_plan.python_hash_seed, require_isolation=require_isolation)
-        self._host: SandboxHost | None = None
+        self._host: Any = None
         self.files = {rel: (assignment.public_dir / rel).read_bytes() for rel in assignment.data_files}
         self.environment = environment_info()
         self.template = _load_template(assignment)
 
     @property
-    def host(self) -> SandboxHost:
+    def host(self) -> Any:
+        """The sandbox host (:func:`~grader.sandbox.host.open_host`), started on first use."""
         if self._host is None:
-            self._host = SandboxHost(self.policy)
+            self._host = open_host(self.policy)
         return self._host
 
     def close(self) -> None:
@@ -262,18 +308,24 @@ class AssignmentGrader:
 
     # ---------------------------------------------------------------- public
 
-    def grade_file(self, path: Path, student: str | None = None) -> SubmissionResult:
-        """Grade a notebook file; never raises for anything the file contains."""
+    def grade_file(self, path: Path, student: str | None = None, *, on_event: OnEvent | None = None
+                   ) -> SubmissionResult:
+        """Grade a notebook file; never raises for anything the file contains.
+
+        ``on_event(kind, data)`` hears of the progress: ``("executed", {"cells": n})`` once the
+        notebook has run, then ``("check", CheckResult)`` after each check.
+        """
         path = Path(path)
         student = student or student_id_from_path(path)
         try:
             data = _read_capped(path)
         except NotebookError as exc:
             return self._failed(student, str(path), _hash_or_empty(path), exc.message, time.monotonic())
-        return self.grade_bytes(data, str(path), student)
+        return self.grade_bytes(data, str(path), student, on_event=on_event)
 
-    def grade_bytes(self, data: bytes, path_label: str, student: str) -> SubmissionResult:
-        """Grade notebook content given as bytes."""
+    def grade_bytes(self, data: bytes, path_label: str, student: str, *, on_event: OnEvent | None = None
+                    ) -> SubmissionResult:
+        """Grade notebook content given as bytes (``on_event`` as for :meth:`grade_file`)."""
         started = time.monotonic()
         sha = hashlib.sha256(data).hexdigest()
         try:
@@ -287,7 +339,7 @@ class AssignmentGrader:
         plan = SeedPlan(self.assignment.seed, self.assignment.name, student)
         limits = self.assignment.limits
         run = _Run(self, code_cells(nb), {**self.files, SUBMISSION_FILE: data}, plan,
-                   started + limits.submission_timeout_s)
+                   started + limits.submission_timeout_s, cell_questions(nb, self.assignment.questions))
         try:
             try:
                 run.execute()
@@ -295,8 +347,14 @@ class AssignmentGrader:
                 if isinstance(exc, SandboxError) and not isinstance(exc, (SandboxDied, SandboxTimeout, ProtocolError)):
                     raise
                 run.death_notes.append(str(exc))
-            tests = [self._run_check(run, spec) for spec in self.assignment.checks
-                     if spec.name in self.checks.functions]
+            if on_event is not None:
+                on_event("executed", {"cells": len(run.outcomes)})
+            tests = []
+            for spec in self.assignment.checks:
+                if spec.name in self.checks.functions:
+                    tests.append(self._run_check(run, spec))
+                    if on_event is not None:
+                        on_event("check", tests[-1])
         finally:
             run.close()
         result = SubmissionResult(
@@ -340,14 +398,36 @@ class AssignmentGrader:
         result = run_check(spec, self.checks.functions[spec.name], ctx)
         if result.status == "error" and not (run.box and run.box.alive):
             run.death_notes.append(result.output)
-        if result.status == "failed" and "is not defined after running the notebook" in result.output:
-            failed = [(c, run.outcomes[c.index].run) for c in run.cells
-                      if c.index in run.outcomes and run.outcomes[c.index].run.status in ("error", "timeout")]
-            if failed:
-                cell, info = failed[0]
-                result.output += (f"\nA likely cause: cell [{cell.label}] did not run to the end "
-                                  f"({info.error.splitlines()[0] if info.error else info.status}).")
+        missing = _MISSING_RE.search(result.output) if result.status == "failed" else None
+        if missing:
+            cause = self._likely_cause(run, spec, missing.group(1))
+            if cause:
+                result.output += f"\n{cause}"
         return result
+
+    def _likely_cause(self, run: _Run, spec: CheckSpec, name: str) -> str | None:
+        """Which cell probably kept ``name`` from being defined: the one defining it, else its question's."""
+        failed = [c for c in run.cells
+                  if c.index in run.outcomes and run.outcomes[c.index].run.status in ("error", "timeout")]
+        if not failed:
+            return None
+
+        def why(cell: CodeCell) -> str:
+            info = run.outcomes[cell.index].run
+            return info.error.splitlines()[0] if info.error else info.status
+
+        for cell in failed:
+            if name in defined_names(cell.source):
+                return f"A likely cause: cell [{cell.label}], which defines `{name}`, did not run to the end ({why(cell)})."
+        titles = {q.id: q.title for q in self.assignment.questions}
+        for cell in failed:
+            if run.questions.get(cell.index) == spec.question:
+                return (f"A likely cause: cell [{cell.label}] of question {titles.get(spec.question, spec.question)} "
+                        f"did not run to the end ({why(cell)}).")
+        if any(name in defined_names(c.source) for c in run.cells):
+            return None  # the name is defined in a cell that ran: the failure is elsewhere
+        cell = failed[0]
+        return f"A likely cause: cell [{cell.label}] did not run to the end ({why(cell)})."
 
 
 def _check_result(spec: CheckSpec, seed: int, status: str, fraction: float, output: str,

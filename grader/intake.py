@@ -29,6 +29,13 @@ layouts, detected automatically (``lms="auto"``) or named:
     Anything else: every ``.ipynb`` is a submission whose student id comes
     from its file name (:func:`grader.notebook.unique_ids`).
 
+Zips written by ``rlgrade submit`` (a notebook and its ``manifest.json``) are
+read wherever they are: passed on the command line, in a folder, or as the
+file a student uploaded to an LMS. Their notebook is extracted and graded;
+the student id is the LMS's where there is one, else the manifest's (the
+``--student`` the student gave), else the zip's name. When the LMS and the
+manifest disagree, the result carries a note saying so.
+
 Student ids are sanitised (:func:`grader.notebook.sanitize_student_id`).
 When one student has several submissions, all are returned, oldest first; the
 latest counts (by submission time, else the LMS's submission or attachment id,
@@ -49,6 +56,7 @@ student's submissions, and their number), ``superseded``, and where known
 from __future__ import annotations
 
 import datetime as dt
+import json
 import os
 import re
 import shutil
@@ -60,7 +68,7 @@ from pathlib import Path, PurePosixPath
 from typing import Any
 
 from grader.batch import Submission
-from grader.errors import UsageError
+from grader.errors import NotebookError, UsageError
 from grader.notebook import file_sha256, sanitize_student_id, unique_ids
 
 __all__ = [
@@ -146,6 +154,9 @@ def collect(paths: Sequence[Path], work_dir: Path, *, lms: str = "auto", noteboo
     used_dirs: set[str] = set()
     for raw in paths:
         path = Path(raw)
+        if path.is_file() and path.suffix.lower() == ".zip" and lms in ("auto", "plain") and _is_submit_zip(path):
+            units.append(_submit_zip_unit(path, Path(work_dir), used_dirs, str(path)))
+            continue
         if path.is_file() and path.suffix.lower() == ".zip":
             root = _extraction_dir(Path(work_dir), path, used_dirs)
             rels = safe_extract(path, root, max_total_bytes=max_total_bytes, max_files=max_files)
@@ -163,12 +174,84 @@ def collect(paths: Sequence[Path], work_dir: Path, *, lms: str = "auto", noteboo
         fmt = detect_format(rels) if lms == "auto" else lms
         if fmt == "plain":
             plain.extend((root / rel, str(path)) for rel in rels if rel.suffix.lower() == ".ipynb")
+            units.extend(_submit_zip_unit(root / rel, Path(work_dir), used_dirs, str(path)) for rel in rels
+                         if rel.suffix.lower() == ".zip" and _is_submit_zip(root / rel))
         else:
-            units.extend(_PARSERS[fmt](root, rels, str(path)))
+            found = _PARSERS[fmt](root, rels, str(path))
+            for unit in found:
+                _open_submit_zips(unit, Path(work_dir), used_dirs, fmt)
+            units.extend(found)
     subs = _submissions(units, notebook_name) + _plain(plain)
     if not subs:
         raise UsageError("no notebooks to grade in " + ", ".join(str(p) for p in paths))
     return sorted(subs, key=lambda s: (s.student.casefold(), s.student, s.meta.get("attempt", 1), str(s.path)))
+
+
+# --------------------------------------------------------------------- zips written by `rlgrade submit`
+
+
+def _is_submit_zip(path: Path) -> bool:
+    """A zip holding a ``manifest.json`` of ``rlgrade submit`` (checked without extracting anything)."""
+    from grader.submit import MANIFEST_NAME  # noqa: PLC0415
+
+    try:
+        with zipfile.ZipFile(path) as zf:
+            if MANIFEST_NAME not in zf.namelist():
+                return False
+            info = zf.getinfo(MANIFEST_NAME)
+            if info.file_size > 1 << 20:
+                return False
+            manifest = json.loads(zf.read(MANIFEST_NAME))
+    except (OSError, ValueError, zipfile.BadZipFile, KeyError):
+        return False
+    return isinstance(manifest, dict) and "notebook" in manifest and "sha256" in manifest
+
+
+def _extract_submit_zip(path: Path, work_dir: Path, used: set[str]) -> tuple[Path, dict[str, Any]]:
+    """The notebook of a submit zip, written into a new folder of ``work_dir``, and the zip's manifest."""
+    from grader.submit import read_submission_zip  # noqa: PLC0415
+
+    try:
+        name, data, manifest = read_submission_zip(path)
+    except NotebookError as exc:
+        raise UsageError(exc.message) from None
+    folder = _extraction_dir(work_dir, path, used)
+    folder.mkdir(parents=True)
+    (folder / _MARKER).write_text(str(path), encoding="utf-8")
+    target = folder / (sanitize_student_id(PurePosixPath(name).stem) + ".ipynb")
+    target.write_bytes(data)
+    os.utime(target, (path.stat().st_mtime,) * 2)  # attempts are ordered by the zip's time, not the extraction's
+    return target, manifest
+
+
+def _manifest_student(manifest: dict[str, Any]) -> str | None:
+    sid = manifest.get("student_id")
+    return sanitize_student_id(sid) if isinstance(sid, str) and sid.strip() else None
+
+
+def _submit_zip_unit(path: Path, work_dir: Path, used: set[str], source: str) -> _Unit:
+    """A submit zip on its own (no LMS around it): the manifest's student id, else the zip's name."""
+    notebook, manifest = _extract_submit_zip(path, work_dir, used)
+    student = _manifest_student(manifest) or sanitize_student_id(path.stem.removesuffix("-submission"))
+    meta = {"lms": "plain", "submit_zip": path.name, "manifest_student_id": manifest.get("student_id")}
+    return _Unit(student, [notebook], source, meta=meta)
+
+
+def _open_submit_zips(unit: _Unit, work_dir: Path, used: set[str], fmt: str) -> None:
+    """Replace the submit zips among an LMS submission's files by their notebooks; note a disagreeing id."""
+    files = []
+    for path in unit.files:
+        if path.suffix.lower() != ".zip" or not _is_submit_zip(path):
+            files.append(path)
+            continue
+        notebook, manifest = _extract_submit_zip(path, work_dir, used)
+        files.append(notebook)
+        said = _manifest_student(manifest)
+        if said and said != unit.student:
+            unit.meta.setdefault("notes", []).append(
+                f"The submission zip {path.name} was made by `rlgrade submit --student {said}`, but the {fmt} "
+                f"export gives it to student {unit.student}: it is graded as {unit.student}.")
+    unit.files = files
 
 
 def detect_format(rels: Iterable[PurePosixPath]) -> str:
@@ -547,6 +630,8 @@ def _order_key(units: list[_Unit]) -> Any:
 
 
 def _lms_of(unit: _Unit) -> str:
+    if unit.meta.get("lms") == "plain":
+        return "plain"
     if "canvas_user_id" in unit.meta:
         return "canvas"
     if "moodle_id" in unit.meta:

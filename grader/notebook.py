@@ -235,6 +235,62 @@ def code_cells(nb: nbformat.NotebookNode) -> list[CodeCell]:
     return result
 
 
+_HEADING_RE = re.compile(r"^\s*(#{1,6}\s+|\*\*|__)")
+_QUESTION_WORD_RE = re.compile(r"^(question|part|exercise|task|problem|q)\s*", re.IGNORECASE)
+_NUMBER_RE = re.compile(r"^(\d+(?:\.\d+)*)\.?(?![\d])")
+
+
+def _fold_text(text: str) -> str:
+    return " ".join(re.sub(r"[^\w.]+", " ", text.casefold()).split())
+
+
+def cell_questions(nb: nbformat.NotebookNode, questions: Iterable[Any]) -> dict[int, str]:
+    """The question each cell belongs to, by cell index (cells before the first question are left out).
+
+    A cell's ``{"rlgrade": {"question": ID}}`` metadata decides; otherwise a cell
+    belongs to the question opened by the nearest heading above it. A markdown
+    heading (``## Question 5. The Bellman equation``) or a bold lead-in
+    (``**1.1** Write ...``) opens a question when it quotes the question's title,
+    or starts with the title's number (``5``, ``1.1``).
+
+    Args:
+        nb: the notebook.
+        questions: the assignment's questions (objects with ``id`` and ``title``).
+    """
+    qs = list(questions)
+    by_title = sorted(((_fold_text(q.title), q.id) for q in qs if q.title.strip()), key=lambda x: -len(x[0]))
+    by_number: dict[str, str] = {}
+    for q in qs:
+        m = _NUMBER_RE.match(q.title.strip())
+        if m:
+            by_number.setdefault(m.group(1), q.id)
+    ids = {q.id for q in qs}
+    found: dict[int, str] = {}
+    current: str | None = None
+    for index, cell in enumerate(nb.cells):
+        metadata = cell.get("metadata") or {}
+        own = metadata.get("rlgrade", {}).get("question") if isinstance(metadata.get("rlgrade"), dict) else None
+        if cell.get("cell_type") == "markdown":
+            for line in _source_text(cell.get("source", "")).splitlines():
+                if not _HEADING_RE.match(line):
+                    continue
+                lead = _QUESTION_WORD_RE.sub("", line.strip().lstrip("#").strip().strip("*_").strip())
+                folded = _fold_text(line)
+                match = next((qid for title, qid in by_title if title and title in folded), None)
+                number = _NUMBER_RE.match(lead)
+                if match is None and number:
+                    match = by_number.get(number.group(1))
+                if match is not None:
+                    current = match
+                    break
+                if line.lstrip().startswith("#"):
+                    current = None  # a heading that opens no question ("Before you submit") closes the last one
+        question = own if own in ids else current
+        if question is not None:
+            found[index] = question
+    return found
+
+
 def strip_outputs(nb: nbformat.NotebookNode) -> nbformat.NotebookNode:
     """Return a copy of ``nb`` with outputs and execution counts cleared.
 

@@ -1,15 +1,22 @@
 """``rlgrade release``: the bundle students download, checked for leaks before it is written.
 
-The bundle is a small course directory of its own::
+The bundle is a small course directory of its own, enough to install rlgrade
+on a fresh machine and check and submit the assignment without the course's
+repository::
 
     OUT/
       NAME.ipynb                  the student template (work here)
       <data files>                next to the notebook, where its code opens them
-      README.md                   how to open, check and submit
-      requirements.txt            the grading environment's versions
-      assignments/NAME/           what `rlgrade check` needs: the assignment's public
-                                  folder (assignment.toml, the public checks and
-                                  whatever they load, the data files) less the template
+      README.md                   how to install, open, check and submit (Linux, macOS, Windows)
+      requirements.txt            `pip install -r requirements.txt`: rlgrade from wheels/, the
+                                  grading environment's versions of numpy, gymnasium, ipykernel,
+                                  and torch only for assignments that use it
+      wheels/rlgrade-*.whl        rlgrade itself, built at release time (:mod:`grader.wheel`): the
+                                  version that grades this assignment
+      assignments/NAME/           what `rlgrade check` needs: the assignment's public folder
+                                  (the public checks and what they load, the data files) less the
+                                  template, with an assignment.toml stripped of comments and of the
+                                  names of private files (:mod:`grader.public_toml`)
       .rlgrade-release.json       what was released, with checksums
 
 Before anything is written to ``OUT``, every file of the bundle is searched
@@ -24,7 +31,14 @@ for private material (:func:`find_leaks`):
   top-level definitions; a definition leaks when more than half of its lines
   appear in one file (so a pasted function is caught, a shared
   ``np.asarray(x, dtype=float)`` is not). Helpers defined under the same name
-  in the public checks module are shared on purpose and are not searched for.
+  in the public checks module are shared on purpose and are not searched for;
+* *equivalent code*: every function of the bundle's Python modules and
+  notebook is compared, in a normal form that ignores names, constants, local
+  variables and conversions (:mod:`grader.code_likeness`), with every function
+  of the course's private material: the reference implementations, the hidden
+  checks and the solution notebooks of *every* assignment of the course (a2's
+  public checks must not carry a1's value iteration either). Functions the
+  template publishes anyway are not answers.
 
 Lines are compared with their whitespace normalised. Lines that the solution
 notebook publishes anyway (outside its solution regions), imports, and short
@@ -50,10 +64,13 @@ from pathlib import Path
 
 import nbformat
 
-from grader.config import Assignment
+from grader import code_likeness
+from grader.config import Assignment, load_assignment
 from grader.errors import ConfigError, GraderError, NotebookError, UsageError
-from grader.notebook import read_notebook
+from grader.notebook import code_cells, read_notebook
+from grader.public_toml import public_toml
 from grader.transforms.strip_solutions import make_template, template_is_current
+from grader.wheel import WheelInfo, build_wheel
 
 __all__ = ["LeakFinding", "ReleaseLeakError", "ReleaseReport", "find_leaks", "release_assignment"]
 
@@ -64,9 +81,11 @@ MIN_LINE_ALNUM = 6
 UNIT_SHARE = 0.5
 """A private definition leaks when more than this share of its lines is in one bundle file."""
 MARKER_FILE = ".rlgrade-release.json"
-PINNED = ("numpy", "gymnasium", "torch", "ipykernel", "rlgrade")
-"""Distributions pinned in requirements.txt, at the grading environment's versions."""
-_TORCH_FALLBACK = "2.13.0"
+PINNED = ("numpy", "gymnasium", "ipykernel")
+"""Distributions every bundle pins in requirements.txt, at the grading environment's versions."""
+TORCH_VERSION = "2.13.0"
+"""The torch every course machine grades with (the CPU build), pinned for the assignments that import torch."""
+WHEELS_DIR = "wheels"
 _MARKERS = {"### BEGIN SOLUTION": "solution", "### END SOLUTION": None, "### BEGIN HIDDEN TESTS": "hidden tests",
             "### END HIDDEN TESTS": None, "<!-- BEGIN SOLUTION -->": "solution", "<!-- END SOLUTION -->": None,
             "<!-- BEGIN HIDDEN TESTS -->": "hidden tests", "<!-- END HIDDEN TESTS -->": None}
@@ -100,9 +119,12 @@ class LeakFinding:
     """The matching line of the bundle file, normalised and cut to 120 characters."""
     origin: str
     """Where it comes from, e.g. ``reference.py: function discounted_return (3 of 3 lines)``."""
+    detail: str = ""
+    """For equivalent code: the two functions side by side."""
 
     def __str__(self) -> str:
-        return f"{self.file}:{self.line}: {self.snippet!r}  <- {self.origin}"
+        text = f"{self.file}:{self.line}: {self.snippet!r}  <- {self.origin}"
+        return f"{text}\n{self.detail}" if self.detail else text
 
 
 @dataclass
@@ -116,6 +138,8 @@ class ReleaseReport:
     leaks: list[LeakFinding] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     """Warnings (stale template, files not searched, shared helpers) for the instructor."""
+    wheel_version: str = ""
+    """The version of the rlgrade wheel in the bundle (``0.1.0+r3f9c2a7b1d``)."""
 
     @property
     def ok(self) -> bool:
@@ -244,6 +268,104 @@ def _read(path: Path) -> nbformat.NotebookNode:
         raise ConfigError(f"{path}: {exc.message}") from exc
 
 
+# --------------------------------------------------------------------- equivalent code
+
+
+def _notebook_code(nb: nbformat.NotebookNode) -> str:
+    """The notebook's code cells as one module (magics and shell escapes left out)."""
+    parts = []
+    for cell in code_cells(nb):
+        parts.append("\n".join(line for line in cell.source.splitlines() if not line.lstrip().startswith(("%", "!"))))
+    return "\n\n".join(parts)
+
+
+def _course_assignments(assignment: Assignment, notes: list[str]) -> list[Assignment]:
+    """This assignment and its siblings in the course (their answers must not leak through it either)."""
+    found = [assignment]
+    folder = assignment.public_dir.parent
+    for public in sorted(p for p in folder.iterdir() if (p / "assignment.toml").is_file()) if folder.is_dir() else []:
+        if public.name == assignment.name:
+            continue
+        try:
+            found.append(load_assignment(public, assignment.private_dir.parent / public.name))
+        except GraderError as exc:
+            notes.append(f"{public.name} could not be loaded, so its private material was not compared: {exc}")
+    return found
+
+
+def _published_units(assignment: Assignment) -> dict[str, set[object]]:
+    """Functions the assignment publishes anyway (its template and public modules), by name: sources and forms."""
+    units: list[code_likeness.CodeUnit] = []
+    if assignment.template_notebook.is_file():
+        units += code_likeness.units_of(_notebook_code(_read(assignment.template_notebook)), "template")
+    for path in sorted(assignment.public_dir.rglob("*.py")):
+        units += code_likeness.units_of(path.read_text(encoding="utf-8", errors="replace"), path.name)
+    published: dict[str, set[object]] = {}
+    for u in units:
+        published.setdefault(u.name, set()).update({_norm(u.source), u.body})
+    return published
+
+
+def _private_code(assignments: list[Assignment], root: Path) -> list[code_likeness.CodeUnit]:
+    """Every function of the course's answers: the reference implementations and the solution notebooks.
+
+    (Hidden checks are searched line by line; their helpers are plumbing, not answers.)
+    """
+    units: list[code_likeness.CodeUnit] = []
+    for a in assignments:
+        published = _published_units(a)
+        found: list[code_likeness.CodeUnit] = []
+        if a.reference_file is not None:
+            found += code_likeness.units_of(a.reference_file.read_text(encoding="utf-8"), _rel(a.reference_file, root))
+        if a.solution_notebook is not None:
+            found += code_likeness.units_of(_notebook_code(_read(a.solution_notebook)), _rel(a.solution_notebook, root))
+        # A function the template or the public code publishes as it is (an instructor cell, a helper shared on
+        # purpose) is no answer.
+        units += [u for u in found if not ({_norm(u.source), u.body} & published.get(u.name, set()))]
+    return units
+
+
+def _rel(path: Path, root: Path) -> str:
+    try:
+        return path.relative_to(root).as_posix()
+    except ValueError:
+        return str(path)
+
+
+def _equivalent_code(assignment: Assignment, bundle_dir: Path, notes: list[str]) -> list[LeakFinding]:
+    root = assignment.private_dir.parent.parent
+    private = _private_code(_course_assignments(assignment, notes), root)
+    leaks = []
+    for path in sorted(Path(bundle_dir).rglob("*")):
+        rel = path.relative_to(bundle_dir).as_posix()
+        if not path.is_file() or rel.startswith(WHEELS_DIR + "/"):
+            continue
+        if path.suffix == ".py":
+            source = path.read_text(encoding="utf-8", errors="replace")
+        elif path.suffix == ".ipynb":
+            try:
+                source = _notebook_code(read_notebook(path)[0])
+            except NotebookError:
+                continue
+        else:
+            continue
+        for match in code_likeness.find_alike(code_likeness.units_of(source, rel), private):
+            first = match.public.source.splitlines()[0].strip() if match.public.source else match.public.name
+            line = match.public.line if path.suffix == ".py" else 0
+            finding = LeakFinding(rel, line, first[:120], f"{match.private.origin}: equivalent code "
+                                  f"({match.ratio:.0%} alike)", detail=match.describe())
+            own = match.private.origin.startswith(_rel(assignment.private_dir, root) + "/")
+            if path.suffix == ".ipynb" and not own:
+                # The template's instructor cells are course content the instructor publishes with this
+                # assignment; that they resemble another assignment's answer is theirs to weigh (release order).
+                notes.append(f"The template's {match.public.origin.split(': ', 1)[-1]} resembles another "
+                             f"assignment's answer, {match.private.origin} ({match.ratio:.0%} alike): release this "
+                             "bundle only after that assignment's deadline.")
+                continue
+            leaks.append(finding)
+    return leaks
+
+
 # --------------------------------------------------------------------- searching the bundle
 
 
@@ -284,8 +406,8 @@ def find_leaks(assignment: Assignment, bundle_dir: Path) -> tuple[list[LeakFindi
     leaks: list[LeakFinding] = []
     for path in sorted(p for p in Path(bundle_dir).rglob("*") if p.is_file()):
         rel = path.relative_to(bundle_dir).as_posix()
-        if rel == MARKER_FILE:
-            continue
+        if rel == MARKER_FILE or rel.startswith(WHEELS_DIR + "/"):
+            continue  # the wheel is rlgrade itself, which knows nothing of any assignment
         lines = _file_lines(path)
         if lines is None:
             notes.append(f"{rel} is a binary file and was not searched for leaks.")
@@ -307,6 +429,7 @@ def find_leaks(assignment: Assignment, bundle_dir: Path) -> tuple[list[LeakFindi
                 origin = unit.origin if strict else f"{unit.origin} ({len(hits)} of {len(unit.lines)} lines)"
                 line_no = position.get(first, position.get(_code_part(first), 0))
                 leaks.append(LeakFinding(rel, line_no, lines[line_no - 1][:120], origin))
+    leaks += _equivalent_code(assignment, Path(bundle_dir), notes)
     return leaks, notes
 
 
@@ -320,45 +443,91 @@ def _version(dist: str) -> str | None:
         return None
 
 
-def requirements_text() -> str:
-    """``requirements.txt`` pinning the grading environment's versions."""
+def _imports(source: str) -> set[str]:
+    try:
+        tree = ast.parse(source)
+    except SyntaxError:
+        return set()
+    found = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            found.update(a.name.split(".")[0] for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+            found.add(node.module.split(".")[0])
+    return found
+
+
+def uses_module(assignment: Assignment, module: str) -> bool:
+    """Whether the assignment's student side needs ``module``: preloaded, or imported by the template or public code."""
+    if module in {m.split(".")[0] for m in assignment.preload}:
+        return True
+    sources = [path.read_text(encoding="utf-8", errors="replace") for path in sorted(assignment.public_dir.rglob("*.py"))]
+    if assignment.template_notebook.is_file():
+        sources.append(_notebook_code(_read(assignment.template_notebook)))
+    return any(module in _imports(source) for source in sources)
+
+
+def requirements_text(assignment: Assignment, wheel: WheelInfo) -> str:
+    """``requirements.txt``: rlgrade from the bundle's wheel, and the grading environment's versions."""
     minor = ".".join(platform.python_version_tuple()[:2])
     lines = [
-        "# The grading environment: install these versions to get the results the grader gets.",
-        f"# Python {platform.python_version()} (use the same minor version, {minor}).",
-        "# A CPU-only build of torch is enough.",
+        "# pip install -r requirements.txt  (paths in this file are relative to it: run it from any folder)",
+        f"# The grading environment's versions: with them you get the results the grader gets (it runs Python {minor}).",
+        f"--find-links {WHEELS_DIR}",
+        f"rlgrade=={wheel.version}",
     ]
     for dist in PINNED:
-        version = _version(dist) or (_TORCH_FALLBACK if dist == "torch" else None)
-        if version is None:
-            lines.append(f"{dist}")
-            continue
+        version = _version(dist)
         # A local label (2.13.0+cpu) names a build, not a version students can ask pip for.
-        lines.append(f"{dist}=={version.split('+', 1)[0]}")
+        lines.append(f"{dist}=={version.split('+', 1)[0]}" if version else dist)
+    if uses_module(assignment, "torch"):
+        lines.append("# The CPU build is all the assignment needs; on Linux see README.md to avoid the large CUDA build.")
+        lines.append(f"torch=={TORCH_VERSION}")
     return "\n".join(lines) + "\n"
 
 
-def _readme(assignment: Assignment, notebook: str, data: Iterable[str]) -> str:
+def _readme(assignment: Assignment, notebook: str, data: Iterable[str], *, torch: bool) -> str:
     questions = "\n".join(f"| `{q.id}` | {q.title} | {sum(c.points for c in checks):g} |"
                           for q, checks in assignment.questions_with_checks())
     first = assignment.questions[0].id if assignment.questions else "QUESTION"
     data_line = "".join(f"\n- `{d}`: data the notebook reads (keep it next to the notebook)" for d in data)
+    minor = ".".join(platform.python_version_tuple()[:2])
+    torch_step = f"""
+On **Linux**, install the CPU build of torch first (the default one pulls several GB of CUDA libraries
+that this assignment does not use); macOS and Windows get a CPU build from plain pip:
+
+    pip install torch=={TORCH_VERSION} --index-url https://download.pytorch.org/whl/cpu
+""" if torch else ""
+    training = [c for c in assignment.checks if c.kind == "performance" and not c.hidden]
+    training_text = f"""
+{len(training)} of the public checks train an agent with your functions in the grader's own loop and
+evaluate it, as the grader will: they take a while (up to a few minutes on a laptop). While you work,
+skip them and get the unit checks in seconds:
+
+    rlgrade check {notebook} --skip-training
+
+and run the full `rlgrade check {notebook}` once your functions pass, before you submit.
+""" if training else ""
     return f"""# {assignment.title}
 
 Files:
 
 - `{notebook}`: the assignment. Work in this notebook.{data_line}
-- `requirements.txt`: the versions the grader uses.
+- `requirements.txt`: what to install (rlgrade and the versions the grader uses).
+- `{WHEELS_DIR}/`: rlgrade itself, the version that grades this assignment (installed by requirements.txt).
 - `assignments/{assignment.name}/`: the public checks, for `rlgrade check`. Do not edit them.
 
-## Set up and open
+## Set up (once)
+
+Use Python {minor} (the grader's) or newer, in a virtual environment:
 
     python -m venv .venv
     source .venv/bin/activate          # on Windows: .venv\\Scripts\\activate
+{torch_step}
     pip install -r requirements.txt jupyterlab
     jupyter lab {notebook}
 
-Work from this folder, with the environment activated: the checks find the assignment through it.
+Keep the notebook in this folder: `rlgrade check` and `check()` find the assignment's checks next to it.
 
 ## Check your work
 
@@ -370,19 +539,34 @@ below it. Then run the public checks, of everything or of one question:
 
 or, inside the notebook, `from grader import check` and `check("{first}")`.
 `rlgrade check` reads the notebook as saved; `check()` in the notebook uses what you have run. Public checks
-try simple cases and tell you the expected answer. Hidden checks, run only when grading, try many more inputs.
-
+try simple cases and tell you the expected answer. Hidden checks run when the course grades your submission
+and try many more inputs.
+{training_text}
 | question | | points |
 |---|---|---|
 {questions}
 
 ## Submit
 
-    rlgrade submit {notebook}
+    rlgrade submit {notebook} --student YOUR_ID
 
-runs the notebook from top to bottom in a fresh Python process, as the grader will, and writes a zip
-to upload. If a cell fails, it says which and does not write the zip: fix the cell and run it again.
-Cells tagged `skip-grading` (long training runs, plots) are not run.
+runs the notebook from top to bottom in a fresh Python process, as the grader will, and writes
+`{assignment.name}-YOUR_ID-submission.zip` next to it: upload that file. Cells tagged `skip-grading` (long
+training runs, plots) are not run.
+
+Unfinished work can be submitted: if a cell raises an error (a question still raising
+`NotImplementedError`, say), the zip is written anyway and rlgrade lists the cells that failed and the
+questions that will lose points. `--strict` refuses instead. The exit status says which happened: 0 the zip
+was written, 9 it was written with warnings, 8 nothing was written (the notebook cannot be graded at all:
+its Python process died, or it belongs to another assignment), 4 the file is not a notebook.
+
+## On macOS and Windows
+
+Everything above works the same. One difference: on Linux, `rlgrade check` runs your notebook in a
+sandbox (user namespaces, as the grader does); on macOS and Windows, and on a Linux without user namespaces,
+it runs in a separate plain Python process with your own rights, time limits, and on macOS CPU-time and
+file-size limits, but no memory limit and no sandbox. The checks and scores are the same; `rlgrade check`
+says which mode it used. The course always grades in the full sandbox.
 """
 
 
@@ -413,20 +597,28 @@ def _build(assignment: Assignment, stage: Path, report: ReleaseReport) -> None:
     _copy(template, stage / notebook, report.files, stage)
     course = stage / "assignments" / name
     # The public folder is public by definition: config, checks and what they load (a harness module, data).
-    for path in _public_files(assignment.public_dir, skip={template.resolve()}):
+    config = assignment.public_dir / "assignment.toml"
+    for path in _public_files(assignment.public_dir, skip={template.resolve(), config.resolve()}):
         _copy(path, course / path.relative_to(assignment.public_dir), report.files, stage)
+    (course / "assignment.toml").write_text(public_toml(config.read_text(encoding="utf-8")), encoding="utf-8")
+    report.files.append(f"assignments/{name}/assignment.toml")
     if assignment.public_dir not in assignment.public_checks_file.parents:
         _copy(assignment.public_checks_file, course / assignment.public_checks_file.name, report.files, stage)
     for rel in assignment.data_files:
         _copy(assignment.public_dir / rel, stage / rel, report.files, stage)
-    (stage / "requirements.txt").write_text(requirements_text(), encoding="utf-8")
-    (stage / "README.md").write_text(_readme(assignment, notebook, assignment.data_files), encoding="utf-8")
+    wheel = build_wheel(stage / WHEELS_DIR)
+    report.files.append(wheel.path.relative_to(stage).as_posix())
+    report.wheel_version = wheel.version
+    (stage / "requirements.txt").write_text(requirements_text(assignment, wheel), encoding="utf-8")
+    torch = uses_module(assignment, "torch")
+    (stage / "README.md").write_text(_readme(assignment, notebook, assignment.data_files, torch=torch),
+                                     encoding="utf-8")
     report.files += ["requirements.txt", "README.md"]
 
 
-def _manifest(assignment: Assignment, stage: Path, files: list[str]) -> str:
-    digests = {f: hashlib.sha256((stage / f).read_bytes()).hexdigest() for f in sorted(files)}
-    return json.dumps({"assignment": assignment.name, "version": assignment.version,
+def _manifest(assignment: Assignment, stage: Path, report: ReleaseReport) -> str:
+    digests = {f: hashlib.sha256((stage / f).read_bytes()).hexdigest() for f in sorted(report.files)}
+    return json.dumps({"assignment": assignment.name, "version": assignment.version, "rlgrade": report.wheel_version,
                        "released_at": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
                        "files": digests}, indent=2) + "\n"
 
@@ -476,7 +668,7 @@ def release_assignment(assignment: Assignment, out_dir: Path, *, force: bool = F
         report.leaks, report.notes = leaks, report.notes + notes
         if leaks:
             raise ReleaseLeakError(report)
-        (stage / MARKER_FILE).write_text(_manifest(assignment, stage, report.files), encoding="utf-8")
+        (stage / MARKER_FILE).write_text(_manifest(assignment, stage, report), encoding="utf-8")
         for path in stage.rglob("*"):
             path.chmod(0o755 if path.is_dir() else 0o644)
         stage.chmod(0o755)

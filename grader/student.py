@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 from grader.config import Course
 from grader.errors import UsageError
@@ -29,20 +30,40 @@ def infer_assignment(path: Path, course: Course) -> str:
                      f"(one of: {', '.join(names) or 'none'})")
 
 
-def check_notebook(path: Path, course: Course, *, assignment: str | None = None,
-                   question: str | None = None) -> SubmissionResult:
-    """Run the public checks (optionally of one question) on a notebook file."""
+HIDDEN_CHECKS_NOTE = "Hidden checks run when the course grades your submission."
+
+
+def public_checks(spec: Any, *, question: str | None = None, skip_training: bool = False) -> set[str]:
+    """Names of the public checks to run: all, one question's (or one check), without the training ones."""
+    chosen = [c for c in spec.checks if not c.hidden]
+    if question:
+        chosen = [c for c in chosen if question in (c.question, c.name)]
+        if not chosen:
+            raise UsageError(f"{spec.name} has no question or public check {question!r}; questions: "
+                             + ", ".join(q.id for q in spec.questions))
+    if skip_training:
+        chosen = [c for c in chosen if c.kind != "performance"]
+    return {c.name for c in chosen}
+
+
+def check_notebook(path: Path, course: Course, *, assignment: str | None = None, question: str | None = None,
+                   skip_training: bool = False, on_event: Any = None) -> SubmissionResult:
+    """Run the public checks (optionally of one question) on a notebook file.
+
+    Args:
+        path: the notebook, as saved.
+        course: the course (for a student, the downloaded bundle).
+        assignment: its name (default: from the notebook).
+        question: only the checks of this question (or this one check).
+        skip_training: leave out the checks that train an agent (``kind = "performance"``).
+        on_event: progress callback (see :meth:`AssignmentGrader.grade_file`).
+    """
     if not path.is_file():
         raise UsageError(f"no such notebook: {path}")
     spec = course.load(assignment or infer_assignment(path, course))
-    only = None
-    if question:
-        only = {c.name for c in spec.checks if question in (c.question, c.name)}
-        if not only:
-            raise UsageError(f"{spec.name} has no question or check {question!r}; questions: "
-                             + ", ".join(q.id for q in spec.questions))
+    only = public_checks(spec, question=question, skip_training=skip_training)
     with AssignmentGrader(spec, hidden=False, require_isolation=False, only=only) as grader:
-        return grader.grade_file(path, path.stem)
+        return grader.grade_file(path, path.stem, on_event=on_event)
 
 
 # --------------------------------------------------------------------- inside a notebook
@@ -68,7 +89,7 @@ class CheckReport:
             if r.output and r.status != "passed":
                 lines.extend("      " + line for line in r.output.splitlines()[:12])
         passed = sum(r.status == "passed" for r in self.results)
-        lines.append(f"{passed} of {len(self.results)} passed. Hidden checks run when you submit.")
+        lines.append(f"{passed} of {len(self.results)} passed. {HIDDEN_CHECKS_NOTE}")
         return "\n".join(lines)
 
     def _repr_html_(self) -> str:
@@ -84,7 +105,7 @@ class CheckReport:
         passed = sum(r.status == "passed" for r in self.results)
         return (f"<div><b>Public checks of {html.escape(self.assignment)}</b>: {passed} of {len(self.results)} "
                 "passed<table><tr><th>check</th><th>status</th><th>points</th><th>message</th></tr>"
-                f"{rows}</table><small>Hidden checks run when you submit.</small></div>")
+                f"{rows}</table><small>{html.escape(HIDDEN_CHECKS_NOTE)}</small></div>")
 
 
 def _assignment_for_kernel(course: Course | None, assignment: str | None, question: str | None):

@@ -3,24 +3,33 @@
 The grader runs every submission from a clean start, so a notebook that only
 works in the student's long-lived kernel (cells run out of order, a variable
 defined in a deleted cell) would lose points. :func:`submit_notebook` runs it
-the same way first, in a new Jupyter kernel of the Python running rlgrade,
-and refuses, naming the cell and its error, a notebook that does not run.
+the same way first, in a new Jupyter kernel of the Python running rlgrade.
 Cells tagged ``skip-grading`` are skipped, as the grader skips them.
+
+Unfinished work can be submitted: a cell that raises (a question still raising
+``NotImplementedError``) or runs past its time limit is a *warning*, listed with
+the questions it belongs to (they will lose points), and the zip is written;
+``strict=True`` refuses instead. What cannot be graded at all is refused: a
+file that is not a notebook, a notebook of another assignment, a kernel that
+dies.
 
 The zip holds the notebook exactly as saved (its bytes are what is graded)
 and ``manifest.json``: the assignment, the notebook's SHA-256, the versions
-of Python, numpy, gymnasium, torch and rlgrade, the time, and the student's
-id if given.
+of Python, numpy, gymnasium, torch and rlgrade, the time, the student's id if
+given, and the cells that failed.
 """
 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import datetime as dt
 import hashlib
 import json
 import os
 import sys
+import tempfile
+import time
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,11 +44,11 @@ from traitlets import default
 
 from grader.config import Course
 from grader.errors import GraderError, NotebookError
-from grader.notebook import SKIP_TAG, code_cells, read_notebook, sanitize_student_id
+from grader.notebook import SKIP_TAG, cell_questions, code_cells, read_notebook, sanitize_student_id
 from grader.student import infer_assignment
 from grader.transforms.lock_cells import restore_locked_cells
 
-__all__ = ["MANIFEST_NAME", "SubmissionRefused", "read_submission_zip", "submit_notebook"]
+__all__ = ["MANIFEST_NAME", "CellFailure", "Submission", "SubmissionRefused", "read_submission_zip", "submit_notebook"]
 
 MANIFEST_NAME = "manifest.json"
 MANIFEST_FORMAT = 1
@@ -77,29 +86,72 @@ class _OwnPythonKernelSpecs(KernelSpecManager):
 
 
 class _OwnPythonKernelManager(AsyncKernelManager):
+    """This interpreter's kernel, over local IPC sockets where the system has them.
+
+    IPC keeps the kernel off the network (and silences the kernel's warning that
+    it is "running over TCP without encryption"); Windows has no IPC transport.
+    """
+
     @default("kernel_spec_manager")
     def _own_kernel_specs(self) -> KernelSpecManager:
         return _OwnPythonKernelSpecs()
+
+    @default("transport")
+    def _local_transport(self) -> str:
+        return "ipc" if os.name == "posix" else "tcp"
+
+    @default("ip")
+    def _socket_prefix(self) -> str:
+        if os.name != "posix":
+            return "127.0.0.1"
+        # IPC sockets are files: put them in a private temporary folder, not in the notebook's folder.
+        return os.path.join(tempfile.mkdtemp(prefix="rlgrade-kernel-"), "kernel")
+
+
+@dataclass(frozen=True)
+class CellFailure:
+    """A code cell that raised or ran out of time while the notebook was run for submission."""
+
+    index: int
+    """0-based index among all the notebook's cells."""
+    label: str
+    """Its ``[n]`` among code cells, as Jupyter numbers them."""
+    error: str
+    """``NotImplementedError: ...``, or what the timeout was."""
+    question: str | None = None
+    """The id of the question it belongs to, if any."""
+
+    def describe(self, titles: dict[str, str] | None = None) -> str:
+        where = f"Code cell [{self.label}] (cell {self.index + 1} of the notebook)"
+        if self.question:
+            where += f", in question {(titles or {}).get(self.question, self.question)}"
+        return f"{where}: {self.error}"
 
 
 @dataclass(frozen=True)
 class _Run:
     executed: int
     skipped: int
+    failures: tuple[CellFailure, ...] = ()
 
 
 def run_notebook(nb: nbformat.NotebookNode, cwd: Path, *, cell_timeout_s: float,
-                 env: dict[str, str] | None = None) -> tuple[nbformat.NotebookNode, _Run]:
-    """Execute ``nb`` in a fresh ``python3`` kernel of this interpreter; raise :class:`SubmissionRefused`.
+                 env: dict[str, str] | None = None, strict: bool = True) -> tuple[nbformat.NotebookNode, _Run]:
+    """Execute ``nb`` in a fresh ``python3`` kernel of this interpreter.
 
     Args:
         nb: The notebook (not modified).
         cwd: The kernel's working directory (the notebook's folder).
         cell_timeout_s: Seconds one cell may run.
         env: Environment of the kernel (default: this process's).
+        strict: Refuse (raise) at the first cell that raises or times out; otherwise record it
+            as a :class:`CellFailure` and run on, as the grader does.
 
     Returns:
-        The executed copy and how many cells ran and were skipped.
+        The executed copy and what ran: cells executed, skipped, and the failures.
+
+    Raises:
+        SubmissionRefused: the kernel died, or (``strict``) a cell failed.
     """
     work = copy.deepcopy(nb)
     cells = code_cells(work)
@@ -113,14 +165,31 @@ def run_notebook(nb: nbformat.NotebookNode, cwd: Path, *, cell_timeout_s: float,
             skipped += 1
     labels = {c.index: c.label for c in cells}
     current: dict[str, int] = {}
+    started: dict[int, float] = {}
+    failures: list[CellFailure] = []
 
     def on_start(cell: Any, cell_index: int) -> None:
         current["index"] = cell_index
+        started[cell_index] = time.monotonic()
+
+    def on_executed(cell: Any, cell_index: int, execute_reply: dict[str, Any]) -> None:
+        content = (execute_reply or {}).get("content", {})
+        if content.get("status") != "error":
+            return
+        ename, evalue = str(content.get("ename", "Error")), str(content.get("evalue", ""))
+        took = time.monotonic() - started.get(cell_index, time.monotonic())
+        if ename == "KeyboardInterrupt" and took >= cell_timeout_s * 0.99:
+            error = (f"did not finish within {cell_timeout_s:g} s and was stopped (the grader stops it too; tag it "
+                     f"`{SKIP_TAG}` if it is a long training run the grader does not need)")
+        else:
+            error = f"raised {ename}{': ' + evalue if evalue else ''}"
+        failures.append(CellFailure(cell_index, labels.get(cell_index, "?"), error))
 
     client = NotebookClient(work, timeout=cell_timeout_s, kernel_name=KERNEL_NAME,
                             kernel_manager_class=_OwnPythonKernelManager, skip_cells_with_tag=SKIP_TAG,
                             resources={"metadata": {"path": str(cwd)}}, on_cell_start=on_start,
-                            allow_errors=False, record_timing=False)
+                            on_cell_executed=on_executed, allow_errors=not strict, interrupt_on_timeout=not strict,
+                            record_timing=False)
     try:
         client.execute(env=dict(env if env is not None else os.environ))
     except CellTimeoutError:
@@ -136,13 +205,15 @@ def run_notebook(nb: nbformat.NotebookNode, cwd: Path, *, cell_timeout_s: float,
         raise SubmissionRefused(
             f"{_where(index, labels)} raised {exc.ename}: {exc.evalue}\n{shown}\nThe grader runs the notebook "
             "from top to bottom in a fresh kernel, as this check did: fix the cell (Kernel > Restart Kernel and "
-            "Run All Cells shows the same error) and submit again.",
+            "Run All Cells shows the same error) and submit again (or submit without --strict: the other "
+            "questions are graded as usual).",
             cell_index=index, label=labels.get(index) if index is not None else None) from None
     except DeadKernelError as exc:
         index = current.get("index")
         raise SubmissionRefused(f"The Python process died while {_where(index, labels).lower()} ran ({exc}); "
-                                "it may use too much memory or call os._exit().", cell_index=index) from None
-    return work, _Run(len(cells) - skipped, skipped)
+                                "it may use too much memory or call os._exit(). Nothing was written: the grader "
+                                "could not run the cells after it either.", cell_index=index) from None
+    return work, _Run(len(cells) - skipped, skipped, tuple(failures))
 
 
 def _where(index: int | None, labels: dict[int, str]) -> str:
@@ -165,8 +236,29 @@ def _environment() -> dict[str, str]:
     return environment_info()
 
 
+@dataclass(frozen=True)
+class Submission:
+    """What :func:`submit_notebook` wrote."""
+
+    path: Path
+    """The zip to upload."""
+    failures: tuple[CellFailure, ...]
+    """Cells that raised or timed out (their questions will lose points)."""
+    warnings: tuple[str, ...]
+    """Everything else worth knowing: locked cells that will be restored, a repaired file."""
+    questions: tuple[str, ...]
+    """Titles of the questions with a failed cell, in the assignment's order."""
+    titles: dict[str, str] = dataclasses.field(default_factory=dict)
+    """Every question's title by id, to name them in messages."""
+
+    @property
+    def clean(self) -> bool:
+        return not self.failures and not self.warnings
+
+
 def submit_notebook(path: Path, course: Course, out_dir: Path, assignment: str | None = None, *,
-                    student_id: str | None = None, cell_timeout_s: float | None = None) -> Path:
+                    student_id: str | None = None, cell_timeout_s: float | None = None,
+                    strict: bool = False) -> Submission:
     """Run the notebook from top to bottom in a fresh kernel and write the zip to upload.
 
     Args:
@@ -178,13 +270,15 @@ def submit_notebook(path: Path, course: Course, out_dir: Path, assignment: str |
         student_id: Written to the manifest (and the zip's name) if given.
         cell_timeout_s: Seconds one cell may run (default: the assignment's
             ``cell_timeout_s``).
+        strict: Refuse a notebook with a cell that raises or times out, instead
+            of writing it with warnings.
 
     Returns:
-        The zip: ``out_dir/NAME[-STUDENT]-submission.zip``.
+        The zip (``out_dir/NAME[-STUDENT]-submission.zip``) and the warnings.
 
     Raises:
-        SubmissionRefused: If a cell raises, times out or kills the kernel;
-            the message names the cell and the error. No zip is written.
+        SubmissionRefused: If the kernel dies (or, with ``strict``, a cell
+            fails); the message names the cell and the error. No zip is written.
         NotebookError: If the file is not a notebook.
         UsageError: If the assignment cannot be determined or does not exist.
     """
@@ -192,6 +286,7 @@ def submit_notebook(path: Path, course: Course, out_dir: Path, assignment: str |
     data = _read_bytes(path)
     nb, read_notes = read_notebook(path)
     spec = course.load(assignment or infer_assignment(path, course))
+    _refuse_other_assignment(nb, spec.name, course)
     warnings = list(read_notes)
     if spec.template_notebook.is_file():
         # Warn now about what the grader will do anyway: edits to locked cells are undone.
@@ -200,7 +295,11 @@ def submit_notebook(path: Path, course: Course, out_dir: Path, assignment: str |
     timeout = cell_timeout_s if cell_timeout_s is not None else spec.limits.cell_timeout_s
     # check() calls in the notebook do nothing here, as in the grader's sandbox: running the notebook is the test.
     _, run = run_notebook(nb, path.resolve().parent, cell_timeout_s=timeout,
-                          env={**os.environ, "RLGRADE_SANDBOX": "1"})
+                          env={**os.environ, "RLGRADE_SANDBOX": "1"}, strict=strict)
+    questions = cell_questions(nb, spec.questions)
+    failures = tuple(dataclasses.replace(f, question=questions.get(f.index)) for f in run.failures)
+    titles = {q.id: q.title for q in spec.questions}
+    hit = {f.question for f in failures if f.question}
     student = sanitize_student_id(student_id) if student_id else None
     manifest = {
         "format": MANIFEST_FORMAT,
@@ -212,6 +311,8 @@ def submit_notebook(path: Path, course: Course, out_dir: Path, assignment: str |
         "created_at": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
         "versions": _environment(),
         "cells": {"executed": run.executed, "skipped": run.skipped},
+        "failed_cells": [{"cell": f.label, "index": f.index, "error": f.error, "question": f.question}
+                         for f in failures],
         "warnings": warnings,
     }
     out_dir = Path(out_dir)
@@ -226,7 +327,17 @@ def submit_notebook(path: Path, course: Course, out_dir: Path, assignment: str |
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    return target
+    return Submission(target, failures, tuple(warnings),
+                      tuple(titles[q.id] for q in spec.questions if q.id in hit), titles)
+
+
+def _refuse_other_assignment(nb: nbformat.NotebookNode, name: str, course: Course) -> None:
+    """A notebook whose metadata names another assignment of the course cannot be graded as this one."""
+    meta = (nb.metadata or {}).get("rlgrade", {})
+    other = meta.get("assignment") if isinstance(meta, dict) else None
+    if isinstance(other, str) and other != name and other in course.assignment_names():
+        raise SubmissionRefused(f"This notebook belongs to {other}, not {name}: submit it as {other} (or pass "
+                                f"--assignment {other}).")
 
 
 def _read_bytes(path: Path) -> bytes:

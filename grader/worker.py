@@ -427,11 +427,87 @@ def warm_up() -> None:
 
 
 def run_worker(channel_fd: int, max_output_bytes: int) -> None:
-    """Entry point in the sandboxed process: greet the grader, then serve."""
+    """Entry point in the Linux sandbox (forked by the zygote): serve on the socket at ``channel_fd``."""
     import socket  # noqa: PLC0415
 
     sock = socket.socket(fileno=channel_fd)
-    worker = Worker(sock.makefile("rwb"), max_output_bytes)
+    serve_channel(sock.makefile("rwb"), max_output_bytes)
+
+
+# --------------------------------------------------------------------- the portable entry point
+
+
+class _Duplex:
+    """Two binary streams as one read/write channel (the portable sandbox's stdin and stdout)."""
+
+    def __init__(self, reader: Any, writer: Any) -> None:
+        self._reader = reader
+        self._writer = writer
+
+    def read(self, n: int) -> bytes:
+        return self._reader.read(n)
+
+    def write(self, data: bytes) -> int:
+        return self._writer.write(data)
+
+    def flush(self) -> None:
+        self._writer.flush()
+
+
+def _portable_limits(limits: dict[str, Any]) -> None:
+    """The limits this system can set on its own process (none on Windows, which has no ``resource``)."""
+    try:
+        import resource  # noqa: PLC0415 - POSIX only
+    except ImportError:
+        return
+    cpu = int(limits.get("cpu_time_s", 0))
+    wanted = [(getattr(resource, "RLIMIT_CORE", None), 0)]
+    if cpu > 0:
+        wanted.append((getattr(resource, "RLIMIT_CPU", None), cpu))
+    if int(limits.get("max_file_bytes", 0)) > 0:
+        wanted.append((getattr(resource, "RLIMIT_FSIZE", None), int(limits["max_file_bytes"])))
+    for which, value in wanted:
+        if which is None:
+            continue
+        try:
+            _soft, hard = resource.getrlimit(which)
+            cap = value if hard == resource.RLIM_INFINITY else min(value, hard)
+            resource.setrlimit(which, (cap, hard))
+        except (OSError, ValueError):
+            pass  # a system that refuses one limit still runs the notebook with the others
+
+
+def run_stdio_worker(config: dict[str, Any]) -> None:
+    """Entry point of the portable sandbox (:mod:`grader.sandbox.process`): serve on stdin and stdout.
+
+    The channel is the original stdin/stdout; file descriptors 0, 1 and 2 are
+    then pointed at the null device and at stderr, so that what the notebook
+    prints (even with ``os.write(1, ...)``) lands in the raw output, never in
+    the grader's channel.
+    """
+    reader = os.fdopen(os.dup(0), "rb", buffering=0)
+    writer = os.fdopen(os.dup(1), "wb", buffering=0)
+    devnull = os.open(os.devnull, os.O_RDONLY)
+    os.dup2(devnull, 0)
+    os.close(devnull)
+    os.dup2(2, 1)
+    sys.stdin = open(os.devnull)  # noqa: SIM115 - the process's stdin for its whole life
+    sys.stdout = open(1, "w", closefd=False)  # noqa: SIM115
+    _portable_limits(config.get("limits", {}))
+    for name in config.get("preload", []):
+        try:
+            __import__(name)
+        except Exception:  # noqa: BLE001, S110 - a missing module is the notebook's error to report, when it imports it
+            pass
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_num_threads(1)
+    serve_channel(_Duplex(reader, writer), int(config.get("max_output_bytes", 64 * 1024)))
+
+
+def serve_channel(channel: Any, max_output_bytes: int) -> None:
+    """Greet the grader on ``channel``, then answer its requests until it says ``shutdown``."""
+    worker = Worker(channel, max_output_bytes)
     label_ref = worker.shell._rlgrade_label_ref
 
     original_run_cell = worker.op_run_cell
@@ -444,3 +520,11 @@ def run_worker(channel_fd: int, max_output_bytes: int) -> None:
     linecache.clearcache()
     worker.send({"id": "hello", "status": "ok", "pid": os.getpid()})
     worker.serve()
+
+
+if __name__ == "__main__":
+    import json
+
+    if len(sys.argv) != 3 or sys.argv[1] != "--stdio":
+        sys.exit("usage: python -m grader.worker --stdio CONFIG_JSON (started by rlgrade, not by hand)")
+    run_stdio_worker(json.loads(sys.argv[2]))

@@ -43,12 +43,6 @@ def _pair(value: Any, what: str) -> tuple[Any, Any]:
     return value[0], value[1]
 
 
-def _softmax(logits: Sequence[float]) -> np.ndarray:
-    z = np.asarray(logits, dtype=float)
-    e = np.exp(z - z.max())
-    return e / e.sum()
-
-
 def _int_options(value: Any, name: str) -> set[int]:
     if isinstance(value, Opaque) or not isinstance(value, (set, list, tuple)):
         raise CheckFailed(f"`{name}` should be a set of option numbers such as {{2, 5}}, got {describe(value)}.")
@@ -183,28 +177,25 @@ def check_q5_value_shape(ctx: CheckContext) -> None:
         raise CheckFailed(f"V_pi should hold finite values, got {describe(values)}.")
 
 
-def _transposed_evaluation(P: np.ndarray, R: np.ndarray, policy: np.ndarray, gamma: float) -> np.ndarray:
-    p_pi = np.einsum("sa,sat->st", policy, P)
-    return np.linalg.solve(np.eye(len(R)) - gamma * p_pi.T, np.sum(policy * R, axis=1))
-
-
 def check_q5_function_simple(ctx: CheckContext) -> None:
     """``policy_evaluation`` on a one-state MDP and on a two-state chain."""
-    one = (np.ones((1, 1, 1)), np.array([[1.0]]), np.array([[1.0]]), 0.5, np.array([2.0]),
+    # Expected values and the values of the usual mistake (P_pi transposed) are stored, not computed: the
+    # public checks ship to students and must not hold the method.
+    one = (np.ones((1, 1, 1)), np.array([[1.0]]), np.array([[1.0]]), 0.5, np.array([2.0]), np.array([2.0]),
            "a single state that gives reward 1 forever, gamma = 0.5")
     # State 1 is absorbing and pays 1 per step; in state 0, action 0 stays and action 1 moves to state 1.
     P = np.zeros((2, 2, 2))
     P[0, 0, 0] = P[0, 1, 1] = P[1, 0, 1] = P[1, 1, 1] = 1.0
     R = np.array([[0.0, 0.0], [1.0, 1.0]])
     policy = np.array([[0.5, 0.5], [0.5, 0.5]])
-    two = (P, R, policy, 0.5, np.array([2.0 / 3.0, 2.0]),
+    two = (P, R, policy, 0.5, np.array([2.0 / 3.0, 2.0]), np.array([0.0, 2.0]),
            "a two-state chain: state 1 pays 1 per step forever, state 0 moves there with probability 1/2")
-    for P, R, policy, gamma, expected, story in (one, two):
+    for P, R, policy, gamma, expected, transposed, story in (one, two):
         what = f"policy_evaluation on {story}"
         got = ctx.expect_shape(ctx.student.call("policy_evaluation", P, R, policy, gamma), expected.shape, what=what)
         if not _same(got, expected):
             hint = _first_hint(got, [(
-                _transposed_evaluation(P, R, policy, gamma),
+                transposed,
                 "P_pi(s, s') = sum_a pi(a|s) P(s, a, s') has the current state s as its row: check your "
                 "einsum indices or transposes.")]) or " V_pi must satisfy V_pi = R_pi + gamma * P_pi @ V_pi."
             raise CheckFailed(f"{what}: expected {describe(expected)}, got {describe(got)}.{hint}")
@@ -305,11 +296,19 @@ def check_q8_simple(ctx: CheckContext) -> None:
 # ----------------------------------------------------------------- question 9
 
 
+Q9_CASES = [
+    # (logits, a, softmax(logits), the gradient onehot(a) - softmax(logits))
+    ([0.0, 0.0, 0.0], 0, [1 / 3, 1 / 3, 1 / 3], [2 / 3, -1 / 3, -1 / 3]),
+    ([1.0, 2.0, 3.0], 2, [0.09003057317038046, 0.24472847105479764, 0.6652409557748218],
+     [-0.09003057317038046, -0.24472847105479764, 0.3347590442251782]),
+]
+"""Stored values (not computed here: the public checks must not hold the method)."""
+
+
 def check_q9_simple(ctx: CheckContext) -> None:
     """``grad_log_softmax`` on equal logits and on logits [1, 2, 3]."""
-    for logits, a in (([0.0, 0.0, 0.0], 0), ([1.0, 2.0, 3.0], 2)):
-        probs = _softmax(logits)
-        expected = np.eye(len(logits))[a] - probs
+    for logits, a, softmax_values, gradient in Q9_CASES:
+        probs, expected = np.array(softmax_values), np.array(gradient)
         what = f"grad_log_softmax({logits}, {a})"
         got = ctx.expect_shape(ctx.student.call("grad_log_softmax", np.array(logits), a), expected.shape, what=what)
         if not _same(got, expected):

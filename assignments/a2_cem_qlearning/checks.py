@@ -258,51 +258,89 @@ def _taxi_table() -> TabularModel:
     return TabularModel.of(env_id("taxi"))
 
 
-def _optimal_taxi_actions() -> np.ndarray:
-    """The greedy actions of value iteration on Taxi's (deterministic) table: a policy that delivers."""
-    model = _taxi_table()
-    value = np.zeros(model.n_states)
-    for _ in range(500):
-        q = model.reward + 0.99 * np.where(model.terminal, 0.0, value[model.next_state])
-        new = q.max(axis=1)
-        if np.max(np.abs(new - value)) < 1e-10:
-            break
-        value = new
-    return q.argmax(axis=1)
+TAXI_DELIVERY_ACTIONS = (
+    "4444000000000000500033330000000000003000000022220000000002000000222200000000020000004444000000000500"
+    "1111000000000000100011110000000000001000000011110000000001000000111100000000010000001111000000000100"
+    "1111222200002222120211112222333322221232333311113333222231323333111133330000313033331111333300003130"
+    "1111111100001111110111111111111111111111111111111111111111111111111111110000111011111111111100001110"
+    "1111111144441111115111111111111111111111111111111111111111111111111111114444111511111111111133331113"
+)
+"""A deterministic Taxi-v4 policy that delivers the passenger from every start: the action of state ``s`` is
+digit ``s``. Stored, not computed here: computing it is value iteration, an answer of assignment 1
+(``tests/test_a2_content.py`` checks that it is still optimal for the installed gymnasium)."""
 
 
-def _expected_taxi_session(actions_of: np.ndarray, seed: int, t_max: int) -> tuple[list[int], list[int], float]:
-    """The episode a deterministic policy plays in a Taxi env seeded like the harness's (grader-side env)."""
-    env = _shared_env(env_id("taxi"))
-    env.reset(seed=seed)
-    s, _ = env.reset()
-    states, actions, total = [], [], 0.0
-    for _ in range(t_max):
-        a = int(actions_of[s])
-        s2, r, terminated, truncated, _ = env.step(a)
-        states.append(int(s))
-        actions.append(a)
-        total += float(r)
-        s = s2
-        if terminated or truncated:
-            break
-    return states, actions, total
+def _delivery_actions() -> np.ndarray:
+    return np.array([int(d) for d in TAXI_DELIVERY_ACTIONS], dtype=np.int64)
+
+
+def _session_problem(states: list[int], actions: list[int], total: float, acts: np.ndarray, start: int,
+                     t_max: int, model: TabularModel) -> str | None:
+    """What is wrong with a session that the deterministic policy ``acts`` played from ``start``, or ``None``.
+
+    Judged against Taxi's transition table, all steps at once: the first state is the one ``reset`` gave,
+    every action is the policy's, every state is where the previous action led, the episode ends at the
+    first terminal step, else at Taxi's step limit or ``t_max``, and the total is the sum of the rewards.
+    """
+    if len(states) != len(actions):
+        return (f"{len(states)} states but {len(actions)} actions; record one state (the one the action was taken "
+                "in) per action.")
+    if not actions:
+        return "the session is empty: play at least one step."
+    s, a = np.asarray(states), np.asarray(actions)
+    if s.min() < 0 or s.max() >= model.n_states or a.min() < 0 or a.max() >= model.n_actions:
+        return (f"the states should be 0..{model.n_states - 1} and the actions 0..{model.n_actions - 1}, got "
+                f"states {describe(states)} and actions {describe(actions)}.")
+    if s[0] != start:
+        hint = " Record the state *before* each action, starting with the one env.reset() returned." \
+            if s[0] == model.next_state[start, acts[start]] else " Start from the state env.reset() returns."
+        return f"state 0 should be {start} (what env.reset() returned), got {s[0]}.{hint}"
+    chosen = acts[s]
+    wrong = np.flatnonzero(a != chosen)
+    if wrong.size:
+        i = int(wrong[0])
+        return (f"in state {s[i]} the policy puts probability 1 on action {chosen[i]}, but your session took action "
+                f"{a[i]}. Sample the action from policy[s], e.g. np.random.choice(n_actions, p=policy[s]).")
+    led_to = model.next_state[s[:-1], a[:-1]]
+    moved = np.flatnonzero(led_to != s[1:])
+    if moved.size:
+        i = int(moved[0]) + 1
+        hint = " Record the state *before* each action, and move on to the state env.step returned." \
+            if i + 1 < len(s) and s[i] == model.next_state[led_to[i - 1], a[i]] else ""
+        return (f"state {i} should be {led_to[i - 1]} (where action {a[i - 1]} leads from state {s[i - 1]}), got "
+                f"{s[i]}.{hint}")
+    ends = np.flatnonzero(model.terminal[s, a])
+    length = int(ends[0]) + 1 if ends.size else min(t_max, model.max_steps)
+    if len(a) != length:
+        hint = ""
+        if len(a) > length and ends.size:
+            hint = (" Stop when `terminated or truncated` is true: the episode terminates when the passenger is "
+                    "delivered.")
+        elif len(a) > length and t_max > model.max_steps:
+            hint = f" Stop when `terminated or truncated` is true: Taxi truncates episodes after {model.max_steps} steps."
+        elif len(a) > length:
+            hint = f" Play at most t_max = {t_max} steps."
+        return f"the episode should last {length} steps, yours has {len(a)}.{hint}"
+    expected_total = float(model.reward[s, a].sum())
+    if not math.isclose(total, expected_total, abs_tol=1e-9):
+        return f"total_reward should be {expected_total:g} (the sum of the rewards), got {total:g}."
+    return None
 
 
 def check_generate_session(ctx: CheckContext) -> None:
     """``generate_session`` plays deterministic policies exactly as the grader's own Taxi env does.
 
-    Three episodes in a Taxi env seeded by the grader: an optimal policy (the episode terminates with the
-    +20 delivery), a policy that never delivers with ``t_max`` larger than Taxi's 200-step limit (it must
+    Three episodes in a Taxi env seeded by the grader: a policy that delivers (the episode terminates with
+    the +20 delivery), a policy that never delivers with ``t_max`` larger than Taxi's 200-step limit (it must
     stop when the episode is truncated), and the same with ``t_max = 7``.
     """
     install_harness(ctx)
     _require(ctx, "generate_session")
     model = _taxi_table()
-    optimal = _optimal_taxi_actions()
     wander = np.array([s % 4 for s in range(model.n_states)])  # only moves: never delivers
-    cases = [("an optimal deterministic policy", optimal, 1000), ("a policy that never delivers", wander, 1000),
-             ("a policy that never delivers", wander, 7)]
+    cases = [("a policy that delivers the passenger", _delivery_actions(), 1000),
+             ("a policy that never delivers", wander, 1000), ("a policy that never delivers", wander, 7)]
+    env = _shared_env(env_id("taxi"))
     for k, (label, acts, t_max) in enumerate(cases):
         seed = derive_seed(ctx.seed, "session", k)
         policy = np.eye(model.n_actions)[acts]
@@ -314,32 +352,11 @@ def check_generate_session(ctx: CheckContext) -> None:
         states = _int_list(got[0], f"the states of {what}")
         actions = _int_list(got[1], f"the actions of {what}")
         total = as_number(got[2], what=f"the total reward of {what}")
-        exp_states, exp_actions, exp_total = _expected_taxi_session(acts, seed, t_max)
-        if len(states) != len(actions):
-            raise CheckFailed(f"{what}: {len(states)} states but {len(actions)} actions; record one state (the one "
-                              "the action was taken in) per action.")
-        if len(actions) != len(exp_actions):
-            hint = ""
-            if len(actions) > len(exp_actions) and t_max > 200:
-                hint = (" Stop when `terminated or truncated` is true: Taxi truncates episodes after 200 steps, "
-                        "and an optimal episode terminates when the passenger is delivered.")
-            elif len(actions) > len(exp_actions):
-                hint = f" Play at most t_max = {t_max} steps."
-            raise CheckFailed(f"{what}: the episode should last {len(exp_actions)} steps, yours has "
-                              f"{len(actions)}.{hint}")
-        if states != exp_states:
-            i = next(i for i, (a, b) in enumerate(zip(states, exp_states, strict=True)) if a != b)
-            hint = " Record the state *before* each action, starting with the one env.reset() returned." \
-                if states[1:] == exp_states[:-1] or states[:-1] == exp_states[1:] else ""
-            raise CheckFailed(f"{what}: state {i} should be {exp_states[i]}, got {states[i]}.{hint}")
-        if actions != exp_actions:
-            i = next(i for i, (a, b) in enumerate(zip(actions, exp_actions, strict=True)) if a != b)
-            raise CheckFailed(f"{what}: in state {states[i]} the policy puts probability 1 on action "
-                              f"{exp_actions[i]}, but your session took action {actions[i]}. Sample the action "
-                              "from policy[s], e.g. np.random.choice(n_actions, p=policy[s]).")
-        if not math.isclose(total, exp_total, abs_tol=1e-9):
-            raise CheckFailed(f"{what}: total_reward should be {exp_total:g} (the sum of the rewards), got "
-                              f"{total:g}.")
+        env.reset(seed=seed)  # as the harness does before calling generate_session, which resets again
+        start = int(env.reset()[0])
+        problem = _session_problem(states, actions, total, acts, start, t_max, model)
+        if problem:
+            raise CheckFailed(f"{what}: {problem}")
 
 
 SELECT_ELITES_CASE: dict[str, list[Any]] = {

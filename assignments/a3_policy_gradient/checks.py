@@ -142,6 +142,10 @@ PINNED: dict[str, Any] = {
                [0.24472847105479764, 0.6652409557748218, -0.9099694268296196],
                [-0.24472847105479764, 0.3347590442251782, -0.09003057317038046],
                [-0.4894569421095953, 0.6695180884503564, -0.18006114634076092]],
+    'bandit_experiment': {'probs': [0.506480391055654, 0.3071958857184984, 0.1863237232258476],
+                          'exact_gradient': [-0.43869662893651185,
+                                             0.0411129299559275,
+                                             0.39758369898058316]},
 }
 
 LOSS_HINTS = {
@@ -351,12 +355,18 @@ def _hint(actual: Any, candidates: dict[str, Any], hints: dict[str, str], **tol:
     return ""
 
 
-def _probs_of_model(ctx: CheckContext, states: np.ndarray, phase: float) -> tuple[np.ndarray, np.ndarray]:
+def _probe(ctx: CheckContext, states: np.ndarray, phase: float) -> dict[str, np.ndarray]:
+    """``model``'s probabilities, logits and batch-normalised probabilities for ``states``, with fixed weights."""
     report = harness_call(ctx, "probe_model", student_ref("model"), phase, states,
                           doing="While the grader gave `model` fixed weights")
     if report.get("problem"):
         raise CheckFailed(str(report["problem"]))
-    return np.asarray(report["probs"], dtype=float), np.asarray(report["logits"], dtype=float)
+    return {key: np.asarray(report[key], dtype=float) for key in ("probs", "logits", "batch_probs")}
+
+
+def _probs_of_model(ctx: CheckContext, states: np.ndarray, phase: float) -> tuple[np.ndarray, np.ndarray]:
+    probe = _probe(ctx, states, phase)
+    return probe["probs"], probe["logits"]
 
 
 def loss_reports(ctx: CheckContext, name: str, session: Any, gamma: float, coefs: Sequence[float], *, phase: float
@@ -416,12 +426,12 @@ def check_q1_probs_match_network(ctx: CheckContext) -> None:
     require(ctx, "model", "predict_probs")
     install_harness(ctx)
     states = ctx.rng.normal(0.0, 1.0, size=(6, 4)).astype(np.float32)
-    expected, logits = _probs_of_model(ctx, states, FIXED_PHASE)
+    probe = _probe(ctx, states, FIXED_PHASE)
+    expected, logits = probe["probs"], probe["logits"]
     what = "predict_probs(states) with the grader's fixed weights in `model`"
     got = ctx.expect_shape(ctx.student.call("predict_probs", states), expected.shape, what=what)
     if not _same(got, expected, rtol=1e-5, atol=1e-5):
-        across_batch = np.exp(logits - logits.max(axis=0)) / np.exp(logits - logits.max(axis=0)).sum(axis=0)
-        hint = _hint(got, {"logits": logits, "log_probs": np.log(expected), "batch": across_batch}, {
+        hint = _hint(got, {"logits": logits, "log_probs": np.log(expected), "batch": probe["batch_probs"]}, {
             "logits": "These are the logits: return their softmax, the probabilities.",
             "log_probs": "These look like log-probabilities: return the probabilities (softmax, not log_softmax).",
             "batch": "The softmax was taken over the batch axis: use dim=-1 (the actions).",
@@ -684,13 +694,16 @@ def check_q10_samples_simple(ctx: CheckContext) -> None:
                       f"(r_i - b) * (onehot(a_i) - softmax(logits)).{hint}")
 
 
+BANDIT_EXPERIMENT = {"logits": [0.5, 0.0, -0.5], "arm_means": [11.0, 12.0, 14.0]}
+"""The three-armed bandit of the unbiasedness experiment: its policy's logits and the arms' mean rewards."""
+
+
 def bandit_experiment(ctx: CheckContext, n: int = 20000) -> dict[str, Any]:
     """Estimate the gradient of a three-armed bandit with the student's estimator and several baselines."""
-    logits = np.array([0.5, 0.0, -0.5])
-    arm_means = np.array([11.0, 12.0, 14.0])
-    z = np.exp(logits - logits.max())
-    probs = z / z.sum()
-    exact = probs * (arm_means - probs @ arm_means)
+    logits = np.array(BANDIT_EXPERIMENT["logits"])
+    arm_means = np.array(BANDIT_EXPERIMENT["arm_means"])
+    probs = np.array(PINNED["bandit_experiment"]["probs"])  # softmax(logits), stored: the method is the student's
+    exact = np.array(PINNED["bandit_experiment"]["exact_gradient"])
     actions = ctx.rng.choice(3, size=n, p=probs)
     rewards = arm_means[actions] + ctx.rng.normal(0.0, 1.0, size=n)
     earlier = float(np.mean(arm_means[ctx.rng.choice(3, size=200, p=probs)] + ctx.rng.normal(0.0, 1.0, size=200)))

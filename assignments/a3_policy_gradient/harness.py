@@ -98,8 +98,10 @@ def probe_model(model: Any, phase: float, states: Any) -> dict[str, Any]:
         return {"problem": problem}
     fixed_init_(model, phase)
     with torch.no_grad():
-        logits = model(_states_tensor(states)).double().numpy()
-    return {"problem": None, "probs": probs_of(model, states), "logits": logits}
+        logits = model(_states_tensor(states)).double()
+    # The probabilities normalised over the batch instead of the actions: the usual mistake, for a hint.
+    return {"problem": None, "probs": probs_of(model, states), "logits": logits.numpy(),
+            "batch_probs": torch.softmax(logits, dim=0).numpy()}
 
 
 def call_one_hot(fn: Any, labels: Any, ndims: int, dtype: str) -> dict[str, Any]:

@@ -30,7 +30,7 @@ from typing import Any
 from grader import wire
 from grader.config import Limits
 from grader.errors import ProtocolError, SandboxError
-from grader.sandbox.zygote import recv_message, send_message
+from grader.sandbox.control import recv_message, send_message
 
 SYSTEM_DIRS = ("/usr", "/bin", "/sbin", "/lib", "/lib32", "/lib64", "/libx32", "/etc", "/sys")
 SANDBOX_UID = 65534  # "nobody": used only when the grader runs as root
@@ -106,6 +106,44 @@ def probe_isolation() -> Isolation:
         "none", as_root, reason=f"user namespaces are not available here ({err[0]})")
     _probe_cache["result"] = result
     return result
+
+
+def linux_sandbox_missing() -> str:
+    """Why the Linux sandbox (a zygote that forks into namespaces) cannot run here; ``""`` when it can.
+
+    Checked by what the sandbox uses, not by the platform's name alone, so that
+    a test can hide the Linux-only parts and exercise the portable sandbox.
+    """
+    if not sys.platform.startswith("linux"):
+        return f"this system is {sys.platform}, not Linux"
+    if not hasattr(os, "fork"):
+        return "this Python cannot fork processes"
+    missing = [n for n in ("AF_UNIX", "SOCK_SEQPACKET", "SCM_RIGHTS", "SO_PASSCRED") if not hasattr(socket, n)]
+    if missing:
+        return f"this Python's sockets lack {', '.join(missing)}"
+    if not os.path.isdir("/proc/self"):
+        return "/proc is not available"
+    try:
+        import grader.sandbox.zygote  # noqa: F401, PLC0415 - the Linux-only half (ctypes, resource)
+    except ImportError as exc:
+        return f"the Linux sandbox cannot be loaded ({exc})"
+    return ""
+
+
+def open_host(policy: SandboxPolicy) -> Any:
+    """The strongest sandbox host this machine offers for ``policy``.
+
+    On Linux: :class:`SandboxHost` (namespaces; limits only where user
+    namespaces are off). Elsewhere (macOS, Windows) or where the Linux parts are
+    missing: the portable :class:`~grader.sandbox.process.ProcessHost`, a plain
+    child process, which refuses to start when ``policy.require_isolation``.
+    """
+    missing = linux_sandbox_missing()
+    if not missing:
+        return SandboxHost(policy)
+    from grader.sandbox.process import ProcessHost  # noqa: PLC0415
+
+    return ProcessHost(policy, reason=missing)
 
 
 def _self_exe() -> str:
@@ -574,7 +612,7 @@ class Sandbox:
             except ValueError:
                 name = f"signal {sig}"
             what = f"the notebook's process was killed ({name})"
-            if sig == signal.SIGXCPU:
+            if sig == getattr(signal, "SIGXCPU", None):
                 what = f"the notebook used more than its CPU time limit ({self.limits.cpu_time_s} s)"
         else:
             what = f"the notebook's process exited with status {code} (sys.exit or os._exit in the code?)"

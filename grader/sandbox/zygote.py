@@ -22,7 +22,6 @@ process cannot open what does not exist in its filesystem.
 
 from __future__ import annotations
 
-import array
 import json
 import os
 import resource
@@ -33,33 +32,11 @@ import sys
 from typing import Any
 
 from grader.sandbox import linux
+from grader.sandbox.control import recv_message, send_message
 
 ROOT_CANDIDATES = ("/mnt", "/media", "/srv", "/run", "/var/empty", "/opt", "/home", "/tmp")
 DEVICES = ("null", "zero", "full", "random", "urandom")
 TOP_LEVEL_LINKS = ("bin", "sbin", "lib", "lib32", "lib64", "libx32")
-MAX_CONTROL_MESSAGE = 1 << 20
-
-
-# --------------------------------------------------------------------- control socket
-
-
-def send_message(sock: socket.socket, message: dict[str, Any], fds: list[int] | None = None) -> None:
-    data = json.dumps(message).encode()
-    if fds:
-        sock.sendmsg([data], [(socket.SOL_SOCKET, socket.SCM_RIGHTS, array.array("i", fds))])
-    else:
-        sock.send(data)
-
-
-def recv_message(sock: socket.socket, max_fds: int = 4) -> tuple[dict[str, Any] | None, list[int]]:
-    fds = array.array("i")
-    msg, ancdata, _flags, _addr = sock.recvmsg(MAX_CONTROL_MESSAGE, socket.CMSG_SPACE(max_fds * fds.itemsize))
-    for level, kind, data in ancdata:
-        if level == socket.SOL_SOCKET and kind == socket.SCM_RIGHTS:
-            fds.frombytes(data[: len(data) - (len(data) % fds.itemsize)])
-    if not msg:
-        return None, list(fds)
-    return json.loads(msg.decode()), list(fds)
 
 
 # --------------------------------------------------------------------- namespaces and mounts

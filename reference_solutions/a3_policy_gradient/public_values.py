@@ -78,7 +78,15 @@ def pinned_values() -> dict[str, Any]:
         "advantages": ref.compute_advantages([1.0, 1.0, 1.0], [0.5, 1.0, 0.2], 0.9).round(12).tolist(),
         "bandit": ref.bandit_gradient_samples(checks.BANDIT_LOGITS, checks.BANDIT_ACTIONS, checks.BANDIT_REWARDS,
                                               1.0).tolist(),
+        "bandit_experiment": _bandit_experiment(ref, checks),
     }
+
+
+def _bandit_experiment(ref: ModuleType, checks: ModuleType) -> dict[str, list[float]]:
+    """The policy and the exact policy gradient of the unbiasedness experiment's bandit."""
+    probs = ref.softmax(np.asarray(checks.BANDIT_EXPERIMENT["logits"], dtype=float))
+    means = np.asarray(checks.BANDIT_EXPERIMENT["arm_means"], dtype=float)
+    return {"probs": probs.tolist(), "exact_gradient": (probs * (means - probs @ means)).tolist()}
 
 
 def pinned_block(values: dict[str, Any]) -> str:
