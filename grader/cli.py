@@ -240,25 +240,26 @@ def cmd_submit(args: argparse.Namespace) -> int:
 
 def cmd_check(args: argparse.Namespace) -> int:
     from grader.config import find_course_of_notebook  # noqa: PLC0415
-    from grader.student import HIDDEN_CHECKS_NOTE, check_notebook  # noqa: PLC0415
+    from grader.student import HIDDEN_CHECKS_NOTE, check_notebook, infer_assignment  # noqa: PLC0415
 
     path = Path(args.notebook)
     course = find_course_of_notebook(path, getattr(args, "course", None))
     marks = {"passed": "[green]PASS[/]", "failed": "[red]FAIL[/]", "error": "[magenta]ERROR[/]",
              "timeout": "[yellow]TIMEOUT[/]", "skipped": "[dim]SKIP[/]"}
-    console.print(f"Running {escape(path.name)} from top to bottom, then its public checks"
-                  f"{' (without the training checks)' if args.skip_training else ''}...")
-
     def on_event(kind: str, data: Any) -> None:
         # One line per check as it finishes: a check that trains an agent takes a while.
         if kind == "executed":
-            console.print(f"  ran {data['cells']} code cell(s)")
+            console.print(f"{escape(path.name)} ({escape(assignment)}): ran {data['cells']} code cell(s) from top to "
+                          f"bottom; its public checks{' (without the training checks)' if args.skip_training else ''}:")
         elif kind == "check":
             took = f" ({data.duration_s:.1f} s)" if data.duration_s >= 1.0 else ""
             console.print(f"  {marks.get(data.status, data.status)} {escape(data.name)}  "
                           f"{data.score:g}/{data.max_score:g}{took}")
 
-    result = check_notebook(path, course, assignment=args.assignment, question=args.question,
+    if not path.is_file():
+        raise UsageError(f"no such notebook: {path}")
+    assignment = args.assignment or infer_assignment(path, course)
+    result = check_notebook(path, course, assignment=assignment, question=args.question,
                             skip_training=args.skip_training, on_event=on_event)
     if result.status == "failed":
         err_console.print(f"[red]This notebook could not be checked:[/] {escape(result.error or '')}")

@@ -422,7 +422,7 @@ class AssignmentGrader:
         titles = {q.id: q.title for q in self.assignment.questions}
         for cell in failed:
             if run.questions.get(cell.index) == spec.question:
-                return (f"A likely cause: cell [{cell.label}] of question {titles.get(spec.question, spec.question)} "
+                return (f"A likely cause: cell [{cell.label}] (in question \"{titles.get(spec.question, spec.question)}\") "
                         f"did not run to the end ({why(cell)}).")
         if any(name in defined_names(c.source) for c in run.cells):
             return None  # the name is defined in a cell that ran: the failure is elsewhere

@@ -111,7 +111,8 @@ class CellOutcome:
 def _error_text(error: dict[str, Any] | None) -> str:
     if not error:
         return ""
-    return f"{error.get('ename', 'Error')}: {error.get('evalue', '')}"
+    evalue = str(error.get("evalue", "") or "")
+    return f"{error.get('ename', 'Error')}: {evalue}" if evalue else str(error.get("ename", "Error"))
 
 
 def run_cell(box: Sandbox, cell: CodeCell, timeout: float) -> CellOutcome:

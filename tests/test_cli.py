@@ -271,7 +271,7 @@ def test_check_runs_only_public_checks(trapped: tuple[Path, Path], tmp_path: Pat
     assert not marker.exists(), marker.read_text() if marker.exists() else ""
     assert "expected 42, got 41" in stdout
     assert "bad [/] value [b]: q[s][a]" in stdout  # the student's text, not rich markup
-    assert "0 of 2 public checks pass" in stdout and "Hidden checks run when you submit" in stdout
+    assert "0 of 2 public checks pass" in stdout and "Hidden checks run when the course grades your submission" in stdout
 
 @pytest.mark.slow
 
@@ -290,7 +290,7 @@ def test_check_an_unknown_question(course: Path, tmp_path: Path) -> None:
     nb = tmp_path / "mine.ipynb"
     make_notebook([RIGHT_ADD], nb)
     code, _, stderr = rlgrade("--course", str(course), "check", str(nb), "--assignment", "demo", "--question", "q9")
-    assert code == 2 and "no question or check 'q9'" in stderr and "q1, q2" in stderr
+    assert code == 2 and "no question or public check 'q9'" in stderr and "q1, q2" in stderr
 
 @pytest.mark.slow
 
@@ -305,7 +305,7 @@ def test_check_infers_the_longest_matching_assignment(tmp_path: Path) -> None:
     make_notebook([RIGHT_ADD, "ANSWER = 42"], nb)
     code, stdout, stderr = rlgrade("--course", str(root), "check", str(nb))
     assert code == 0, stderr
-    assert "Public checks of demo2" in stdout
+    assert "demo2_alice.ipynb (demo2): ran 2 code cell(s)" in stdout
 
 
 def test_check_cannot_guess_the_assignment(course: Path, tmp_path: Path) -> None:

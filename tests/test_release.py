@@ -55,12 +55,38 @@ def test_every_course_assignment_releases_cleanly(name, tmp_path):
 def test_requirements_pin_the_grading_environment(tmp_path):
     report = release_assignment(Course(REPO).load("a1_math"), tmp_path / "b")
     pins = (report.out_dir / "requirements.txt").read_text()
-    assert "torch==2.13.0\n" in pins
+    assert "torch" not in pins  # a1 needs numpy only
     assert f"numpy=={importlib.metadata.version('numpy')}\n" in pins
     assert f"gymnasium=={importlib.metadata.version('gymnasium')}\n" in pins
-    assert "ipykernel==" in pins and "rlgrade==" in pins and "# Python 3." in pins
+    assert "ipykernel==" in pins and "Python 3." in pins
+    # rlgrade comes from the bundle's own wheel, at a version no package index can have (a local label).
+    assert "--find-links wheels\n" in pins and f"rlgrade=={report.wheel_version}\n" in pins
+    assert "+r" in report.wheel_version
+    wheel = report.out_dir / "wheels" / f"rlgrade-{report.wheel_version}-py3-none-any.whl"
+    assert wheel.is_file() and f"wheels/{wheel.name}" in report.files
     readme = (report.out_dir / "README.md").read_text()
     assert "rlgrade check a1_math.ipynb" in readme and "rlgrade submit a1_math.ipynb" in readme
+    assert "macOS and Windows" in readme and "--skip-training" not in readme  # a1 trains nothing
+    assert "pip install torch" not in readme
+
+
+def test_torch_is_pinned_where_the_assignment_uses_it(tmp_path):
+    report = release_assignment(Course(REPO).load("a2_cem_qlearning"), tmp_path / "b")
+    pins = (report.out_dir / "requirements.txt").read_text()
+    assert "\ntorch==2.13.0\n" in pins
+    readme = (report.out_dir / "README.md").read_text()
+    assert "--index-url https://download.pytorch.org/whl/cpu" in readme  # the CPU build on Linux
+    assert "rlgrade check a2_cem_qlearning.ipynb --skip-training" in readme
+
+
+def test_the_public_assignment_toml_names_nothing_private(tmp_path):
+    report = release_assignment(Course(REPO).load("a2_cem_qlearning"), tmp_path / "b")
+    public = (report.out_dir / "assignments" / "a2_cem_qlearning" / "assignment.toml").read_text()
+    original = (REPO / "assignments" / "a2_cem_qlearning" / "assignment.toml").read_text()
+    assert "reference_solutions" in original and "hidden_checks" in original
+    assert "reference_solutions" not in public and "hidden_checks.py" not in public and "calibrat" not in public
+    bundle = Course(report.out_dir).load("a2_cem_qlearning")  # what `rlgrade check` loads
+    assert [c.name for c in bundle.checks] == [c.name for c in Course(REPO).load("a2_cem_qlearning").checks]
 
 
 def _refused(assignment, out: Path) -> ReleaseLeakError:

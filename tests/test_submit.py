@@ -51,7 +51,9 @@ def test_the_kernel_is_this_python(tmp_path):
 def test_a_notebook_that_runs_is_zipped_with_its_manifest(course, tmp_path):
     path = solved(course, tmp_path / "work")
     original = path.read_bytes()
-    zipped = submit_notebook(path, course, tmp_path / "out", None, student_id="Émile Zoé")
+    done = submit_notebook(path, course, tmp_path / "out", None, student_id="Émile Zoé")
+    assert done.clean and done.failures == ()
+    zipped = done.path
     assert zipped == tmp_path / "out" / "a9-Emile_Zoe-submission.zip"
     with zipfile.ZipFile(zipped) as zf:
         assert sorted(zf.namelist()) == sorted(["a9.ipynb", MANIFEST_NAME])
@@ -66,18 +68,51 @@ def test_a_notebook_that_runs_is_zipped_with_its_manifest(course, tmp_path):
     assert (name, data, again) == ("a9.ipynb", original, manifest)
 
 
-def test_a_failing_cell_is_refused_by_name(course, tmp_path):
+def _failing_template(course, tmp_path):
     path = tmp_path / "a9.ipynb"
     shutil.copyfile(course.assignments_dir / "a9" / "a9.ipynb", path)  # the blank template
-    edit(path, lambda nb: nb.cells.append(new_code_cell("G = discounted_return([1.0], 0.5)")))
+    return edit(path, lambda nb: nb.cells.append(new_code_cell("G = discounted_return([1.0], 0.5)")))
+
+
+def test_a_failing_cell_is_refused_by_name_when_strict(course, tmp_path):
+    path = _failing_template(course, tmp_path)
     with pytest.raises(SubmissionRefused) as info:
-        submit_notebook(path, course, tmp_path / "out", "a9")
+        submit_notebook(path, course, tmp_path / "out", "a9", strict=True)
     message = info.value.message
     # Code cells: imports [1], answer [2], the check() cell [3] (skipped), the new one [4].
     assert "Code cell [4] (cell 6 of the notebook) raised NotImplementedError" in message
     assert "G = discounted_return([1.0], 0.5)" in message
     assert (info.value.label, info.value.cell_index) == ("4", 5)
     assert not (tmp_path / "out").exists() or not list((tmp_path / "out").iterdir())
+
+
+def test_partial_work_is_written_with_the_failing_cells_and_their_questions(course, tmp_path):
+    path = _failing_template(course, tmp_path)
+    done = submit_notebook(path, course, tmp_path / "out", "a9", student_id="s1")
+    assert done.path.is_file() and not done.clean
+    # The template's answer cell defines discounted_return (it raises only when called); the new cell calls it.
+    assert [(f.label, f.index) for f in done.failures] == [("4", 5)]
+    assert done.failures[0].error.startswith("raised NotImplementedError")
+    assert done.failures[0].question == "q1_discounted_return"
+    assert done.questions == ("1. The discounted return",)
+    assert "Code cell [4] (cell 6 of the notebook), in question 1. The discounted return: raised NotImpl" \
+        in done.failures[0].describe(done.titles)
+    manifest = json.loads(zipfile.ZipFile(done.path).read(MANIFEST_NAME))
+    assert manifest["failed_cells"] == [{"cell": "4", "index": 5, "error": done.failures[0].error,
+                                         "question": "q1_discounted_return"}]
+    assert zipfile.ZipFile(done.path).read("a9.ipynb") == path.read_bytes()
+
+
+def test_a_notebook_of_another_assignment_is_refused(course, tmp_path):
+    path = edit(solved(course, tmp_path), lambda nb: nb.metadata.update(rlgrade={"assignment": "a9"}))
+    other = tmp_path / "course2"
+    shutil.copytree(course.root, other)
+    shutil.copytree(other / "assignments" / "a9", other / "assignments" / "b9")
+    (other / "assignments" / "b9" / "a9.ipynb").rename(other / "assignments" / "b9" / "b9.ipynb")
+    toml = other / "assignments" / "b9" / "assignment.toml"
+    toml.write_text(toml.read_text().replace('name = "a9"', 'name = "b9"'))
+    with pytest.raises(SubmissionRefused, match="belongs to a9, not b9"):
+        submit_notebook(path, Course(other), tmp_path / "out", "b9")
 
 
 def test_skipped_cells_do_not_run(course, tmp_path):
@@ -88,14 +123,24 @@ def test_skipped_cells_do_not_run(course, tmp_path):
         nb.cells.append(new_code_cell("raise RuntimeError('plots')", metadata={"rlgrade": {"skip": True}}))
 
     edit(path, add)
-    manifest = json.loads(zipfile.ZipFile(submit_notebook(path, course, tmp_path / "out")).read(MANIFEST_NAME))
+    manifest = json.loads(zipfile.ZipFile(submit_notebook(path, course, tmp_path / "out").path).read(MANIFEST_NAME))
     assert manifest["cells"] == {"executed": 2, "skipped": 3}
 
 
-def test_a_cell_that_runs_too_long_is_refused(course, tmp_path):
+def test_a_cell_that_runs_too_long_is_refused_when_strict(course, tmp_path):
     path = edit(solved(course, tmp_path), lambda nb: nb.cells.insert(3, new_code_cell("import time\ntime.sleep(60)")))
     with pytest.raises(SubmissionRefused, match=r"Code cell \[2\].*did not finish within 3 s"):
-        submit_notebook(path, course, tmp_path / "out", cell_timeout_s=3)
+        submit_notebook(path, course, tmp_path / "out", cell_timeout_s=3, strict=True)
+
+
+def test_a_cell_that_runs_too_long_is_stopped_and_the_rest_runs(course, tmp_path):
+    def change(nb):
+        nb.cells.insert(3, new_code_cell("import time\ntime.sleep(60)"))
+        nb.cells.append(new_code_cell("assert discounted_return([1.0, 1.0], 0.5) == 1.5"))
+
+    done = submit_notebook(edit(solved(course, tmp_path), change), course, tmp_path / "out", cell_timeout_s=3)
+    assert [f.label for f in done.failures] == ["2"]  # the last cell ran after the interrupted one
+    assert "did not finish within 3 s" in done.failures[0].error
 
 
 def test_edits_to_locked_cells_are_warned_about(course, tmp_path):
@@ -104,8 +149,10 @@ def test_edits_to_locked_cells_are_warned_about(course, tmp_path):
         imports.source = "import numpy as np\nimport math"
 
     path = edit(solved(course, tmp_path), change)
-    manifest = json.loads(zipfile.ZipFile(submit_notebook(path, course, tmp_path / "out")).read(MANIFEST_NAME))
+    done = submit_notebook(path, course, tmp_path / "out")
+    manifest = json.loads(zipfile.ZipFile(done.path).read(MANIFEST_NAME))
     assert len(manifest["warnings"]) == 1 and "locked" in manifest["warnings"][0]
+    assert done.warnings == tuple(manifest["warnings"]) and not done.failures
 
 
 def test_not_a_notebook_and_tampered_zips(course, tmp_path):
@@ -113,7 +160,7 @@ def test_not_a_notebook_and_tampered_zips(course, tmp_path):
     bad.write_text("not json")
     with pytest.raises(NotebookError):
         submit_notebook(bad, course, tmp_path / "out")
-    zipped = submit_notebook(solved(course, tmp_path / "w"), course, tmp_path / "out")
+    zipped = submit_notebook(solved(course, tmp_path / "w"), course, tmp_path / "out").path
     with zipfile.ZipFile(zipped) as zf:
         manifest = zf.read(MANIFEST_NAME)
     with zipfile.ZipFile(tmp_path / "tampered.zip", "w") as zf:
