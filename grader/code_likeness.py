@@ -448,20 +448,23 @@ def _ratio(a: tuple[str, ...], b: tuple[str, ...], floor: float) -> float:
 
 
 def find_alike(public: Iterable[CodeUnit], private: Iterable[CodeUnit], *, threshold: float = THRESHOLD,
-               body_threshold: float = BODY_THRESHOLD) -> list[Likeness]:
-    """Public units that compute what a private unit computes: the closest private unit of each.
+               body_threshold: float = BODY_THRESHOLD, per_unit: int = 3) -> list[Likeness]:
+    """Public units that compute what private units compute.
 
     Args:
         public: the units that would be published.
         private: the answers (reference and solution functions).
         threshold: the ratio from which a public expression is a private result.
         body_threshold: the ratio from which two whole bodies are the same procedure.
+        per_unit: at most this many answers per public unit, the closest first (a hint that
+            computes a softmax inside an estimator matches both).
     """
     private = list(private)
     found = []
     for pub in public:
-        best: Likeness | None = None
+        matches: dict[str, Likeness] = {}
         for priv in private:
+            best: Likeness | None = None
             for result in priv.results:
                 if len(result) < MIN_TOKENS:
                     continue
@@ -473,8 +476,9 @@ def find_alike(public: Iterable[CodeUnit], private: Iterable[CodeUnit], *, thres
                 ratio = _ratio(pub.body, priv.body, body_threshold)
                 if ratio >= body_threshold and (best is None or ratio > best.ratio):
                     best = Likeness(pub, priv, ratio, "body")
-        if best is not None:
-            found.append(best)
+            if best is not None:
+                matches[priv.origin] = best
+        found += sorted(matches.values(), key=lambda m: (-m.ratio, m.private.origin))[:per_unit]
     return found
 
 

@@ -207,15 +207,32 @@ def find_course_of_notebook(notebook: str | os.PathLike[str], explicit: str | os
     for candidate in (folder, *folder.parents):
         if (candidate / "assignments").is_dir() and any((candidate / "assignments").glob("*/assignment.toml")):
             return Course(candidate)
+    name = Path(notebook).name
+    missing = UsageError(
+        f"cannot find the checks of {name}: rlgrade looks for the `assignments/` folder that came with the "
+        "notebook (in the assignment's download, next to its README.md), in the notebook's folder or a folder "
+        f"above it. Keep {name} in the folder you downloaded, or pass --course FOLDER (the downloaded folder).")
     try:
-        return find_course()
+        course = find_course()
     except UsageError:
-        name = Path(notebook).name
-        raise UsageError(
-            f"cannot find the checks of {name}: rlgrade looks for the `assignments/` folder that came with the "
-            "notebook (in the assignment's download, next to its README.md), in the notebook's folder or a folder "
-            f"above it. Keep {name} in the folder you downloaded, or pass --course FOLDER (the downloaded folder)."
-        ) from None
+        raise missing from None
+    # The current folder or the installed course: only if it has this notebook's assignment.
+    if not _holds_notebook(course, Path(notebook)):
+        raise missing
+    return course
+
+
+def _holds_notebook(course: Course, notebook: Path) -> bool:
+    import json  # noqa: PLC0415
+
+    names = course.assignment_names()
+    try:
+        meta = json.loads(notebook.read_text(encoding="utf-8")).get("metadata", {})
+        if meta.get("rlgrade", {}).get("assignment") in names:
+            return True
+    except (OSError, ValueError, AttributeError):
+        pass
+    return any(notebook.stem.startswith(n) for n in names)
 
 
 def _req(table: dict[str, Any], key: str, typ: type | tuple[type, ...], where: str) -> Any:

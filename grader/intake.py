@@ -231,8 +231,13 @@ def _manifest_student(manifest: dict[str, Any]) -> str | None:
 
 def _submit_zip_unit(path: Path, work_dir: Path, used: set[str], source: str) -> _Unit:
     """A submit zip on its own (no LMS around it): the manifest's student id, else the zip's name."""
-    notebook, manifest = _extract_submit_zip(path, work_dir, used)
-    student = _manifest_student(manifest) or sanitize_student_id(path.stem.removesuffix("-submission"))
+    by_name = sanitize_student_id(path.stem.removesuffix("-submission"))
+    try:
+        notebook, manifest = _extract_submit_zip(path, work_dir, used)
+    except UsageError as exc:
+        # A damaged or altered zip is this student's failed result, not the end of the batch.
+        return _Unit(by_name, [path], source, meta={"lms": "plain", "submit_zip": path.name, "note": exc.message})
+    student = _manifest_student(manifest) or by_name
     meta = {"lms": "plain", "submit_zip": path.name, "manifest_student_id": manifest.get("student_id")}
     return _Unit(student, [notebook], source, meta=meta)
 
@@ -244,7 +249,12 @@ def _open_submit_zips(unit: _Unit, work_dir: Path, used: set[str], fmt: str) -> 
         if path.suffix.lower() != ".zip" or not _is_submit_zip(path):
             files.append(path)
             continue
-        notebook, manifest = _extract_submit_zip(path, work_dir, used)
+        try:
+            notebook, manifest = _extract_submit_zip(path, work_dir, used)
+        except UsageError as exc:
+            files.append(path)
+            unit.meta.setdefault("notes", []).append(exc.message)
+            continue
         files.append(notebook)
         said = _manifest_student(manifest)
         if said and said != unit.student:
@@ -570,7 +580,7 @@ def _submissions(units: list[_Unit], notebook_name: str | None) -> list[Submissi
                 meta["submission_id"] = unit.submission_id
             if number == len(kept) and ignored:
                 meta["ignored_files"] = ignored
-            if unit.chosen.suffix.lower() != ".ipynb":
+            if unit.chosen.suffix.lower() != ".ipynb" and "submit_zip" not in meta:
                 meta.setdefault("note", "this submission has no .ipynb notebook")
             subs.append(Submission(unit.chosen, unit.student, unit.submitted_at, sha_cache[unit.chosen], meta))
     return subs

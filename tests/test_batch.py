@@ -211,3 +211,24 @@ def test_submission_ids_are_file_names(tmp_path: Path, assignment: Assignment) -
     BatchGrader(assignment, tmp_path / "out", workers=1).run([sub])
     assert (tmp_path / "out" / "results" / "Zoe_Muller.json").is_file()
     assert (tmp_path / "out" / "feedback" / "Zoe_Muller.html").is_file()
+
+
+def test_submit_zips_are_graded_as_their_students_with_the_intakes_notes(tmp_path: Path,
+                                                                          assignment: Assignment) -> None:
+    """A TA's folder of `rlgrade submit` zips: ids from the manifests; a damaged zip is that student's result."""
+    from grader.intake import collect
+    from test_intake import make_zip, submit_zip
+
+    uploads = tmp_path / "uploads"
+    uploads.mkdir()
+    right = f"{RIGHT_ADD}\nANSWER = 42"
+    submit_zip(uploads / "demo-student42-submission.zip", "student42", right, notebook="demo.ipynb")
+    broken = submit_zip(uploads / "demo-eve-submission.zip", "eve", right, notebook="demo.ipynb")
+    make_zip(broken, {"demo.ipynb": b"{}", "manifest.json": __import__("zipfile").ZipFile(
+        uploads / "demo-student42-submission.zip").read("manifest.json")})
+    out = tmp_path / "graded"
+    subs = collect([uploads], out / "intake", notebook_name="demo.ipynb")
+    summary = BatchGrader(assignment, out, workers=1).run(subs)
+    assert scores(summary) == {"student42": (4.0, "graded"), "demo-eve": (0.0, "failed")}
+    eve = json.loads((out / "results" / "demo-eve.json").read_text())
+    assert any("does not match its manifest" in note for note in eve["notes"])

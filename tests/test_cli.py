@@ -333,3 +333,76 @@ def test_no_command_is_an_argument_error() -> None:
     with pytest.raises(SystemExit) as info:
         rlgrade()
     assert info.value.code == 2
+
+
+# --------------------------------------------------------------------- the student commands, as a student runs them
+
+
+def run_rlgrade(*args: str, cwd: Path, env_extra: dict[str, str] | None = None) -> tuple[int, str, str]:
+    """``rlgrade ARGS`` in a real process, its output piped (no terminal), no course in the environment."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "RLGRADE_COURSE"}
+    env.update(env_extra or {})
+    proc = subprocess.run([sys.executable, "-m", "grader.cli", *args], cwd=cwd, env=env, capture_output=True,
+                          text=True, timeout=300, check=False)
+    return proc.returncode, proc.stdout, proc.stderr
+
+
+@pytest.fixture(scope="module")
+def bundle(tmp_path_factory: pytest.TempPathFactory, course: Path) -> Path:
+    from grader.config import Course
+    from grader.release import release_assignment
+
+    return release_assignment(Course(course).load("demo"), tmp_path_factory.mktemp("download") / "demo").out_dir
+
+
+def test_check_without_a_terminal_cuts_nothing_and_shows_progress(bundle: Path, tmp_path: Path) -> None:
+    long = "a message that goes on " * 20 + "and ends here"
+    make_notebook([f"def add(a, b):\n    raise ValueError({long!r})", "ANSWER = 41"], bundle / "demo.ipynb")
+    code, out, err = run_rlgrade("check", "demo.ipynb", cwd=bundle)
+    assert code == 0, err
+    assert "ran 2 code cell(s)" in out and "FAIL add_small  0/1" in out and "FAIL answer  0/1" in out
+    assert long in out and "…" not in out
+    assert "0 of 2 public checks pass (0 of 2 points). Hidden checks run when the course grades" in out
+
+
+def test_check_and_submit_find_the_bundle_from_the_notebooks_folder(bundle: Path, tmp_path: Path) -> None:
+    make_notebook([RIGHT_ADD, "ANSWER = 42"], bundle / "demo.ipynb")
+    code, out, err = run_rlgrade("check", str(bundle / "demo.ipynb"), cwd=bundle.parent)  # from the parent folder
+    assert code == 0 and "2 of 2 public checks pass" in out, err
+    elsewhere = tmp_path / "desktop"
+    elsewhere.mkdir()
+    (elsewhere / "demo.ipynb").write_bytes((bundle / "demo.ipynb").read_bytes())
+    code, out, err = run_rlgrade("check", "demo.ipynb", cwd=elsewhere)
+    assert code == 2 and "cannot find the checks of demo.ipynb" in err and "the folder you downloaded" in err
+    assert "course directory" not in err
+
+
+def test_submit_exit_statuses(bundle: Path, tmp_path: Path) -> None:
+    make_notebook(["def add(a, b):\n    return a + b", "raise NotImplementedError()", "ANSWER = 42"],
+                  bundle / "demo.ipynb")
+    code, out, err = run_rlgrade("submit", "demo.ipynb", "--student", "ann", cwd=bundle)
+    assert code == 9, err
+    assert "Written with warnings" in err and "Code cell [2] (cell 2 of the notebook)" in err
+    assert "raised NotImplementedError" in err and "Upload this file:" in out
+    assert "Kernel is running over TCP" not in err
+    assert (bundle / "demo-ann-submission.zip").is_file()
+    code, out, err = run_rlgrade("submit", "demo.ipynb", "--student", "ann", "--strict", cwd=bundle)
+    assert code == 8 and "raised NotImplementedError" in err
+    (bundle / "demo.ipynb").write_text("not a notebook")
+    code, out, err = run_rlgrade("submit", "demo.ipynb", cwd=bundle)
+    assert code == 4, err
+
+
+def test_check_skip_training_leaves_out_the_performance_checks(tmp_path: Path) -> None:
+    root = build_course(tmp_path / "course")
+    toml = root / "assignments" / "demo" / "assignment.toml"
+    toml.write_text(toml.read_text().replace('function = "check_answer"', 'function = "check_answer"\nkind = "performance"'))
+    nb = make_notebook([RIGHT_ADD, "ANSWER = 42"], tmp_path / "demo.ipynb")
+    assert nb.cells
+    code, out, _ = rlgrade("--course", str(root), "check", str(tmp_path / "demo.ipynb"), "--skip-training")
+    assert code == 0 and "add_small" in out and "answer" not in out.replace("(demo)", "")
+    assert "without the training checks" in out and "1 of 1 public checks pass" in out

@@ -570,3 +570,28 @@ def test_closing_a_grader_is_quick(assignment: Assignment) -> None:
     started = time.monotonic()
     g.close()
     assert time.monotonic() - started < 2.0
+
+
+def test_a_missing_name_points_at_the_cell_that_should_define_it(tmp_path):
+    """The a1 template: every answer cell still raises; each message names that question's cell, not cell [4]."""
+    from grader.config import Course
+    from grader.student import check_notebook
+
+    repo = Path(__file__).resolve().parent.parent
+    course = Course(repo)
+    template = course.load("a1_math").template_notebook
+    result = check_notebook(template, course, assignment="a1_math")
+    messages = {t.name: t.output for t in result.tests}
+    assert "cell [7] (in question \"3. An infinite stream of constant rewards\")" in messages["q3_steps_is_int"]
+    assert "cell [8] (in question \"4. Which states are Markov?\")" in messages["q4_format"]
+    assert "cell [11] (in question \"5. The Bellman expectation equation\")" in messages["q5_value_shape"]
+    assert "cell [4] (in question \"1. The discounted return\")" in messages["q1_value_is_number"]  # G0_value's
+
+
+def test_a_missing_name_names_its_defining_cell_when_that_cell_failed(demo, tmp_path):
+    nb = make_notebook(["def add(a, b):\n    return a +", "ANSWER = 42"], tmp_path / "syntax.ipynb")
+    with AssignmentGrader(demo, require_isolation=False) as grader:
+        result = grader.grade_file(tmp_path / "syntax.ipynb", "s")
+    add = next(t for t in result.tests if t.name == "add_small")
+    assert "A likely cause: cell [1], which defines `add`, did not run to the end (SyntaxError" in add.output
+    assert nb.cells  # the notebook as written

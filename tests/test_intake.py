@@ -428,3 +428,76 @@ def test_the_same_export_twice_gives_each_attempt_once(tmp_path):
     twice = collect([archive, archive], tmp_path / "work")
     assert [(s.student, s.sha256, s.meta["superseded"]) for s in twice] == [
         (s.student, s.sha256, s.meta["superseded"]) for s in once]
+
+
+# -- zips written by `rlgrade submit` ------------------------------------------------
+
+
+def submit_zip(path: Path, student: str | None, code: str = "x = 1", notebook: str = "a1_math.ipynb") -> Path:
+    """A zip as `rlgrade submit` writes it: the notebook as saved and its manifest."""
+    import hashlib
+    import json
+
+    data = nb_bytes(code)
+    manifest = {"format": 1, "assignment": "a1_math", "notebook": notebook, "student_id": student,
+                "sha256": hashlib.sha256(data).hexdigest(), "failed_cells": [], "warnings": []}
+    return make_zip(path, {notebook: data, "manifest.json": json.dumps(manifest).encode()})
+
+
+def test_a_folder_of_submit_zips_uses_the_manifests_student_ids(tmp_path):
+    uploads = tmp_path / "uploads"
+    uploads.mkdir()
+    submit_zip(uploads / "a1_math-student42-submission.zip", "student42", "x = 42")
+    submit_zip(uploads / "a1_math-alice-submission.zip", "alice", "x = 1")
+    submit_zip(uploads / "a1_math-submission.zip", None, "x = 7")  # made without --student
+    subs = collect([uploads], tmp_path / "work")
+    students = by_student(subs)
+    assert sorted(students) == ["a1_math", "alice", "student42"]
+    (alice,) = students["alice"]
+    assert alice.path.suffix == ".ipynb" and alice.path.is_file() and tmp_path / "work" in alice.path.parents
+    assert nbformat.reads(alice.path.read_text(), as_version=4).cells[0].source == "x = 1"
+    assert alice.meta["submit_zip"] == "a1_math-alice-submission.zip" and alice.meta["lms"] == "plain"
+    assert "notes" not in alice.meta
+
+
+def test_one_submit_zip_on_the_command_line(tmp_path):
+    (sub,) = collect([submit_zip(tmp_path / "a1_math-alice-submission.zip", "alice")], tmp_path / "work")
+    assert sub.student == "alice" and sub.path.suffix == ".ipynb"
+
+
+def test_two_submit_zips_of_one_student_are_two_attempts(tmp_path):
+    uploads = tmp_path / "uploads"
+    uploads.mkdir()
+    first = submit_zip(uploads / "first.zip", "alice", "x = 1")
+    second = submit_zip(uploads / "second.zip", "alice", "x = 2")
+    os.utime(first, (1_700_000_000, 1_700_000_000))
+    os.utime(second, (1_700_000_100, 1_700_000_100))
+    subs = by_student(collect([uploads], tmp_path / "work"))["alice"]
+    assert [s.meta["superseded"] for s in subs] == [True, False]
+    assert nbformat.reads(subs[-1].path.read_text(), as_version=4).cells[0].source == "x = 2"
+
+
+def test_a_submit_zip_in_an_lms_export_keeps_the_lms_id_and_notes_the_difference(tmp_path):
+    inner = submit_zip(tmp_path / "inner.zip", "student42")
+    export = make_zip(tmp_path / "submissions.zip", {
+        "smithjane_12345_900001_a1_math-student42-submission.zip": inner.read_bytes(),
+        "doe_john_22222_900002_a1_math.ipynb": nb_bytes(),
+    })
+    students = by_student(collect([export], tmp_path / "work", lms="canvas"))
+    (jane,) = students["12345"]
+    assert jane.path.suffix == ".ipynb" and "note" not in jane.meta
+    (note,) = jane.meta["notes"]
+    assert "--student student42" in note and "graded as 12345" in note
+    assert "notes" not in students["22222"][0].meta
+
+
+def test_a_tampered_submit_zip_is_a_failed_submission_with_what_to_do(tmp_path):
+    import json
+
+    path = submit_zip(tmp_path / "a1_math-alice-submission.zip", "alice")
+    with zipfile.ZipFile(path) as zf:
+        manifest = json.loads(zf.read("manifest.json"))
+    make_zip(path, {"a1_math.ipynb": nb_bytes("x = 'changed'"), "manifest.json": json.dumps(manifest).encode()})
+    (sub,) = collect([path], tmp_path / "work")  # the batch goes on: this student gets a failed result
+    assert sub.path == path and sub.student == "a1_math-alice"
+    assert "does not match its manifest" in sub.meta["note"] and "submit again" in sub.meta["note"]

@@ -189,3 +189,98 @@ def test_release_replaces_an_earlier_release_but_nothing_else(tmp_path):
     with pytest.raises(UsageError, match="does not hold a release"):
         release_assignment(assignment, other)
     assert (other / "thesis.tex").read_text() == "precious"
+
+
+# --------------------------------------------------------------------- equivalent code (not copied lines)
+
+# The three pieces of near-solution code the public checks once shipped (before this check existed).
+A1_TRANSPOSED_EVALUATION = '''
+def _transposed_evaluation(P, R, policy, gamma):
+    p_pi = np.einsum("sa,sat->st", policy, P)
+    return np.linalg.solve(np.eye(len(R)) - gamma * p_pi.T, np.sum(policy * R, axis=1))
+'''
+A1_SOFTMAX_HINT = '''
+def _softmax(logits):
+    z = np.asarray(logits, dtype=float)
+    e = np.exp(z - z.max())
+    return e / e.sum()
+
+
+def check_q9_hint(ctx):
+    for logits, a in (([0.0, 0.0, 0.0], 0), ([1.0, 2.0, 3.0], 2)):
+        probs = _softmax(logits)
+        expected = np.eye(len(logits))[a] - probs
+        ctx.expect_close(ctx.student.call("grad_log_softmax", np.array(logits), a), expected, what="q9")
+'''
+A2_OPTIMAL_TAXI_ACTIONS = '''
+def _optimal_taxi_actions():
+    model = _taxi_table()
+    value = np.zeros(model.n_states)
+    for _ in range(500):
+        q = model.reward + 0.99 * np.where(model.terminal, 0.0, value[model.next_state])
+        new = q.max(axis=1)
+        if np.max(np.abs(new - value)) < 1e-10:
+            break
+        value = new
+    return q.argmax(axis=1)
+'''
+# A student-proof disguise of the reference's policy evaluation: every name changed, statements merged.
+RENAMED_POLICY_EVALUATION = '''
+def _bellman_hint(trans, rew, pol, disc):
+    trans, rew, pol = (np.asarray(m, dtype=float) for m in (trans, rew, pol))
+    return np.linalg.solve(np.eye(len(np.sum(pol * rew, axis=1))) - disc * np.einsum("sa,sat->st", pol, trans),
+                           np.sum(pol * rew, axis=1))
+'''
+RENAMED_BANDIT_ESTIMATE = '''
+def _estimate(z, picked, paid):
+    weights = np.exp(z - z.max(axis=-1, keepdims=True))
+    p = weights / weights.sum(axis=-1, keepdims=True)
+    hot = np.eye(p.size)[np.asarray(picked, dtype=int)]
+    return np.mean(np.asarray(paid, dtype=float)[:, None] * (hot - p), axis=0)
+'''
+
+
+def two_assignment_course(tmp_path: Path, *names: str) -> Course:
+    root = tmp_path / "course"
+    for name in names:
+        for part in ("assignments", "reference_solutions"):
+            shutil.copytree(REPO / part / name, root / part / name, ignore=shutil.ignore_patterns("__pycache__"))
+    return Course(root)
+
+
+def _plant(assignment, code: str) -> None:
+    with assignment.public_checks_file.open("a") as f:
+        f.write("\n" + code)
+
+
+SOFTMAX_ANSWERS = ("function softmax:", "function grad_log_softmax:", "function reinforce_bandit_estimate:")
+
+
+@pytest.mark.parametrize(("code", "public", "private"), [
+    (A1_TRANSPOSED_EVALUATION, "_transposed_evaluation", ("function policy_evaluation:",)),
+    (A1_SOFTMAX_HINT, "_softmax", SOFTMAX_ANSWERS),
+    (A1_SOFTMAX_HINT, "check_q9_hint", SOFTMAX_ANSWERS),
+    (RENAMED_POLICY_EVALUATION, "_bellman_hint", ("function policy_evaluation:",)),
+    (RENAMED_BANDIT_ESTIMATE, "_estimate", ("function reinforce_bandit_estimate:",)),
+])
+def test_equivalent_code_in_the_public_checks_is_a_leak(tmp_path, code, public, private):
+    assignment = course_copy(tmp_path, "a1_math").load("a1_math")
+    _plant(assignment, code)
+    error = _refused(assignment, tmp_path / "out")
+    found = [x for x in error.report.leaks if "equivalent code" in x.origin]
+    # Each planted function is reported with the answer it reproduces (the largest one, for nested answers).
+    assert any(f"def {public}(" in x.snippet and any(p in x.origin for p in private) for x in found), \
+        [str(x) for x in error.report.leaks]
+    assert "alike once names, constants and local variables are normalised" in error.message  # side by side
+
+
+def test_another_assignments_answer_in_the_public_checks_is_a_leak(tmp_path):
+    # a2's public checks once carried value iteration: the answer to a1's question 6.
+    course = two_assignment_course(tmp_path, "a1_math", "a2_cem_qlearning")
+    assignment = course.load("a2_cem_qlearning")
+    _plant(assignment, A2_OPTIMAL_TAXI_ACTIONS)
+    error = _refused(assignment, tmp_path / "out")
+    (leak,) = error.report.leaks
+    assert "_optimal_taxi_actions" in leak.snippet
+    assert "reference_solutions/a1_math/reference.py: function value_iteration" in leak.origin
+    assert "is the same procedure as" in str(leak)

@@ -1,0 +1,49 @@
+"""The assignment.toml that ships to students: no comments, no private file names, the same values."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from grader.errors import ConfigError
+from grader.public_toml import public_toml, strip_comments
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def test_comments_go_and_strings_stay():
+    text = '''# a comment naming reference_solutions/a1/hidden_checks.py
+title = "a # not a comment"   # but this is
+note = 'single # quoted'
+escaped = "a \\" # still a string"
+multi = """
+line # kept
+"""
+lit = \'\'\'x # kept too\'\'\'
+values = [1, 2,  # one
+          3]
+'''
+    out = strip_comments(text)
+    assert "reference_solutions" not in out and "but this is" not in out and "# one" not in out
+    assert "a # not a comment" in out and "line # kept" in out
+    assert tomllib.loads(out) == tomllib.loads(text)
+
+
+def test_private_file_keys_are_dropped_and_the_rest_is_verified():
+    text = '[files]\nhidden_checks = "h.py"  # private\nreference = "r.py"\ndata = ["d.csv"]\n'
+    out = public_toml(text)
+    assert tomllib.loads(out) == {"files": {"data": ["d.csv"]}}
+    assert "h.py" not in out and "r.py" not in out
+    with pytest.raises(ConfigError):
+        public_toml("title = \n")
+
+
+@pytest.mark.parametrize("name", ["a1_math", "a2_cem_qlearning", "a3_policy_gradient"])
+def test_every_course_config_has_a_public_version(name):
+    original = (REPO / "assignments" / name / "assignment.toml").read_text()
+    public = public_toml(original)
+    assert tomllib.loads(public) == tomllib.loads(original)  # no private [files] keys in the course
+    assert "reference_solutions" not in public and "hidden_checks.py" not in public
+    assert public.count("#") == 1  # the header line, nothing of the instructor's
