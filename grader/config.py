@@ -82,6 +82,9 @@ class CheckSpec:
     """Checks that must have run first (their sandbox state is reused)."""
     kind: str = "unit"
     """``unit`` (exact, fast) or ``performance`` (grader-run training: `validate --seeds` sweeps these)."""
+    training: Any = field(default=None, compare=False)
+    """The training protocol a ``[checks.training]`` table declares (:mod:`grader.checks.rl.declare`):
+    the check then needs no function of its own."""
 
     @property
     def hidden(self) -> bool:
@@ -308,7 +311,8 @@ def _limits(table: dict[str, Any], where: str) -> Limits:
     return Limits(**values)
 
 
-CHECK_KEYS = ("name", "question", "points", "visibility", "function", "timeout_s", "description", "after", "kind")
+CHECK_KEYS = ("name", "question", "points", "visibility", "function", "timeout_s", "description", "after", "kind",
+              "training")
 CHECK_KINDS = ("unit", "performance")
 QUESTION_KEYS = ("id", "title")
 FILE_KEYS = ("public_checks", "hidden_checks", "reference", "solution", "data")
@@ -368,6 +372,16 @@ def load_assignment(public_dir: Path, private_dir: Path) -> Assignment:
         if timeout is not None and (isinstance(timeout, bool) or not isinstance(timeout, (int, float))
                                     or not timeout > 0 or not math.isfinite(timeout)):
             raise ConfigError(f"{cw}: timeout_s must be a positive number, got {timeout!r}")
+        training = None
+        if "training" in c:
+            from grader.checks.rl.declare import protocol_from_table  # noqa: PLC0415 - only RL assignments need it
+
+            training = protocol_from_table(_table(c["training"], f"{cw}: [checks.training]"), f"{cw}: [checks.training]")
+            if "function" in c:
+                raise ConfigError(f"{cw}: a check with a [checks.training] table runs that protocol; remove "
+                                  f"function = {c['function']!r} (or the table)")
+            if c.get("kind", "performance") != "performance":
+                raise ConfigError(f"{cw}: a check with a [checks.training] table is kind = \"performance\"")
         function = c.get("function", cname)
         if not isinstance(function, str) or not function.isidentifier():
             raise ConfigError(f"{cw}: function must be the name of a Python function, got {function!r}")
@@ -375,13 +389,13 @@ def load_assignment(public_dir: Path, private_dir: Path) -> Assignment:
         if not isinstance(description, str):
             raise ConfigError(f"{cw}: description must be a string, got {description!r}")
         after = _strings(c.get("after", []), f"{cw}: after")
-        kind = c.get("kind", "unit")
+        kind = c.get("kind", "performance" if training is not None else "unit")
         if kind not in CHECK_KINDS:
             raise ConfigError(f"{cw}: kind must be one of {CHECK_KINDS}, got {kind!r}")
         checks.append(CheckSpec(
             name=cname, question=question, points=float(points), visibility=visibility,
             function=function, timeout_s=float(timeout) if timeout else None,
-            description=description, after=after, kind=kind,
+            description=description, after=after, kind=kind, training=training,
         ))
     names = [c.name for c in checks]
     if _duplicates(names):

@@ -130,6 +130,11 @@ def load_checks(assignment: Assignment, *, hidden: bool = True) -> LoadedChecks:
     for spec in assignment.checks:
         if spec.hidden and not hidden:
             continue
+        if spec.training is not None:
+            from grader.checks.rl.declare import declared_check  # noqa: PLC0415
+
+            functions[spec.name] = declared_check(spec.training)
+            continue
         module = hidden_mod if spec.hidden else public
         where = assignment.hidden_checks_file if spec.hidden else assignment.public_checks_file
         if module is None:

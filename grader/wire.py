@@ -50,7 +50,8 @@ ALLOWED_DTYPES = frozenset(
 
 _HEADER_LEN = struct.Struct("<I")
 # Bound once: the sandbox side keeps working if student code replaces json.dumps / json.loads.
-_json_dumps = json.dumps
+_HEADER_ENCODER = json.JSONEncoder(allow_nan=False, separators=(",", ":"))
+"""One encoder for every frame: ``json.dumps`` with options builds a new one per call."""
 _json_loads = json.loads
 
 
@@ -121,9 +122,11 @@ class _Encoder:
         if t is float:
             return _float_tag(value)
         if t is list:
-            return [self.encode(v, depth + 1) for v in value]
+            fast = self._flat_list(value)
+            return fast if fast is not None else [self.encode(v, depth + 1) for v in value]
         if t is tuple:
-            return {"__t": "tuple", "items": [self.encode(v, depth + 1) for v in value]}
+            fast = self._flat_list(value)
+            return {"__t": "tuple", "items": fast if fast is not None else [self.encode(v, depth + 1) for v in value]}
         if t is dict:
             return {"__t": "dict", "items": [[self.encode(k, depth + 1), self.encode(v, depth + 1)]
                                                for k, v in value.items()]}
@@ -163,6 +166,28 @@ class _Encoder:
             return self.encode(list(value), depth)
         return {"__t": "opaque", "type": _type_name(value), "text": _safe_repr(value)}
 
+    def _flat_list(self, value: list[Any] | tuple[Any, ...]) -> Any:
+        """Lists of plain numbers, or of numpy scalars of one dtype, in one piece instead of item by item.
+
+        The grader's training loops send and receive such lists at every step (states, actions, rewards);
+        item by item they cost microseconds each. Returns ``None`` when the list is anything else.
+        """
+        if not value:
+            return None
+        first = type(value[0])
+        if first is int or first is float:
+            if not all(type(x) is first for x in value):
+                return None
+            if first is float:
+                return list(value) if all(map(math.isfinite, value)) else None
+            return list(value) if max(map(abs, value)).bit_length() <= _MAX_INT_BITS else None
+        if issubclass(first, np.generic) and len(value) > 1 and all(type(x) is first for x in value):
+            arr = np.asarray(value)
+            if arr.dtype.kind in "biuf" and arr.dtype.isnative and arr.dtype.str in ALLOWED_DTYPES \
+                    and arr.shape == (len(value),):
+                return {"__t": "nplist", "dtype": arr.dtype.str, "buf": self._add_buffer(arr.tobytes())}
+        return None
+
     def _int(self, value: int) -> Any:
         if value.bit_length() > _MAX_INT_BITS:
             raise WireError("integer too large to send")
@@ -191,6 +216,10 @@ class _Encoder:
             arr = arr.astype(arr.dtype.newbyteorder("="))
         if arr.dtype.str not in ALLOWED_DTYPES:
             return {"__t": "opaque", "type": _type_name(value), "text": _safe_repr(value)}
+        if arr.dtype.kind in "biu":
+            return {"__t": "npscalar", "dtype": arr.dtype.str, "v": int(arr)}  # inline: no buffer for one number
+        if arr.dtype.kind == "f" and arr.dtype.itemsize <= 8:
+            return {"__t": "npscalar", "dtype": arr.dtype.str, "v": _float_tag(float(arr))}  # widening is exact
         return {"__t": "npscalar", "dtype": arr.dtype.str, "buf": self._add_buffer(arr.tobytes())}
 
 
@@ -237,8 +266,7 @@ def encode_frame(message: dict[str, Any]) -> bytes:
     """
     enc = _Encoder()
     body = {str(k): enc.encode(v) for k, v in message.items()}
-    header = _json_dumps({"body": body, "buffers": [len(b) for b in enc.buffers]},
-                        allow_nan=False, separators=(",", ":")).encode()
+    header = _HEADER_ENCODER.encode({"body": body, "buffers": [len(b) for b in enc.buffers]}).encode()
     if len(header) > MAX_HEADER_BYTES:
         raise WireError("message too large to send")
     return b"".join([_HEADER_LEN.pack(len(header)), header, *enc.buffers])
@@ -271,6 +299,8 @@ class _Decoder:
         if value is None or t in (bool, float, str):
             return value
         if t is list:
+            if all(type(v) in _PLAIN for v in value):
+                return [_checked_int(v) if type(v) is int else v for v in value]
             return [self.decode(v, depth + 1) for v in value]
         if t is not dict:
             raise WireError(f"unexpected JSON value of type {t.__name__}")
@@ -308,10 +338,29 @@ class _Decoder:
             return self._array(value)
         if tag == "npscalar":
             dtype = _dtype(value.get("dtype"))
+            if "v" in value:
+                v = value["v"]
+                v = _float_from_tag(v.get("v")) if type(v) is dict and v.get("__t") == "float" else v
+                if type(v) not in ((int,) if dtype.kind in "biu" else (int, float)):
+                    raise WireError("bad numpy scalar")
+                try:
+                    with np.errstate(over="raise"):
+                        scalar = dtype.type(_checked_int(v) if type(v) is int else v)
+                except (OverflowError, FloatingPointError, ValueError):
+                    raise WireError("numpy scalar out of range") from None
+                if dtype.kind in "biu" and int(scalar) != v:
+                    raise WireError("numpy scalar out of range")
+                return scalar
             data = self._buf(value.get("buf"))
             if len(data) != dtype.itemsize:
                 raise WireError("bad numpy scalar")
             return np.frombuffer(data, dtype=dtype)[0].copy()
+        if tag == "nplist":
+            dtype = _dtype(value.get("dtype"))
+            data = self._buf(value.get("buf"))
+            if len(data) % dtype.itemsize:
+                raise WireError("bad numpy list")
+            return list(np.frombuffer(data, dtype=dtype).copy())
         if tag == "ref":
             name = value.get("name")
             if type(name) is not str:
@@ -338,6 +387,10 @@ class _Decoder:
             return np.frombuffer(data, dtype=dtype).reshape(shape).copy()
         except ValueError as exc:  # e.g. a zero-size array whose other dimensions overflow
             raise WireError(f"bad array shape: {exc}") from None
+
+
+_PLAIN = frozenset({int, float, str, bool, type(None)})
+"""JSON values that decode as themselves."""
 
 
 def _checked_int(value: int) -> int:

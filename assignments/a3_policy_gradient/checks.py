@@ -9,15 +9,10 @@ Losses and gradients are compared on networks with fixed, RNG-free weights
 (``harness.fixed_init_``), built on the student's side by ``harness.py``, which these checks install
 with ``ctx.student.harness``. The grader imports the same file to build identical networks.
 
-The learning protocol (:data:`PROTOCOL`), in short: batches of 10 sessions in 10 grader-owned
-CartPole-v1 environments run in lockstep (one round trip per step for the whole batch); one Adam step
-on the mean of the student's per-session losses per batch; training stops as soon as the mean of the
-last 100 training returns reaches 475, and the network *as it was then* (a snapshot copied on the
-student's side) is evaluated greedily on 100 new grader-seeded episodes. If the target is not reached
-within 1500 episodes, the snapshot with the best mean of 100 is evaluated instead, so a run that
-collapses after it has learned keeps its credit. Points come from thresholds on that evaluation
-(nothing if the training returns never rose above 100: no learning); a run that falls short is
-repeated once with a second seed and the better attempt counts (both are recorded). Calibration:
+The learning checks (questions 6 and 9) are declared in ``assignment.toml`` alone: the framework's
+REINFORCE protocol (``grader.checks.rl.Reinforce``) trains the student's losses on the notebook's own
+networks in the grader's loop, stops at a rolling mean of 475 and evaluates that snapshot greedily on 100
+grader-seeded episodes; a run that falls short is repeated once with a second seed. Calibration:
 ``reference_solutions/a3_policy_gradient/calibrate.py`` and ``docs/calibration/a3_policy_gradient.md``.
 """
 
@@ -26,25 +21,13 @@ from __future__ import annotations
 import importlib.util
 import math
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
 from pathlib import Path
 from types import ModuleType
 from typing import Any
 
 import numpy as np
 
-from grader.checks import CheckContext, CheckFailed, MissingName, Partial, StudentCodeError, describe
-from grader.checks.rl import (
-    Attempt,
-    EvalResult,
-    best_of_attempts,
-    evaluate_policy,
-    greedy_from_probs,
-    learning_curve_png,
-    score_thresholds,
-)
-from grader.envs import make_env, validate_actions
-from grader.seeding import derive_seed
+from grader.checks import CheckContext, CheckFailed, MissingName, StudentCodeError, describe
 from grader.wire import Opaque, Ref
 
 # ----------------------------------------------------------------- the harness
@@ -167,178 +150,6 @@ ENTROPY_HINTS = {
     "sampled": "That is -log pi(a_t|s_t) of the sampled actions, not the entropy of the whole distribution: "
                "H(pi(.|s)) = -sum_a pi(a|s) log pi(a|s), for every action a.",
 }
-
-# ----------------------------------------------------------------- the learning protocol
-
-
-@dataclass(frozen=True)
-class Protocol:
-    """The grader's training protocol (the notebook's instructor cells use the same numbers)."""
-
-    env_id: str = "CartPole-v1"
-    """Environment of training and evaluation, made in the grader's process by ``grader.envs.make_env``."""
-    sessions_per_update: int = 10
-    """Sessions played in lockstep with the same weights, then one Adam step on their mean loss."""
-    lr: float = 0.03
-    """Adam learning rate of the policy network."""
-    value_lr: float = 0.01
-    """Adam learning rate of the value network (the baseline), in the second learning check."""
-    gamma: float = 0.99
-    """Discount passed to the student's loss."""
-    entropy_coef: float = 0.01
-    """Entropy coefficient passed to the student's loss."""
-    target: float = 475.0
-    """Training stops when the mean of the last ``window`` training returns reaches this (CartPole's threshold)."""
-    window: int = 100
-    """Number of training episodes in the rolling mean."""
-    max_episodes: int = 1500
-    """Episode budget of one attempt. The wall-clock budget is the check's ``timeout_s``."""
-    eval_episodes: int = 100
-    """Greedy evaluation episodes of the graded snapshot, seeded by the grader."""
-    thresholds: tuple[float, ...] = (100.0, 200.0, 300.0, 400.0)
-    """Evaluation means that each earn a quarter of the points (a random policy scores about 22)."""
-    min_training_mean: float = 100.0
-    """An attempt whose best mean of ``window`` training returns stays below this earns nothing: its policy did
-    not learn, and a network that did not learn can still, by luck, play well greedily (calibration: a
-    zero-signal loss once evaluated at 120)."""
-    attempts: int = 2
-    """A run that falls short is repeated once with a second seed; the better attempt counts."""
-
-
-PROTOCOL = Protocol()
-
-
-def _rollout(ctx: CheckContext, envs: list[Any], seeds: list[int]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """Play one episode in each env in lockstep: one ``harness:act`` round trip per step for the whole batch."""
-    obs = [env.reset(seed=s)[0] for env, s in zip(envs, seeds, strict=True)]
-    states: list[list[np.ndarray]] = [[] for _ in envs]
-    actions: list[list[int]] = [[] for _ in envs]
-    rewards: list[list[float]] = [[] for _ in envs]
-    active = list(range(len(envs)))
-    space = envs[0].action_space
-    refs = (student_ref("predict_probs"), student_ref("sample_actions"))
-    while active:
-        ctx.check_time()
-        batch = np.stack([obs[i] for i in active]).astype(np.float32)
-        chosen = harness_call(ctx, "act", *refs, batch, doing="While the grader played with your policy")
-        chosen = validate_actions(chosen, space, len(active), who="sample_actions(predict_probs(states))")
-        still = []
-        for i, a in zip(active, chosen, strict=True):
-            states[i].append(obs[i])
-            actions[i].append(int(a))
-            obs[i], reward, terminated, truncated, _ = envs[i].step(int(a))
-            rewards[i].append(float(reward))
-            if not (terminated or truncated):
-                still.append(i)
-        active = still
-    return [(np.asarray(s, dtype=np.float32), np.asarray(a, dtype=np.int64), np.asarray(r, dtype=np.float32))
-            for s, a, r in zip(states, actions, rewards, strict=True)]
-
-
-@dataclass
-class TrainingRun:
-    """What one attempt of the protocol did."""
-
-    returns: list[float]
-    reached_at: int | None
-    """Episode count at which the rolling mean first reached the target (``None``: never)."""
-    graded_episode: int
-    """Episode count of the graded snapshot."""
-    best_rolling: float
-    evaluation: EvalResult
-
-
-def train_and_evaluate(ctx: CheckContext, seed: int, loss_name: str, *, baseline: bool,
-                       protocol: Protocol = PROTOCOL) -> TrainingRun:
-    """Train the student's functions with the grader's protocol from ``seed``, then evaluate the snapshot."""
-    p = protocol
-    ctx.student.seed(derive_seed(seed, "student-rng"))
-    problem = harness_call(ctx, "start_training", student_ref("model"), derive_seed(seed, "init"), p.lr,
-                           p.value_lr if baseline else None, doing="While the grader set up training")
-    if problem:
-        raise CheckFailed(str(problem))
-    envs = [make_env(p.env_id, derive_seed(seed, "train-env", i)) for i in range(p.sessions_per_update)]
-    returns: list[float] = []
-    reached_at: int | None = None
-    best, best_at = -math.inf, 0
-    loss_ref = student_ref(loss_name)
-    try:
-        while len(returns) < p.max_episodes:
-            seeds = [derive_seed(seed, "train-episode", len(returns) + i) for i in range(p.sessions_per_update)]
-            sessions = _rollout(ctx, envs, seeds)
-            returns.extend(float(np.sum(r)) for _, _, r in sessions)
-            new_best = False
-            if len(returns) >= p.window:
-                rolling = float(np.mean(returns[-p.window:]))
-                if rolling >= p.target:
-                    reached_at = len(returns)
-                    harness_call(ctx, "snapshot", doing="While the grader copied your network")
-                    best, best_at = rolling, len(returns)
-                    break
-                if rolling > best:
-                    best, best_at, new_best = rolling, len(returns), True
-            harness_call(ctx, "train_batch", loss_ref, sessions, p.gamma, p.entropy_coef, new_best,
-                         doing=f"While the grader trained your policy (after {len(returns)} episodes)")
-    finally:
-        for env in envs:
-            env.close()
-    probs = greedy_from_probs(lambda obs: ctx.student.call("harness:snapshot_probs", obs), who="the snapshot")
-    evaluation = evaluate_policy(probs, p.env_id, derive_seed(seed, "evaluation"), p.eval_episodes, ctx=ctx,
-                                 who="the graded snapshot")
-    return TrainingRun(returns, reached_at, best_at, best, evaluation)
-
-
-def _preflight(ctx: CheckContext, loss_name: str, *, baseline: bool) -> None:
-    """Call each function the training needs once, so that a missing answer is named before training."""
-    probs = ctx.student.call("predict_probs", STATES[:2])
-    ctx.student.call("sample_actions", probs)
-    if baseline:
-        baseline_report(ctx, SESSION, GAMMA, 0.01, (FIXED_PHASE, 0.5))
-    else:
-        loss_reports(ctx, loss_name, SESSION, GAMMA, [0.01], phase=FIXED_PHASE)
-
-
-def _learning_check(ctx: CheckContext, loss_name: str, *, baseline: bool, title: str) -> Any:
-    p = PROTOCOL
-    require(ctx, "model", "predict_probs", "sample_actions", loss_name)
-    install_harness(ctx)
-    _preflight(ctx, loss_name, baseline=baseline)
-    ctx.details["protocol"] = asdict(p)
-    attempt_no = 0
-
-    def run(seed: int) -> Attempt:
-        nonlocal attempt_no
-        attempt_no += 1
-        result = train_and_evaluate(ctx, seed, loss_name, baseline=baseline)
-        what = f"greedy mean return of the graded snapshot over {p.eval_episodes} new episodes"
-        partial = score_thresholds(result.evaluation.mean, p.thresholds, what=what)
-        if result.best_rolling < p.min_training_mean:
-            partial = Partial(0.0, f"The policy did not learn: the mean of {p.window} training returns never "
-                                   f"reached {p.min_training_mean:g} (a random policy scores about 22), so the "
-                                   f"{what} ({result.evaluation.mean:.1f}) earns nothing.")
-        if result.reached_at is not None:
-            story = (f"Training reached a mean of {p.target:g} over the last {p.window} episodes after "
-                     f"{result.reached_at} episodes; the network at that moment was evaluated. ")
-        else:
-            story = (f"Training did not reach a mean of {p.target:g} over {p.window} episodes within "
-                     f"{p.max_episodes} episodes (best mean {result.best_rolling:.1f}, after "
-                     f"{result.graded_episode} episodes); the network at that best moment was evaluated. ")
-        png = learning_curve_png(result.returns, title=f"{title}: attempt {attempt_no} (seed {seed})",
-                                 xlabel="training episode", ylabel="training return", threshold=p.target,
-                                 smooth=p.window, marker=result.graded_episode)
-        ctx.artifact(f"learning_curve_attempt_{attempt_no}.png", png,
-                     f"Training returns of attempt {attempt_no}, the target {p.target:g} (dashed) and the "
-                     "graded snapshot (dotted).")
-        details = {"episodes_trained": len(result.returns), "target_reached_at": result.reached_at,
-                   "graded_snapshot_episode": result.graded_episode,
-                   "best_rolling_mean": round(result.best_rolling, 4),
-                   "seeds": {"student_rng": derive_seed(seed, "student-rng"), "init": derive_seed(seed, "init"),
-                             "evaluation": derive_seed(seed, "evaluation")},
-                   "training_returns": result.returns, "evaluation": result.evaluation.details()}
-        return Attempt(seed, partial.fraction, story + partial.message, details)
-
-    return best_of_attempts(ctx, run, attempts=p.attempts)
-
 
 # ----------------------------------------------------------------- helpers
 
@@ -588,14 +399,6 @@ def check_q5_entropy_term(ctx: CheckContext) -> None:
                       f"policy over the six states), got {describe(got)}.{hint}")
 
 
-# ----------------------------------------------------------------- question 6: learning with REINFORCE
-
-
-def check_q6_reinforce_learns(ctx: CheckContext) -> Any:
-    """The grader trains ``compute_loss`` on CartPole-v1 and evaluates the snapshot at the target."""
-    return _learning_check(ctx, "compute_loss", baseline=False, title="REINFORCE")
-
-
 # ----------------------------------------------------------------- question 7: compute_advantages
 
 
@@ -658,14 +461,6 @@ def check_q8_no_leak(ctx: CheckContext) -> None:
     if _grads_all_missing(value_grads[n:]):
         raise CheckFailed("value_loss has no gradient towards the value network passed as the second argument: "
                           "compute V(s) = value_model(states) with gradient (no .detach() there).")
-
-
-# ----------------------------------------------------------------- question 9: learning with the baseline
-
-
-def check_q9_baseline_learns(ctx: CheckContext) -> Any:
-    """The grader trains ``compute_baseline_losses`` on CartPole-v1 and evaluates the snapshot at the target."""
-    return _learning_check(ctx, "compute_baseline_losses", baseline=True, title="REINFORCE with a baseline")
 
 
 # ----------------------------------------------------------------- question 10: the bandit

@@ -16,7 +16,6 @@ reword.
 
 from __future__ import annotations
 
-import copy
 import math
 from typing import Any
 
@@ -30,10 +29,6 @@ N_ACTIONS = 2
 """CartPole-v1 actions: push left (0), push right (1)."""
 HIDDEN_SIZE = 16
 """Width of the one hidden layer of the policy and value networks (fixed by the instructor's cell)."""
-
-_STATE: dict[str, Any] = {}
-"""The training run in progress: network, optimisers, snapshot."""
-
 
 # ----------------------------------------------------------------- the fixed networks
 
@@ -155,99 +150,3 @@ def baseline_report(fn: Any, session: Any, gamma: float, entropy_coef: float, ph
     for key, loss in zip(("policy_loss", "value_loss"), out, strict=True):
         report[key] = _loss_summary(loss, params)
     return report
-
-
-# ----------------------------------------------------------------- the training protocol
-
-
-def start_training(model: Any, seed: int, lr: float, value_lr: float | None) -> str | None:
-    """Re-initialise the student's ``model`` in place (seeded) and make fresh Adam optimisers.
-
-    With ``value_lr`` a value network and its optimiser are made too. Returns a problem message
-    when ``model`` is not the instructor's network.
-    """
-    problem = architecture_problem(model, make_policy_network(), "model")
-    if problem:
-        return problem
-    torch.manual_seed(seed)
-    fresh = make_policy_network()
-    with torch.no_grad():
-        for p, q in zip(model.parameters(), fresh.parameters(), strict=True):
-            p.copy_(q)
-            p.grad = None
-    model.train()
-    _STATE.clear()
-    _STATE.update(model=model, optimizer=torch.optim.Adam(model.parameters(), lr=lr), snapshot=None)
-    if value_lr is not None:
-        value = make_value_network()
-        _STATE.update(value=value, value_optimizer=torch.optim.Adam(value.parameters(), lr=value_lr))
-    return None
-
-
-def act(predict_probs: Any, sample_actions: Any, states: Any) -> Any:
-    """One lockstep step: the student's probabilities and sampled actions for a batch of states."""
-    return sample_actions(predict_probs(np.asarray(states, dtype=np.float32)))
-
-
-def _scalar(loss: Any, what: str) -> torch.Tensor:
-    if not isinstance(loss, torch.Tensor) or loss.numel() != 1 or not loss.requires_grad:
-        kind = type(loss).__name__ if not isinstance(loss, torch.Tensor) else \
-            f"a tensor of shape {tuple(loss.shape)}" + ("" if loss.requires_grad else " that does not require grad")
-        raise TypeError(f"{what} should return a scalar torch tensor connected to the network, got {kind}")
-    return loss.reshape(())
-
-
-def _take_snapshot() -> None:
-    snapshot = make_policy_network()
-    snapshot.load_state_dict({k: v.detach().clone() for k, v in
-                              zip(snapshot.state_dict(), _STATE["model"].parameters(), strict=True)})
-    snapshot.eval()
-    _STATE["snapshot"] = snapshot
-
-
-def train_batch(loss_fn: Any, sessions: list[Any], gamma: float, entropy_coef: float, snapshot_first: bool
-                ) -> float:
-    """One update on a batch of sessions: the mean of the student's per-session losses, one Adam step.
-
-    With ``snapshot_first`` the weights that generated this batch are copied first (the graded snapshot).
-    """
-    if snapshot_first:
-        _take_snapshot()
-    model, optimizer = _STATE["model"], _STATE["optimizer"]
-    value = _STATE.get("value")
-    optimizer.zero_grad()
-    if value is None:
-        losses = [_scalar(loss_fn(model, *_session(s), gamma=gamma, entropy_coef=entropy_coef), "compute_loss")
-                  for s in sessions]
-        total = torch.stack(losses).mean()
-    else:
-        _STATE["value_optimizer"].zero_grad()
-        policy_losses, value_losses = [], []
-        for s in sessions:
-            out = loss_fn(model, value, *_session(s), gamma=gamma, entropy_coef=entropy_coef)
-            if not isinstance(out, (tuple, list)) or len(out) != 2:
-                raise TypeError("compute_baseline_losses should return a pair (policy_loss, value_loss)")
-            policy_losses.append(_scalar(out[0], "compute_baseline_losses (policy_loss)"))
-            value_losses.append(_scalar(out[1], "compute_baseline_losses (value_loss)"))
-        total = torch.stack(policy_losses).mean() + torch.stack(value_losses).mean()
-    total.backward()
-    optimizer.step()
-    if value is not None:
-        _STATE["value_optimizer"].step()
-    return float(total.detach())
-
-
-def snapshot() -> None:
-    """Copy the current weights: the network the grader evaluates."""
-    _take_snapshot()
-
-
-def snapshot_probs(states: Any) -> np.ndarray:
-    """Action probabilities of the snapshot (grader code, the student's weights)."""
-    return probs_of(_STATE["snapshot"], states)
-
-
-def copy_state() -> dict[str, Any]:
-    """For tests: a copy of the run's snapshot weights."""
-    snap = _STATE.get("snapshot")
-    return {} if snap is None else {k: v.detach().double().numpy() for k, v in copy.deepcopy(snap).state_dict().items()}

@@ -1,0 +1,56 @@
+"""The grader's side of the protocols' student-side helpers (:mod:`grader.checks.rl.student_side`).
+
+:class:`StudentSide` installs the helpers once per check and calls them; a
+student function that raised inside a helper comes back as a report naming
+that function, and becomes a :class:`~grader.checks.outcomes.CheckFailed`
+that says where in the grader's training it happened ("In the grader's
+training of QLearningAgent, episode 12: your `update` raised KeyError: 7")
+and never names the helpers.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from grader.checks.outcomes import CheckFailed, StudentCodeError
+
+__all__ = ["SOURCE", "StudentSide", "student_error"]
+
+SOURCE = (Path(__file__).resolve().parent / "student_side.py").read_text(encoding="utf-8")
+"""The helpers' source, sent to the sandbox (it holds no secrets)."""
+
+
+def student_error(where: str, report: dict[str, Any]) -> CheckFailed:
+    """The message for a student function that raised while the grader trained with it."""
+    function, ename, evalue = report.get("function", "code"), report.get("ename", "Error"), report.get("evalue", "")
+    tb = "\n".join(str(x) for x in report.get("traceback") or [])
+    if ename == "NotImplementedError":
+        head = f"{where}: your `{function}` is not implemented yet (it still raises NotImplementedError)."
+    elif not report.get("traceback") and ename == "TypeError":
+        head = f"{where}: your `{function}` returned something the grader cannot use: {evalue}."
+    else:
+        head = f"{where}: your `{function}` raised {ename}: {evalue}"
+    return CheckFailed(f"{head}\n{tb}".rstrip())
+
+
+class StudentSide:
+    """Calls of the training helpers on the student's side of one check."""
+
+    def __init__(self, ctx: Any) -> None:
+        self.ctx = ctx
+        ctx.student.harness(SOURCE)
+
+    def call(self, helper: str, *args: Any, where: str) -> Any:
+        """``helper(*args)`` on the student's side; ``where`` says what the grader was doing, for messages."""
+        try:
+            reply = self.ctx.student.call(f"harness:{helper}", *args)
+        except StudentCodeError as exc:
+            # Student code raised outside a named call (a missing method, a property): say so, plainly.
+            tb = "\n".join(exc.traceback)
+            raise CheckFailed(f"{where}: your code raised {exc.ename}: {exc.evalue}\n{tb}".rstrip()) from None
+        if not isinstance(reply, dict):
+            raise CheckFailed(f"{where}: the grader's training lost contact with your code.")
+        if "raised" in reply:
+            raise student_error(where, reply["raised"])
+        return reply.get("value")

@@ -1,0 +1,444 @@
+"""The cross-entropy method, trained by the grader with the student's functions.
+
+Three protocols, the three variants of the course's lectures:
+
+* :class:`TabularCEM`: a table of action probabilities on a discrete environment. The grader
+  samples the sessions from the student's table itself (with numpy on the environment's
+  transition table when it is deterministic, else in lockstep environments), and the student's
+  ``select_elites``, ``get_new_policy`` and ``smooth_policy`` make the update, one round trip
+  per iteration. The greedy policy of the final table is evaluated.
+* :class:`WeightsCEM`: CEM over the weights of a linear policy. The grader samples the
+  population from ``N(mu, diag(sigma^2))`` and plays one episode per weight vector; the
+  student's ``cem_update`` refits ``mu`` and ``sigma`` to the elites. The policy of ``mu`` is
+  evaluated.
+* :class:`MlpCEM`: an agent class with ``predict_probs(states)`` and ``partial_fit(states,
+  actions)`` (an MLP fitted to the elites by maximum likelihood). The grader samples actions from
+  the student's probabilities, keeps the elite sessions, and asks for ``fit_steps`` optimiser
+  steps on their pairs; training stops at the first batch whose mean reaches ``target`` and that
+  network is evaluated greedily.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from grader.checks.numeric import as_array, as_number, describe, expect_shape
+from grader.checks.outcomes import CheckFailed, CheckTimeout
+from grader.checks.rl.attempts import Attempt, score_thresholds
+from grader.checks.rl.budget import StepBudget
+from grader.checks.rl.calls import StudentSide
+from grader.checks.rl.curves import add_curve
+from grader.checks.rl.evaluation import EvalResult, env_pool, evaluate_policy, greedy_from_probs, greedy_from_table
+from grader.checks.rl.tabular import TabularModel
+from grader.envs import episode_seeds
+from grader.seeding import derive_seed
+from grader.wire import Ref
+
+__all__ = ["MlpCEM", "TabularCEM", "WeightsCEM", "linear_actions"]
+
+
+def _round(values: Sequence[float] | np.ndarray, digits: int = 3) -> list[float]:
+    return [round(float(v), digits) for v in values]
+
+
+def _scored(ctx: Any, seed: int, ev: EvalResult, thresholds: Sequence[float], what: str,
+            training: dict[str, Any]) -> Attempt:
+    """Score one run and say in the check's output (shown to the student) what the evaluation returned."""
+    partial = score_thresholds(ev.mean, thresholds, what=what)
+    ctx.log(f"Run with seed {seed}: {training['env_steps']:,} environment steps of training; evaluation over "
+            f"{len(ev.returns)} episodes: mean {ev.mean:.2f} (standard error {ev.sem:.2f}), min {ev.returns.min():g}, "
+            f"max {ev.returns.max():g}.\n  returns: " + " ".join(f"{r:g}" for r in ev.returns))
+    return Attempt(seed, partial.fraction, partial.message, {"training": training, "evaluation": ev.details()})
+
+
+def _distribution_table(value: Any, shape: tuple[int, int], what: str, hint: str = "") -> np.ndarray:
+    """A policy table: the right shape, non-negative, every row summing to 1 (within 1e-6)."""
+    table = as_array(value, what=what)
+    if table.shape != shape:
+        raise CheckFailed(f"{what} should have shape {shape}, got shape {table.shape}.")
+    if not np.isfinite(table).all():
+        raise CheckFailed(f"{what} holds inf or NaN.")
+    if (table < -1e-12).any():
+        s, a = np.argwhere(table < -1e-12)[0]
+        raise CheckFailed(f"{what} holds a negative probability at state {s}, action {a}: {table[s, a]:.6g}.")
+    sums = table.sum(axis=1)
+    bad = np.flatnonzero(np.abs(sums - 1.0) > 1e-6)
+    if bad.size:
+        s = int(bad[0])
+        raise CheckFailed(f"{what}: every row should be a probability distribution, but row {s} sums to "
+                          f"{sums[s]:.6g} ({bad.size} rows do not sum to 1).{hint}")
+    return np.clip(table, 0.0, None)
+
+
+def _in_training(where: str, exc: CheckFailed) -> CheckFailed:
+    exc.message = f"{where}: {exc.message}"
+    return exc
+
+
+# --------------------------------------------------------------------- tabular CEM
+
+
+@dataclass(frozen=True)
+class TabularCEM:
+    """Tabular CEM on a discrete environment with the student's four functions (see the module docstring)."""
+
+    env: str
+    n_iterations: int
+    thresholds: tuple[float, ...]
+    n_sessions: int = 500
+    """Sessions per iteration."""
+    percentile: float = 30.0
+    learning_rate: float = 0.5
+    """Passed to ``smooth_policy``."""
+    functions: dict[str, str] = field(default_factory=lambda: {
+        "initialize_policy": "initialize_policy", "select_elites": "select_elites",
+        "get_new_policy": "get_new_policy", "smooth_policy": "smooth_policy"})
+    """The notebook's names of the four functions (the course's names by default)."""
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    eval_episodes: int = 100
+    max_env_steps: int = 0
+    """0: the protocol's own bound (every session at the step limit), which cannot be exceeded."""
+    attempts: int = 2
+
+    kind = "tabular_cem"
+
+    def required(self) -> tuple[str, ...]:
+        return tuple(self.functions[k] for k in ("select_elites", "get_new_policy", "smooth_policy"))
+
+    def _sessions(self, model: TabularModel | None, envs: Any, policy: np.ndarray, seeds: list[int],
+                  rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        if model is not None:
+            return model.rollouts(policy, model.starts(seeds), rng)
+        return _env_rollouts(envs, policy, seeds, rng)
+
+    def attempt(self, ctx: Any, side: StudentSide, seed: int, number: int = 1) -> Attempt:
+        ctx.student.seed(seed)
+        deterministic = TabularModel.deterministic(self.env, self.env_kwargs)
+        model = TabularModel.of(self.env, tuple(sorted(self.env_kwargs.items()))) if deterministic else None
+        envs = None if deterministic else env_pool(self.env, self.n_sessions, self.env_kwargs)
+        probe = envs[0] if envs else env_pool(self.env, 1, self.env_kwargs)[0]
+        shape = (int(probe.observation_space.n), int(probe.action_space.n))
+        max_steps = model.max_steps if model else int(probe.spec.max_episode_steps or 10**4)
+        budget = StepBudget(ctx, self.max_env_steps or self.n_iterations * self.n_sessions * max_steps)
+        rng = np.random.default_rng(derive_seed(seed, "actions"))
+        init = self.functions["initialize_policy"]
+        try:
+            policy = _distribution_table(ctx.student.call(init, *shape), shape, f"{init}({shape[0]}, {shape[1]})")
+        except CheckFailed as exc:
+            raise _in_training("Before training", exc) from None
+        names = [self.functions[k] for k in ("select_elites", "get_new_policy", "smooth_policy")]
+        curve: list[float] = []
+        elites: list[int] = []
+        for it in range(self.n_iterations):
+            ctx.check_time()
+            seeds = episode_seeds(derive_seed(seed, "iteration", it), self.n_sessions)
+            states, actions, returns, lengths = self._sessions(model, envs, policy, seeds, rng)
+            budget.spend(int(lengths.sum()))
+            ran = np.arange(states.shape[1])[None, :] < lengths[:, None]  # row-major: sessions stay in order
+            where = f"In the grader's CEM training, iteration {it + 1}"
+            new_policy, smoothed, n_states, n_actions = side.call(
+                "cem_iteration", *(Ref(n) for n in names), names, policy, states[ran], actions[ran], lengths, returns,
+                self.percentile, self.learning_rate, where=where)
+            try:
+                if n_states != n_actions:
+                    raise CheckFailed(f"{names[0]} returned {n_states} elite states but {n_actions} elite actions")
+                _distribution_table(new_policy, shape, f"the policy {names[1]} returned",
+                                    " Rows of states no elite visited should stay uniform.")
+                policy = _distribution_table(smoothed, shape, f"the policy {names[2]} returned")
+            except CheckFailed as exc:
+                raise _in_training(where, exc) from None
+            curve.append(float(returns.mean()))
+            elites.append(int(n_states))
+        ev = evaluate_policy(greedy_from_table(policy), self.env, derive_seed(seed, "evaluation"), self.eval_episodes,
+                             ctx=ctx, env_kwargs=self.env_kwargs, who="the greedy policy of your CEM table")
+        training = {"iterations": self.n_iterations, "env_steps": budget.used, "batch_mean_return": _round(curve),
+                    "elite_pairs": elites}
+        add_curve(ctx, f"cem_{self.env}_seed{seed}.png", curve, title=f"Tabular CEM on {self.env} (seed {seed}): "
+                  f"greedy evaluation {ev.mean:.2f}", xlabel=f"CEM iteration ({self.n_sessions} sessions)",
+                  ylabel="mean session reward", thresholds=self.thresholds, caption=f"Mean reward of the "
+                  f"{self.n_sessions} sampled sessions per iteration. Dashed lines: the thresholds "
+                  f"{list(self.thresholds)} for the greedy policy's mean return over {self.eval_episodes} episodes "
+                  f"after training ({ev.mean:.2f}).")
+        return _scored(ctx, seed, ev, self.thresholds, f"Greedy mean return of your CEM policy after "
+                       f"{self.n_iterations} iterations, over {self.eval_episodes} episodes", training)
+
+
+def _env_rollouts(envs: list[Any], policy: np.ndarray, seeds: list[int], rng: np.random.Generator
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Sessions of a tabular policy in real (stochastic) environments, in lockstep, sampled in the grader."""
+    n = len(seeds)
+    obs = np.array([env.reset(seed=s)[0] for env, s in zip(envs, seeds, strict=True)], dtype=np.int64)
+    rows: list[list[tuple[int, int]]] = [[] for _ in range(n)]
+    returns = np.zeros(n)
+    cumulative = np.cumsum(policy, axis=1)
+    cumulative[:, -1] = 1.0
+    active = np.arange(n)
+    while active.size:
+        a = (rng.random(active.size)[:, None] < cumulative[obs[active]]).argmax(axis=1)
+        still = []
+        for i, action in zip(active, a, strict=True):
+            rows[i].append((int(obs[i]), int(action)))
+            s2, r, terminated, truncated, _ = envs[i].step(int(action))
+            returns[i] += float(r)
+            obs[i] = int(s2)
+            if not (terminated or truncated):
+                still.append(i)
+        active = np.asarray(still, dtype=np.int64)
+    lengths = np.array([len(r) for r in rows], dtype=np.int64)
+    width = int(lengths.max()) if n else 0
+    states = np.zeros((n, width), dtype=np.int64)
+    actions = np.zeros((n, width), dtype=np.int64)
+    for i, row in enumerate(rows):
+        if row:
+            states[i, :len(row)], actions[i, :len(row)] = zip(*row, strict=True)
+    return states, actions, returns, lengths
+
+
+# --------------------------------------------------------------------- CEM over the weights of a linear policy
+
+
+def linear_actions(weights: np.ndarray, observations: np.ndarray) -> np.ndarray:
+    """Actions of linear policies: row ``i`` of ``weights`` acts on row ``i`` of ``observations``.
+
+    Two actions: ``1 if w[:-1] . s + w[-1] > 0 else 0``.
+    """
+    weights = np.atleast_2d(weights)
+    scores = np.einsum("nd,nd->n", observations, weights[:, :-1]) + weights[:, -1]
+    return (scores > 0).astype(np.int64)
+
+
+@dataclass(frozen=True)
+class WeightsCEM:
+    """CEM over the weights of a linear two-action policy with the student's ``cem_update`` (module docstring)."""
+
+    env: str
+    thresholds: tuple[float, ...]
+    max_iterations: int
+    target: float
+    """Training stops at the first iteration whose population averages at least this."""
+    population: int = 100
+    elite_frac: float = 0.2
+    initial_std: float = 1.0
+    function: str = "cem_update"
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    eval_episodes: int = 100
+    max_env_steps: int = 0
+    """0: the protocol's own bound (every episode at the step limit)."""
+    attempts: int = 2
+
+    kind = "weights_cem"
+
+    def required(self) -> tuple[str, ...]:
+        return (self.function,)
+
+    def attempt(self, ctx: Any, side: StudentSide, seed: int, number: int = 1) -> Attempt:  # noqa: ARG002
+        ctx.student.seed(seed)
+        envs = env_pool(self.env, self.population, self.env_kwargs)
+        dim = int(envs[0].observation_space.shape[0]) + 1
+        step_limit = int(envs[0].spec.max_episode_steps or 10**4)
+        rng = np.random.default_rng(derive_seed(seed, "population"))
+        budget = StepBudget(ctx, self.max_env_steps or self.max_iterations * self.population * step_limit)
+        mu, sigma = np.zeros(dim), np.full(dim, self.initial_std)
+        curve: list[float] = []
+        reached = None
+        for it in range(self.max_iterations):
+            weights = mu + sigma * rng.standard_normal((self.population, dim))
+            returns = _linear_rollouts(ctx, envs, episode_seeds(derive_seed(seed, "iteration", it), self.population),
+                                       weights, budget)
+            curve.append(float(returns.mean()))
+            what = (f"{self.function}(population ({self.population} x {dim}), returns, {self.elite_frac}) at "
+                    f"iteration {it + 1}")
+            try:
+                out = ctx.student.call(self.function, weights, returns, self.elite_frac)
+                if not isinstance(out, (tuple, list)) or len(out) != 2:
+                    raise CheckFailed(f"{what} should return a pair (mu, sigma), got {describe(out)}.")
+                new_mu = expect_shape(out[0], (dim,), what=f"mu returned by {what}")
+                new_sigma = expect_shape(out[1], (dim,), what=f"sigma returned by {what}")
+            except CheckFailed as exc:
+                raise _in_training("In the grader's CEM training", exc) from None
+            if not (np.isfinite(new_mu).all() and np.isfinite(new_sigma).all()) or (new_sigma < 0).any():
+                raise CheckFailed(f"{what} returned mu = {describe(new_mu)}, sigma = {describe(new_sigma)}: both must "
+                                  "be finite and sigma non-negative.")
+            mu, sigma = new_mu, new_sigma
+            if returns.mean() >= self.target:
+                reached = it + 1
+                break
+        final_mu = mu.copy()
+        ev = evaluate_policy(lambda o: linear_actions(np.repeat(final_mu[None], len(o), 0), o), self.env,
+                             derive_seed(seed, "evaluation"), self.eval_episodes, ctx=ctx, env_kwargs=self.env_kwargs,
+                             who="the linear policy of mu")
+        stop = f"reached the target {self.target:g} at iteration {reached}" if reached else \
+            f"did not reach the target {self.target:g} in {self.max_iterations} iterations"
+        training = {"iterations": len(curve), "reached_target_at": reached, "env_steps": budget.used,
+                    "population_mean_return": _round(curve), "final_mu": _round(final_mu, 5),
+                    "final_sigma": _round(sigma, 5)}
+        add_curve(ctx, f"weights_cem_seed{seed}.png", curve, title=f"CEM over linear-policy weights on {self.env} "
+                  f"(seed {seed}): evaluation of mu {ev.mean:.1f}", xlabel=f"CEM iteration (population "
+                  f"{self.population})", ylabel="mean population return", thresholds=self.thresholds, marker=reached,
+                  caption=f"Mean return of the {self.population} sampled weight vectors per iteration; training "
+                  f"{stop}. Dashed lines: the thresholds {list(self.thresholds)} for the mean return of the policy "
+                  f"with weights mu over {self.eval_episodes} episodes ({ev.mean:.1f}).")
+        return _scored(ctx, seed, ev, self.thresholds, f"Mean return of the linear policy with your final mu "
+                       f"(training {stop}), over {self.eval_episodes} episodes", training)
+
+
+def _linear_rollouts(ctx: Any, envs: list[Any], seeds: Sequence[int], weights: np.ndarray,
+                     budget: StepBudget) -> np.ndarray:
+    """One episode per weight vector, all in lockstep (the policies are computed in the grader)."""
+    obs = np.stack([env.reset(seed=s)[0] for env, s in zip(envs, seeds, strict=True)]).astype(np.float64)
+    returns = np.zeros(len(envs))
+    active = np.arange(len(envs))
+    while active.size:
+        chosen = linear_actions(weights[active], obs[active])
+        budget.spend(int(active.size))
+        still = []
+        for i, a in zip(active, chosen, strict=True):
+            obs[i], reward, terminated, truncated, _ = envs[i].step(int(a))
+            returns[i] += float(reward)
+            if not (terminated or truncated):
+                still.append(i)
+        active = np.asarray(still, dtype=np.int64)
+    return returns
+
+
+# --------------------------------------------------------------------- CEM with an MLP fitted to the elites
+
+
+def _probabilities(raw: Any, n: int, n_actions: int, who: str) -> np.ndarray:
+    probs = as_array(raw, what=f"{who}(states)")
+    if probs.shape != (n, n_actions):
+        raise CheckFailed(f"{who}(states) should return shape ({n}, {n_actions}), got {probs.shape}.")
+    if not np.isfinite(probs).all() or (probs < 0).any() or not np.allclose(probs.sum(axis=1), 1.0, atol=1e-4):
+        raise CheckFailed(f"{who}(states) should return probability rows (non-negative, summing to 1), got "
+                          f"{describe(probs)}.")
+    return probs
+
+
+def _sample(probs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    cumulative = np.cumsum(probs, axis=1)
+    cumulative[:, -1] = 1.0
+    return (rng.random(len(probs))[:, None] < cumulative).argmax(axis=1)
+
+
+def lockstep_sessions(ctx: Any, envs: list[Any], seeds: Sequence[int], act: Callable[[np.ndarray], np.ndarray],
+                      budget: StepBudget) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
+    """Play one episode per env (grader side), asking ``act`` for all running episodes at once."""
+    n = len(envs)
+    obs = [env.reset(seed=s)[0] for env, s in zip(envs, seeds, strict=True)]
+    states: list[list[np.ndarray]] = [[] for _ in range(n)]
+    actions: list[list[int]] = [[] for _ in range(n)]
+    returns = np.zeros(n)
+    active = list(range(n))
+    while active:
+        batch = np.stack([np.asarray(obs[i], dtype=np.float32) for i in active])
+        chosen = act(batch)
+        budget.spend(len(active))
+        still = []
+        for j, i in enumerate(active):
+            a = int(chosen[j])
+            states[i].append(batch[j])
+            actions[i].append(a)
+            obs[i], reward, terminated, truncated, _ = envs[i].step(a)
+            returns[i] += float(reward)
+            if not (terminated or truncated):
+                still.append(i)
+        active = still
+    return [np.stack(s) for s in states], [np.asarray(a, dtype=np.int64) for a in actions], returns
+
+
+@dataclass(frozen=True)
+class MlpCEM:
+    """Approximate CEM with the student's agent class: ``predict_probs`` and ``partial_fit`` (module docstring)."""
+
+    agent: str
+    env: str
+    thresholds: tuple[float, ...]
+    target: float
+    """Training stops at the first iteration whose sessions average at least this; that network is graded."""
+    max_iterations: int
+    agent_kwargs: dict[str, Any] = field(default_factory=dict)
+    """Constructor keywords, after the positional ``(state_dim, n_actions)``."""
+    n_sessions: int = 100
+    percentile: float = 70.0
+    fit_steps: int = 10
+    """``partial_fit`` calls (optimizer steps) per iteration, all on the same elite pairs."""
+    predict: str = "predict_probs"
+    fit: str = "partial_fit"
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    eval_episodes: int = 100
+    max_env_steps: int = 0
+    """0: the protocol's own bound (every session at the step limit): a run that never reaches the target
+    may use it all, and that must not be a timeout."""
+    attempts: int = 2
+
+    kind = "mlp_cem"
+
+    def required(self) -> tuple[str, ...]:
+        return (self.agent,)
+
+    def attempt(self, ctx: Any, side: StudentSide, seed: int, number: int = 1) -> Attempt:
+        ctx.student.seed(seed)
+        envs = env_pool(self.env, self.n_sessions, self.env_kwargs)
+        obs_dim, n_actions = int(envs[0].observation_space.shape[0]), int(envs[0].action_space.n)
+        step_limit = int(envs[0].spec.max_episode_steps or 10**4)
+        rng = np.random.default_rng(derive_seed(seed, "actions"))
+        budget = StepBudget(ctx, self.max_env_steps or self.max_iterations * self.n_sessions * step_limit)
+        args = ", ".join([str(obs_dim), str(n_actions), *(f"{k}={v!r}" for k, v in self.agent_kwargs.items())])
+        try:
+            agent = ctx.student.new(self.agent, obs_dim, n_actions, **self.agent_kwargs)
+        except CheckFailed as exc:
+            raise _in_training(f"Creating {self.agent}({args})", exc) from None
+
+        def sample(batch: np.ndarray) -> np.ndarray:
+            raw = side.call("probs_of", agent.ref, self.predict, batch, where=where)
+            return _sample(_probabilities(raw, len(batch), n_actions, self.predict), rng)
+
+        curve: list[float] = []
+        losses: list[float] = []
+        reached = None
+        where = "In the grader's CEM training, iteration 1"
+        try:
+            for it in range(self.max_iterations):
+                where = f"In the grader's CEM training, iteration {it + 1}"
+                try:
+                    states, actions, returns = lockstep_sessions(
+                        ctx, envs, episode_seeds(derive_seed(seed, "iteration", it), self.n_sessions), sample, budget)
+                    curve.append(float(returns.mean()))
+                    if returns.mean() >= self.target:
+                        reached = it + 1
+                        break
+                    elite = returns >= np.percentile(returns, self.percentile)
+                    elite_states = np.concatenate([states[i] for i in np.flatnonzero(elite)])
+                    elite_actions = np.concatenate([actions[i] for i in np.flatnonzero(elite)])
+                    out = side.call("fit_steps", agent.ref, self.fit, elite_states, elite_actions, self.fit_steps,
+                                    where=where)
+                    losses.append(round(as_number(out[-1], what=f"the loss {self.fit} returned"), 5))
+                except CheckFailed as exc:
+                    if not exc.message.startswith("In the grader"):
+                        exc = _in_training(where, exc)
+                    raise exc from None
+        except CheckTimeout as exc:
+            ctx.details["training_when_stopped"] = {"batch_mean_return": _round(curve)}
+            raise CheckTimeout(f"{exc}. Look for slow code in {self.predict} or {self.fit}.") from None
+        ev = evaluate_policy(greedy_from_probs(lambda o: side.call("probs_of", agent.ref, self.predict, o,
+                                                                   where="Evaluating your trained policy"),
+                                               who=f"the greedy policy argmax {self.predict}(s)"),
+                             self.env, derive_seed(seed, "evaluation"), self.eval_episodes, ctx=ctx,
+                             env_kwargs=self.env_kwargs, who=f"the greedy policy argmax {self.predict}(s)")
+        stop = f"reached the target {self.target:g} at iteration {reached}" if reached else \
+            f"did not reach the target {self.target:g} in {self.max_iterations} iterations"
+        training = {"iterations": len(curve), "reached_target_at": reached, "env_steps": budget.used,
+                    "batch_mean_return": _round(curve), "last_loss": losses}
+        add_curve(ctx, f"mlp_cem_seed{seed}.png", curve, title=f"Approximate CEM on {self.env} (seed {seed}): greedy "
+                  f"evaluation {ev.mean:.1f}", xlabel=f"CEM iteration ({self.n_sessions} sessions)",
+                  ylabel="mean session return", thresholds=self.thresholds, marker=reached, caption=f"Mean return of "
+                  f"the {self.n_sessions} sampled sessions per iteration; training {stop}. Dashed lines: the "
+                  f"thresholds {list(self.thresholds)} for the greedy policy's mean return over {self.eval_episodes} "
+                  f"episodes ({ev.mean:.1f}).")
+        agent.release()
+        return _scored(ctx, seed, ev, self.thresholds, f"Greedy mean return of your {self.agent} (training {stop}), "
+                       f"over {self.eval_episodes} episodes", training)

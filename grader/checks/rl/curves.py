@@ -1,0 +1,55 @@
+"""Learning curves with the thresholds drawn in, for the feedback page."""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+__all__ = ["add_curve", "learning_curve_png"]
+
+
+def learning_curve_png(values: Sequence[float], *, title: str, xlabel: str = "iteration", ylabel: str = "return",
+                       threshold: float | Sequence[float] | None = None, smooth: int = 0,
+                       marker: int | None = None) -> bytes:
+    """A small PNG of a learning curve with its threshold line(s)."""
+    import matplotlib  # noqa: PLC0415
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+
+    fig, ax = plt.subplots(figsize=(6, 3.2), dpi=90)
+    x = np.arange(1, len(values) + 1)
+    ax.plot(x, values, lw=1, alpha=0.6 if smooth else 1.0, label=ylabel)
+    if smooth and len(values) >= smooth:
+        kernel = np.ones(smooth) / smooth
+        ax.plot(x[smooth - 1:], np.convolve(values, kernel, mode="valid"), lw=2, label=f"mean of last {smooth}")
+    bars = [] if threshold is None else ([threshold] if isinstance(threshold, (int, float)) else list(threshold))
+    for t in bars:
+        ax.axhline(t, color="tab:red", ls="--", lw=1)
+    if bars:
+        ax.plot([], [], color="tab:red", ls="--", label="threshold" + ("s" if len(bars) > 1 else ""))
+    if marker is not None:
+        ax.axvline(marker, color="tab:green", ls=":", lw=1, label="snapshot graded")
+    ax.set_title(title, fontsize=10)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.legend(fontsize=7, loc="best")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", metadata={"Software": None})
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def add_curve(ctx: Any, name: str, values: Sequence[float], *, title: str, xlabel: str, ylabel: str,
+              thresholds: Sequence[float] | float | None, caption: str, smooth: int = 0,
+              marker: int | None = None) -> None:
+    """Attach a learning curve (PNG) to the check's feedback."""
+    png = learning_curve_png(list(values), title=title, xlabel=xlabel, ylabel=ylabel,
+                             threshold=list(thresholds) if isinstance(thresholds, Sequence) else thresholds,
+                             smooth=smooth, marker=marker)
+    ctx.artifact(name, png, caption)

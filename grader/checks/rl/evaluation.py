@@ -1,0 +1,147 @@
+"""Evaluating a policy in environments the grader owns, many episodes at once.
+
+The environment always lives in the grader process. A student policy is only
+ever asked "which actions for these observations?" (:class:`PolicyQuery`),
+for many episodes at once in lockstep, so one round trip over the sandbox
+boundary serves a whole batch of episodes. Episode seeds come from the
+check's seed, so a regrade replays the same episodes; the environments come
+from a per-thread pool (:func:`env_pool`) and are reset with each episode's
+seed, which forgets everything before it.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from grader.envs import episode_seeds, make_env, validate_actions
+from grader.seeding import derive_seed
+
+__all__ = ["EvalResult", "PolicyQuery", "env_pool", "evaluate_policy", "greedy_from_probs", "greedy_from_table"]
+
+
+class PolicyQuery(Protocol):
+    """Anything that maps a batch of observations to a batch of actions."""
+
+    def __call__(self, observations: np.ndarray) -> Any: ...
+
+
+class Deadline(Protocol):
+    def check_time(self) -> None: ...
+
+
+@dataclass
+class EvalResult:
+    """Per-episode outcome of an evaluation."""
+
+    returns: np.ndarray
+    lengths: np.ndarray
+    seeds: list[int]
+    wall_s: float = 0.0
+
+    @property
+    def mean(self) -> float:
+        return float(np.mean(self.returns))
+
+    @property
+    def std(self) -> float:
+        return float(np.std(self.returns))
+
+    @property
+    def sem(self) -> float:
+        """Standard error of the mean return."""
+        return float(np.std(self.returns, ddof=1) / math.sqrt(len(self.returns))) if len(self.returns) > 1 else 0.0
+
+    def details(self) -> dict[str, Any]:
+        return {"episodes": len(self.returns), "mean_return": round(self.mean, 4), "std_return": round(self.std, 4),
+                "standard_error": round(self.sem, 4), "min_return": float(np.min(self.returns)),
+                "max_return": float(np.max(self.returns)), "mean_length": float(np.mean(self.lengths)),
+                "returns": [float(r) for r in self.returns]}
+
+
+def env_pool(env_id: str, n: int, env_kwargs: dict[str, Any] | None = None) -> list[Any]:
+    """``n`` grader-side environments (:func:`grader.envs.make_env`), made once per thread and reused.
+
+    Every episode starts with ``reset(seed=...)``, which forgets everything before it, so reuse cannot
+    change a result; it saves time (a Taxi env builds its transition table, 15 to 30 ms). Per thread:
+    a Dask worker grades several submissions at once.
+    """
+    key = tuple(sorted((env_kwargs or {}).items()))
+    return _pool(env_id, n, key, threading.get_ident())
+
+
+@functools.cache
+def _pool(env_id: str, n: int, kwargs: tuple[tuple[str, Any], ...], thread: int) -> list[Any]:
+    return [make_env(env_id, derive_seed(0, env_id, "pool", i), **dict(kwargs)) for i in range(n)]
+
+
+def evaluate_policy(act: PolicyQuery, env_id: str, seed: int, n_episodes: int = 100, *,
+                    ctx: Deadline | None = None, env_kwargs: dict[str, Any] | None = None,
+                    who: str = "your policy", max_steps: int | None = None) -> EvalResult:
+    """Run ``n_episodes`` seeded episodes in lockstep, asking ``act`` for a batch of actions per step.
+
+    Args:
+        act: returns one action per observation row (the rows are the episodes still running).
+        env_id: gymnasium id (resolved with a helpful error for old ids).
+        seed: the check's evaluation seed; episode ``i`` resets with ``derive_seed(seed, "episode", i)``.
+        n_episodes: number of episodes.
+        ctx: anything with ``check_time()``, called every step (the check's budget).
+        env_kwargs: passed to ``gymnasium.make``.
+        who: how to name the policy in error messages.
+        max_steps: extra cap on steps per episode (on top of the env's own limit).
+    """
+    started = time.monotonic()
+    seeds = episode_seeds(seed, n_episodes)
+    envs = env_pool(env_id, n_episodes, env_kwargs)
+    obs = [env.reset(seed=s)[0] for env, s in zip(envs, seeds, strict=True)]
+    returns = np.zeros(n_episodes)
+    lengths = np.zeros(n_episodes, dtype=np.int64)
+    active = list(range(n_episodes))
+    space = envs[0].action_space
+    while active:
+        if ctx is not None:
+            ctx.check_time()
+        batch = np.stack([np.asarray(obs[i]) for i in active])
+        actions = validate_actions(act(batch), space, len(active), who=who)
+        still = []
+        for i, a in zip(active, actions, strict=True):
+            obs[i], reward, terminated, truncated, _ = envs[i].step(int(a))
+            returns[i] += float(reward)
+            lengths[i] += 1
+            if not (terminated or truncated or (max_steps is not None and lengths[i] >= max_steps)):
+                still.append(i)
+        active = still
+    return EvalResult(returns, lengths, seeds, time.monotonic() - started)
+
+
+def greedy_from_probs(probs_fn: Callable[[np.ndarray], Any], *, who: str = "predict_probs") -> PolicyQuery:
+    """A policy query that picks the most probable action of a probability-returning function."""
+    from grader.checks.numeric import as_array  # noqa: PLC0415
+
+    def act(observations: np.ndarray) -> np.ndarray:
+        probs = as_array(probs_fn(observations), what=f"{who}(states)")
+        if probs.ndim != 2 or probs.shape[0] != len(observations):
+            from grader.checks.outcomes import CheckFailed  # noqa: PLC0415
+
+            raise CheckFailed(f"{who}(states) should return one row of action probabilities per state: "
+                              f"shape ({len(observations)}, n_actions), got {probs.shape}")
+        return np.argmax(probs, axis=1)
+
+    return act
+
+
+def greedy_from_table(table: np.ndarray) -> PolicyQuery:
+    """The greedy policy of a (n_states, n_actions) table held in the grader (CEM policy, Q-table)."""
+    table = np.asarray(table, dtype=float)
+
+    def act(observations: np.ndarray) -> np.ndarray:
+        return np.argmax(table[np.asarray(observations, dtype=np.int64)], axis=1)
+
+    return act

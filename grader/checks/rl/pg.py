@@ -1,0 +1,170 @@
+"""REINFORCE, with or without a learned baseline, trained by the grader with the student's loss functions.
+
+The notebook's instructor cells define the networks (a factory such as
+``make_policy_network`` and the ``model`` built from it); the grader
+re-initialises ``model`` in place from the factory, seeded, and makes the Adam
+optimisers itself. Sessions are played in the grader's environments,
+``sessions_per_update`` in lockstep, with the student's ``predict_probs`` and
+``sample_actions`` (one round trip per step for the whole batch); one Adam
+step follows on the mean of the student's per-session losses (``compute_loss``,
+or with a baseline ``compute_baseline_losses`` returning ``(policy_loss,
+value_loss)``). Training stops as soon as the mean of the last ``window``
+training returns reaches ``target``, and the network *as it was then* (a
+snapshot) is evaluated greedily on new grader-seeded episodes: REINFORCE often
+collapses later. If the target is never reached, the snapshot with the best
+rolling mean is evaluated, so a run that collapses after it learned keeps its
+credit; a run whose rolling mean never reached ``min_training_mean`` earns
+nothing (a network that did not learn can still, by luck, play well greedily).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from grader.checks.outcomes import CheckFailed, Partial
+from grader.checks.rl.attempts import Attempt, score_thresholds
+from grader.checks.rl.budget import StepBudget
+from grader.checks.rl.calls import StudentSide
+from grader.checks.rl.curves import add_curve
+from grader.checks.rl.evaluation import env_pool, evaluate_policy, greedy_from_probs
+from grader.envs import validate_actions
+from grader.seeding import derive_seed
+from grader.wire import Ref
+
+__all__ = ["Reinforce"]
+
+
+@dataclass(frozen=True)
+class Reinforce:
+    """REINFORCE with the student's losses (see the module docstring)."""
+
+    env: str
+    thresholds: tuple[float, ...]
+    loss: str = "compute_loss"
+    """The student's loss: ``loss(model, states, actions, rewards, gamma=, entropy_coef=)``; with a baseline
+    ``loss(model, value_model, states, actions, rewards, gamma=, entropy_coef=) -> (policy_loss, value_loss)``."""
+    baseline: bool = False
+    model: str = "model"
+    """The notebook's policy network, re-initialised in place (the student's ``predict_probs`` uses it)."""
+    model_factory: str = "make_policy_network"
+    """The instructor cell's factory of the policy network."""
+    value_factory: str = "make_value_network"
+    """The instructor cell's factory of the value network (with a baseline)."""
+    predict: str = "predict_probs"
+    sample: str = "sample_actions"
+    lr: float = 0.03
+    value_lr: float = 0.01
+    gamma: float = 0.99
+    entropy_coef: float = 0.01
+    sessions_per_update: int = 10
+    target: float = 475.0
+    window: int = 100
+    max_episodes: int = 1500
+    min_training_mean: float = 100.0
+    env_kwargs: dict[str, Any] | None = None
+    eval_episodes: int = 100
+    max_env_steps: int = 0
+    """0: the protocol's own bound (every episode at the step limit)."""
+    attempts: int = 2
+
+    kind = "reinforce"
+
+    def required(self) -> tuple[str, ...]:
+        names = (self.model, self.model_factory, self.predict, self.sample, self.loss)
+        return (*names, self.value_factory) if self.baseline else names
+
+    def _rollout(self, ctx: Any, side: StudentSide, envs: list[Any], seeds: list[int], budget: StepBudget,
+                 trained: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Play one episode in each env in lockstep: one round trip per step for the whole batch."""
+        obs = [env.reset(seed=s)[0] for env, s in zip(envs, seeds, strict=True)]
+        states: list[list[np.ndarray]] = [[] for _ in envs]
+        actions: list[list[int]] = [[] for _ in envs]
+        rewards: list[list[float]] = [[] for _ in envs]
+        active = list(range(len(envs)))
+        space = envs[0].action_space
+        names = [self.predict, self.sample]
+        where = f"In the grader's training, episodes {trained + 1} to {trained + len(envs)}"
+        while active:
+            batch = np.stack([obs[i] for i in active]).astype(np.float32)
+            chosen = side.call("pg_act", Ref(self.predict), Ref(self.sample), names, batch, where=where)
+            chosen = validate_actions(chosen, space, len(active), who=f"{self.sample}({self.predict}(states))")
+            budget.spend(len(active))
+            still = []
+            for i, a in zip(active, chosen, strict=True):
+                states[i].append(obs[i])
+                actions[i].append(int(a))
+                obs[i], reward, terminated, truncated, _ = envs[i].step(int(a))
+                rewards[i].append(float(reward))
+                if not (terminated or truncated):
+                    still.append(i)
+            active = still
+        return [(np.asarray(s, dtype=np.float32), np.asarray(a, dtype=np.int64), np.asarray(r, dtype=np.float32))
+                for s, a, r in zip(states, actions, rewards, strict=True)]
+
+    def attempt(self, ctx: Any, side: StudentSide, seed: int, number: int = 1) -> Attempt:
+        ctx.student.seed(derive_seed(seed, "student-rng"))
+        started = side.call("pg_start", Ref(self.model), self.model, Ref(self.model_factory), self.model_factory,
+                            derive_seed(seed, "init"), self.lr,
+                            Ref(self.value_factory) if self.baseline else None, self.value_factory,
+                            self.value_lr if self.baseline else None, where="While the grader set up training")
+        if started.get("problem"):
+            raise CheckFailed(str(started["problem"]))
+        envs = env_pool(self.env, self.sessions_per_update, self.env_kwargs)
+        step_limit = int(envs[0].spec.max_episode_steps or 10**4)
+        budget = StepBudget(ctx, self.max_env_steps or self.max_episodes * step_limit)
+        returns: list[float] = []
+        reached_at: int | None = None
+        best, best_at = -math.inf, 0
+        while len(returns) < self.max_episodes:
+            seeds = [derive_seed(seed, "train-episode", len(returns) + i) for i in range(self.sessions_per_update)]
+            sessions = self._rollout(ctx, side, envs, seeds, budget, len(returns))
+            returns.extend(float(np.sum(r)) for _, _, r in sessions)
+            new_best = False
+            if len(returns) >= self.window:
+                rolling = float(np.mean(returns[-self.window:]))
+                if rolling >= self.target:
+                    reached_at = len(returns)
+                    side.call("pg_snapshot", where="While the grader copied your network")
+                    best, best_at = rolling, len(returns)
+                    break
+                if rolling > best:
+                    best, best_at, new_best = rolling, len(returns), True
+            side.call("pg_train", Ref(self.loss), self.loss, sessions, self.gamma, self.entropy_coef, new_best,
+                      where=f"While the grader trained your policy (after {len(returns)} episodes)")
+        probs = greedy_from_probs(lambda obs: side.call("pg_snapshot_probs", obs, where="Evaluating your network"),
+                                  who="the snapshot")
+        ev = evaluate_policy(probs, self.env, derive_seed(seed, "evaluation"), self.eval_episodes, ctx=ctx,
+                             env_kwargs=self.env_kwargs, who="the graded snapshot")
+        what = f"greedy mean return of the graded snapshot over {self.eval_episodes} new episodes"
+        partial = score_thresholds(ev.mean, self.thresholds, what=what)
+        if best < self.min_training_mean:
+            partial = Partial(0.0, f"The policy did not learn: the mean of {self.window} training returns never "
+                                   f"reached {self.min_training_mean:g}, so the {what} ({ev.mean:.1f}) earns nothing.")
+        if reached_at is not None:
+            story = (f"Training reached a mean of {self.target:g} over the last {self.window} episodes after "
+                     f"{reached_at} episodes; the network at that moment was evaluated. ")
+        else:
+            story = (f"Training did not reach a mean of {self.target:g} over {self.window} episodes within "
+                     f"{self.max_episodes} episodes (best mean {best:.1f}, after {best_at} episodes); the network at "
+                     "that best moment was evaluated. ")
+        attempt_no = number
+        title = "REINFORCE with a baseline" if self.baseline else "REINFORCE"
+        add_curve(ctx, f"learning_curve_attempt_{attempt_no}.png", returns,
+                  title=f"{title} on {self.env}: attempt {attempt_no} (seed {seed})", xlabel="training episode",
+                  ylabel="training return", thresholds=self.target, smooth=self.window, marker=best_at,
+                  caption=f"Training returns of attempt {attempt_no}, the target {self.target:g} (dashed) and the "
+                  "graded snapshot (dotted).")
+        details = {"training": {"episodes": len(returns), "env_steps": budget.used, "target_reached_at": reached_at,
+                                "graded_snapshot_episode": best_at, "best_rolling_mean": round(best, 4),
+                                "training_returns": returns},
+                   "seeds": {"student_rng": derive_seed(seed, "student-rng"), "init": derive_seed(seed, "init"),
+                             "evaluation": derive_seed(seed, "evaluation")},
+                   "evaluation": ev.details()}
+        return Attempt(seed, partial.fraction, story + partial.message, details)
+
+    def describe(self) -> dict[str, Any]:
+        return asdict(self)
