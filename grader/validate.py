@@ -123,7 +123,8 @@ def seed_sweep(assignment: Assignment, n_seeds: int, *, console: object | None =
             budget = spec.timeout_s or assignment.limits.check_timeout_s
             ctx = CheckContext(spec=spec, student=LocalStudent(namespace), seed=plan.check(spec.name),
                                assignment=assignment.name, deadline=time.monotonic() + budget,
-                               reference_module=checks.reference if spec.hidden else None)
+                               reference_module=checks.reference if spec.hidden else None,
+                               data_dir=assignment.public_dir)
             result = run_check(spec, checks.functions[spec.name], ctx)
             fractions.append(result.score / spec.points if spec.points else 1.0)
             for key, value in result.details.items():

@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 import torch
 
+from grader.checks.rl import TabularModel, linear_actions
 from grader.envs import make_env
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -46,7 +47,7 @@ REF = COURSE.reference
 ASSIGNMENT = COURSE.assignment
 BUILD = _load("a2_build_solution", PRIVATE / "build_solution.py")
 MAKE_EXAMPLES = _load("a2_make_examples", EXAMPLES / "make_examples.py")
-PERFORMANCE = set(CHECKS.PROTOCOLS)
+PERFORMANCE = set(COURSE.protocols)
 
 
 @pytest.fixture(autouse=True)
@@ -93,7 +94,7 @@ def test_assignment_shape() -> None:
     for name in PERFORMANCE:
         spec = ASSIGNMENT.check(name)
         assert spec.visibility == "visible" and spec.timeout_s is not None and spec.kind == "performance", name
-        protocol = CHECKS.PROTOCOLS[name]
+        protocol = COURSE.protocols[name]
         assert len(protocol.thresholds) == 3 and list(protocol.thresholds) == sorted(protocol.thresholds)
         assert spec.points % 3 == 0, "each of the three thresholds earns a third"
     assert {c.name for c in ASSIGNMENT.checks if c.kind == "performance"} == PERFORMANCE
@@ -190,7 +191,7 @@ def test_mlp_policy_fits_and_predicts() -> None:
 
 def test_tabular_model_replays_the_real_environment() -> None:
     """The Taxi table the CEM check simulates with gives exactly the trajectories of ``env.step``."""
-    model = CHECKS.TabularModel.of("Taxi-v4")
+    model = TabularModel.of("Taxi-v4")
     assert (model.n_states, model.n_actions, model.max_steps) == (500, 6, 200)
     rng = np.random.default_rng(3)
     policy = rng.dirichlet(np.ones(6), size=500)
@@ -214,8 +215,8 @@ def test_tabular_model_replays_the_real_environment() -> None:
 def test_linear_policy_actions() -> None:
     w = np.array([[1.0, 0, 0, 0, -0.5], [0, 0, 0, 0, 1.0]])
     obs = np.array([[1.0, 5, 5, 5], [0.0, 0, 0, 0]])
-    assert CHECKS.linear_actions(w, obs).tolist() == [1, 1]
-    assert CHECKS.linear_actions(w[:1], obs[1:]).tolist() == [0]
+    assert linear_actions(w, obs).tolist() == [1, 1]
+    assert linear_actions(w[:1], obs[1:]).tolist() == [0]
 
 
 # ====================================================================== the notebooks
@@ -331,13 +332,17 @@ def test_performance_checks_are_deterministic_and_report_curves() -> None:
         assert len(attempt["evaluation"]["returns"]) == 100
         assert attempt["training"]["env_steps"] > 0
         assert [a.mime for a in first.artifacts] == ["image/png"]
-        thresholds = ", ".join(f">= {t:g}" for t in CHECKS.PROTOCOLS[name].thresholds)
+        thresholds = ", ".join(f">= {t:g}" for t in COURSE.protocols[name].thresholds)
         assert thresholds in first.output
 
 
-def test_env_step_budget_ends_the_check_as_a_timeout(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(CHECKS, "EV_SARSA_CLIFF", dataclasses.replace(CHECKS.EV_SARSA_CLIFF, max_env_steps=2000))
-    result = COURSE.run("ev_sarsa_cliffwalking", V.namespace(), "budget")
+def test_env_step_budget_ends_the_check_as_a_timeout() -> None:
+    name = "ev_sarsa_cliffwalking"
+    COURSE.with_protocol(name, dataclasses.replace(COURSE.protocols[name], max_env_steps=2000))
+    try:
+        result = COURSE.run(name, V.namespace(), "budget")
+    finally:
+        COURSE.with_protocol(name, COURSE.protocols[name])
     assert result.status == "timeout" and result.score == 0
     assert "2000 environment steps" in result.output and "Training stopped after" in result.output
     assert result.details["training_when_stopped"]["episodes_finished"] < 500

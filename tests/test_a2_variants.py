@@ -39,7 +39,7 @@ def _load(name: str, path: Path) -> Any:
 
 V = _load("a2_variants", PRIVATE / "variants.py")
 COURSE = V.Course.load()
-PERFORMANCE = set(COURSE.public.PROTOCOLS)
+PERFORMANCE = set(COURSE.protocols)
 STUDENT = "variant-tests"
 
 

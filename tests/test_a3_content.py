@@ -209,8 +209,10 @@ def test_solution_notebook_is_current_and_well_formed() -> None:
     assert all(t in ((), ("instructor",), ("skip-grading",)) for t in tags)
     network_cell = next(c.source for c in committed.cells if "def make_policy_network" in c.source)
     assert "nn.Linear(state_dim, HIDDEN_SIZE), nn.ReLU(), nn.Linear(HIDDEN_SIZE, n_actions)" in network_cell
-    assert "HIDDEN_SIZE = 16" in network_cell and f"LEARNING_RATE = {PUBLIC_CHECKS.PROTOCOL.lr}" in network_cell
-    assert f"VALUE_LEARNING_RATE = {PUBLIC_CHECKS.PROTOCOL.value_lr}" in "\n".join(c.source for c in committed.cells)
+    protocol = ASSIGNMENT.check("q9_baseline_learns").training
+    assert "HIDDEN_SIZE = 16" in network_cell and f"LEARNING_RATE = {protocol.lr}" in network_cell
+    assert f"VALUE_LEARNING_RATE = {protocol.value_lr}" in "\n".join(c.source for c in committed.cells)
+    assert ASSIGNMENT.check("q6_reinforce_learns").training.lr == protocol.lr
     assert H.HIDDEN_SIZE == 16
 
 
@@ -337,60 +339,72 @@ def _scripted_student(good: bool) -> LocalStudent:
     def compute_loss(model: torch.nn.Module, *_args: Any, **_kwargs: Any) -> torch.Tensor:
         return sum(p.sum() for p in model.parameters())
 
-    return LocalStudent({"model": model, "predict_probs": predict_probs, "sample_actions": sample_actions,
-                         "compute_loss": compute_loss})
+    return LocalStudent({"model": model, "make_policy_network": H.make_policy_network, "predict_probs": predict_probs,
+                         "sample_actions": sample_actions, "compute_loss": compute_loss})
 
 
 def _run_protocol(student: LocalStudent, seed: int, protocol: Any) -> Any:
+    """One attempt of the REINFORCE protocol (``grader.checks.rl.Reinforce``), as the learning check runs it."""
+    from grader.checks.rl import StudentSide  # noqa: PLC0415
+
     spec = ASSIGNMENT.check("q6_reinforce_learns")
     ctx = CheckContext(spec=spec, student=student, seed=seed, assignment=ASSIGNMENT.name,
-                       deadline=time.monotonic() + 120)
-    PUBLIC_CHECKS.install_harness(ctx)
-    return PUBLIC_CHECKS.train_and_evaluate(ctx, seed, "compute_loss", baseline=False, protocol=protocol)
+                       deadline=time.monotonic() + 120, data_dir=ASSIGNMENT.public_dir)
+    return protocol.attempt(ctx, StudentSide(ctx, protocol.harness), seed)
 
 
 def _updates_seen(student: LocalStudent, seed: int, lr: float) -> float:
     torch.manual_seed(derive_seed(seed, "init"))
     init = H.make_policy_network()
-    snap = student.call("harness:copy_state")
+    snap = student.call("harness:pg_snapshot_state")["value"]
     steps = [(p.detach().double().numpy() - snap[k]) / lr for k, p in zip(snap, init.parameters(), strict=True)]
     flat = np.concatenate([s.ravel() for s in steps])
     assert np.allclose(flat, flat[0], atol=1e-4)
     return float(flat[0])
 
 
+def _protocol(**changes: Any) -> Any:
+    import dataclasses  # noqa: PLC0415
+
+    return dataclasses.replace(ASSIGNMENT.check("q6_reinforce_learns").training, **changes)
+
+
 def test_training_stops_at_the_target_and_grades_that_snapshot() -> None:
-    protocol = PUBLIC_CHECKS.Protocol(max_episodes=300)
+    protocol = _protocol(max_episodes=300)
     student = _scripted_student(good=True)
     run = _run_protocol(student, 11, protocol)
+    training = run.details["training"]
     # The controller balances the pole for 500 steps: the target is met by the first 100 episodes,
     # after 9 updates; the 10th batch's update is never applied.
-    assert run.reached_at == 100 == run.graded_episode == len(run.returns)
-    assert min(run.returns) == 500
+    assert training["target_reached_at"] == 100 == training["graded_snapshot_episode"] == training["episodes"]
+    assert min(training["training_returns"]) == 500
     assert _updates_seen(student, 11, protocol.lr) == pytest.approx(9, abs=1e-3)
     # The snapshot is what was evaluated, greedily, on grader-seeded episodes.
-    assert run.evaluation.seeds == [derive_seed(derive_seed(11, "evaluation"), "episode", i) for i in range(100)]
+    assert run.details["seeds"]["evaluation"] == derive_seed(11, "evaluation")
+    assert run.details["evaluation"]["episodes"] == 100 and run.fraction == 1.0
 
 
 def test_without_the_target_the_best_moment_is_graded() -> None:
-    protocol = PUBLIC_CHECKS.Protocol(max_episodes=200)
+    protocol = _protocol(max_episodes=200)
     student = _scripted_student(good=False)
-    run = _run_protocol(student, 12, protocol)
-    assert run.reached_at is None and len(run.returns) == 200
-    rolling = [np.mean(run.returns[i - 100:i]) for i in range(100, 201, 10)]
-    assert run.best_rolling == pytest.approx(max(rolling))
+    training = _run_protocol(student, 12, protocol).details["training"]
+    returns = training["training_returns"]
+    assert training["target_reached_at"] is None and len(returns) == 200
+    rolling = [np.mean(returns[i - 100:i]) for i in range(100, 201, 10)]
+    assert training["best_rolling_mean"] == pytest.approx(max(rolling))
     best_at = 100 + 10 * int(np.argmax(rolling))
-    assert run.graded_episode == best_at
+    assert training["graded_snapshot_episode"] == best_at
     assert _updates_seen(student, 12, protocol.lr) == pytest.approx(best_at // 10 - 1, abs=1e-3)
 
 
 def test_training_is_deterministic() -> None:
-    protocol = PUBLIC_CHECKS.Protocol(max_episodes=120, eval_episodes=10)
+    protocol = _protocol(max_episodes=120, eval_episodes=10)
     runs = []
     for _ in range(2):
         student = VARIANTS.local_student(VARIANTS.fill({}))
         run = _run_protocol(student, 5, protocol)
-        runs.append((run.returns, run.evaluation.returns.tolist(), student.call("harness:copy_state")))
+        runs.append((run.details["training"]["training_returns"], run.details["evaluation"]["returns"],
+                     student.call("harness:pg_snapshot_state")["value"]))
     assert runs[0][:2] == runs[1][:2]
     for k in runs[0][2]:
         np.testing.assert_array_equal(runs[0][2][k], runs[1][2][k])
@@ -402,10 +416,11 @@ def test_learning_checks_pass_on_the_solution(name: str) -> None:
     result = graded(EXAMPLES / "full_marks.ipynb", name, "full_marks")
     assert result.status == "passed", result.output
     attempt = result.details["attempts"][0]
-    assert attempt["target_reached_at"] is not None or attempt["best_rolling_mean"] > 300
-    assert attempt["evaluation"]["episodes"] == 100 and len(attempt["training_returns"]) == attempt["episodes_trained"]
+    training = attempt["training"]
+    assert training["target_reached_at"] is not None or training["best_rolling_mean"] > 300
+    assert attempt["evaluation"]["episodes"] == 100 and len(training["training_returns"]) == training["episodes"]
     assert result.artifacts and result.artifacts[0].mime == "image/png"
-    assert result.details["protocol"]["target"] == 475.0
+    assert result.details["protocol"]["target"] == 475.0 and result.details["protocol"]["name"] == "reinforce"
 
 
 # ====================================================================== (e) the example submissions

@@ -81,7 +81,7 @@ def run_many(course: V.Course, check: str, variant: V.Variant | None, n: int, lo
 
 def unit_table(course: V.Course) -> dict[str, list[str]]:
     """For every variant, the unit checks (and only those) it fails, with the seed of student calib-000."""
-    performance = set(course.public.PROTOCOLS)
+    performance = set(course.protocols)
     out = {}
     for variant in V.VARIANTS.values():
         failed = []
@@ -105,7 +105,7 @@ def _fmt(x: float | None, digits: int = 2) -> str:
 def _protocol_rows(course: V.Course) -> list[str]:
     rows = ["| check | points | protocol | env-step budget | wall-clock budget | thresholds (a third each) |",
             "|---|---|---|---|---|---|"]
-    for name, p in course.public.PROTOCOLS.items():
+    for name, p in course.protocols.items():
         spec = course.spec(name)
         fields = {k: v for k, v in asdict(p).items() if k not in ("thresholds", "max_env_steps", "attempts")}
         text = ", ".join(f"{k}={v}" for k, v in fields.items())
@@ -119,7 +119,7 @@ def _reference_rows(course: V.Course, data: dict[str, Any]) -> list[str]:
             "first attempt: min / median / max | lowest margin over the top threshold | in standard errors | "
             "env steps (max) | time per check (max) |", "|---|---|---|---|---|---|---|---|---|---|"]
     for name, runs in data["reference"].items():
-        p = course.public.PROTOCOLS[name]
+        p = course.protocols[name]
         firsts = [r["attempts"][0] for r in runs if r["attempts"]]
         values: list[float] = [a["value"] for a in firsts if a["value"] is not None]
         full = sum(r["fraction"] >= 1.0 for r in runs)
@@ -246,7 +246,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     started = time.monotonic()
     course = V.Course.load()
-    checks = [c for c in course.public.PROTOCOLS if not args.only or c in args.only.split(",")]
+    checks = [c for c in course.protocols if not args.only or c in args.only.split(",")]
     seeds_for = {k: int(v) for k, v in (item.split("=") for item in args.seeds_for)}
     data: dict[str, Any] = {"n_seeds": args.seeds, "n_variant_seeds": args.variant_seeds, "seeds_for": seeds_for,
                             "reference": {}, "variants": {}, "unit": {}}

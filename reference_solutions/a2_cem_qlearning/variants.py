@@ -23,6 +23,7 @@ from types import ModuleType
 from typing import Any
 
 from grader.checks.context import CheckContext
+from grader.checks.rl import declared_check
 from grader.config import Assignment, CheckSpec, load_assignment
 from grader.grading import run_check
 from grader.local import LocalStudent
@@ -283,12 +284,23 @@ class Course:
         public = load_module("rlgrade_course.a2_cem_qlearning.checks", assignment.public_checks_file)
         hidden = load_module("rlgrade_course.a2_cem_qlearning.hidden_checks", HERE / "hidden_checks.py")
         reference = load_module("rlgrade_course.a2_cem_qlearning.reference", REFERENCE_FILE)
-        functions = {c.name: getattr(hidden if c.hidden else public, c.function) for c in assignment.checks}
+        functions = {c.name: declared_check(c.training) if c.training else getattr(hidden if c.hidden else public,
+                                                                                   c.function)
+                     for c in assignment.checks}
         return cls(assignment, functions, reference)
 
     @property
     def public(self) -> ModuleType:
         return sys.modules["rlgrade_course.a2_cem_qlearning.checks"]
+
+    @property
+    def protocols(self) -> dict[str, Any]:
+        """The performance checks' training protocols, as ``assignment.toml`` declares them."""
+        return {c.name: c.training for c in self.assignment.checks if c.training is not None}
+
+    def with_protocol(self, name: str, protocol: Any) -> None:
+        """Run check ``name`` with another protocol from now on (tests shrink budgets this way)."""
+        self.functions[name] = declared_check(protocol)
 
     def spec(self, name: str) -> CheckSpec:
         return self.assignment.check(name)

@@ -79,10 +79,11 @@ def _learning_row(result: CheckResult, wall: float) -> dict[str, Any]:
     attempts = result.details.get("attempts", [])
     return {
         "fraction": result.score / result.max_score, "status": result.status, "wall_s": round(wall, 2),
-        "attempts": [{"seed": a["seed"], "fraction": a["fraction"], "episodes": a["episodes_trained"],
-                      "reached_at": a["target_reached_at"], "best_rolling": a["best_rolling_mean"],
+        "attempts": [{"seed": a["seed"], "fraction": a["fraction"], "episodes": a["training"]["episodes"],
+                      "reached_at": a["training"]["target_reached_at"],
+                      "best_rolling": a["training"]["best_rolling_mean"],
                       "eval_mean": a["evaluation"]["mean_return"], "eval_min": a["evaluation"]["min_return"]}
-                     for a in attempts],
+                     for a in attempts if "evaluation" in a],
         "message": result.output[:300],
     }
 
@@ -152,8 +153,8 @@ def _learning_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def report(assignment: Assignment, results: dict[str, Any], n_seeds: int, n_variant_seeds: int) -> str:
-    checks_mod = sys.modules[f"rlgrade_course.{assignment.name}.checks"]
-    protocol = asdict(checks_mod.PROTOCOL)
+    protocol = {k: v for k, v in asdict(assignment.check("q6_reinforce_learns").training).items()
+                if k not in ("loss", "baseline")}
     lines = [
         f"# Calibration of Assignment 3 (`{assignment.name}`, version {assignment.version})",
         "",
@@ -167,7 +168,8 @@ def report(assignment: Assignment, results: dict[str, Any], n_seeds: int, n_vari
         f"python {platform.python_version()}, torch {importlib.metadata.version('torch')}, "
         f"gymnasium {importlib.metadata.version('gymnasium')}, numpy {importlib.metadata.version('numpy')}.",
         "",
-        "## The learning protocol (`checks.PROTOCOL`)",
+        "## The learning protocol (`[checks.training]` of `q6_reinforce_learns`; `q9_baseline_learns` adds "
+        "the baseline)",
         "",
         "| setting | value |",
         "|---|---|",

@@ -60,7 +60,7 @@ def best_of_attempts(ctx: Any, run: Callable[[int], Attempt], attempts: int = 2)
                 attempt = run(seed)
             except CheckTimeout as exc:
                 records.append({"seed": seed, "fraction": 0.0, "timeout": str(exc),
-                                **ctx.details.pop("training_when_stopped", {})})
+                                "training": dict(ctx.details.get("training_when_stopped", {}))})
                 if not done:
                     raise
                 break

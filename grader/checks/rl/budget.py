@@ -25,5 +25,5 @@ class StepBudget:
     def spend(self, n: int = 1) -> None:
         self.used += n
         if self.used > self.max_steps:
-            raise CheckTimeout(f"training used more than its budget of {self.max_steps:,} environment steps")
+            raise CheckTimeout(f"training used more than its budget of {self.max_steps} environment steps")
         self.ctx.check_time()

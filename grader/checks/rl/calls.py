@@ -19,6 +19,19 @@ __all__ = ["SOURCE", "StudentSide", "student_error"]
 
 SOURCE = (Path(__file__).resolve().parent / "student_side.py").read_text(encoding="utf-8")
 """The helpers' source, sent to the sandbox (it holds no secrets)."""
+MODULE = "rlgrade_rl"
+"""The name of the helpers' module in the sandbox's harness namespace, apart from an assignment's own helpers."""
+_INSTALL = f"""
+def _rlgrade_install(source):
+    import types
+    module = types.ModuleType({MODULE!r})
+    exec(compile(source, "<rlgrade training helpers>", "exec"), module.__dict__)
+    return module
+
+
+{MODULE} = _rlgrade_install({SOURCE!r})
+del _rlgrade_install
+"""
 
 
 def student_error(where: str, report: dict[str, Any]) -> CheckFailed:
@@ -37,14 +50,23 @@ def student_error(where: str, report: dict[str, Any]) -> CheckFailed:
 class StudentSide:
     """Calls of the training helpers on the student's side of one check."""
 
-    def __init__(self, ctx: Any) -> None:
+    def __init__(self, ctx: Any, assignment_module: str | None = None) -> None:
+        """Install the helpers (and ``assignment_module``, a public file of the assignment, if given)."""
         self.ctx = ctx
-        ctx.student.harness(SOURCE)
+        if assignment_module:
+            from grader.errors import ConfigError  # noqa: PLC0415
+
+            path = Path(ctx.data_dir or ".") / assignment_module
+            try:
+                ctx.student.harness(path.read_text(encoding="utf-8"))
+            except OSError as exc:
+                raise ConfigError(f"the training's harness module {path} cannot be read: {exc}") from None
+        ctx.student.harness(_INSTALL)
 
     def call(self, helper: str, *args: Any, where: str) -> Any:
         """``helper(*args)`` on the student's side; ``where`` says what the grader was doing, for messages."""
         try:
-            reply = self.ctx.student.call(f"harness:{helper}", *args)
+            reply = self.ctx.student.call(f"harness:{MODULE}.{helper}", *args)
         except StudentCodeError as exc:
             # Student code raised outside a named call (a missing method, a property): say so, plainly.
             tb = "\n".join(exc.traceback)

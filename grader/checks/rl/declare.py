@@ -97,7 +97,7 @@ def train(ctx: Any, protocol: Any) -> Partial:
     for name in protocol.required():
         if not ctx.student.has(name):
             raise MissingName(name)
-    side = StudentSide(ctx)
+    side = StudentSide(ctx, getattr(protocol, "harness", None))
     ctx.details["protocol"] = {"name": protocol.kind, **dataclasses.asdict(protocol)}
     numbers = itertools.count(1)
     try:

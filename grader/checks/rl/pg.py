@@ -51,9 +51,13 @@ class Reinforce:
     model: str = "model"
     """The notebook's policy network, re-initialised in place (the student's ``predict_probs`` uses it)."""
     model_factory: str = "make_policy_network"
-    """The instructor cell's factory of the policy network."""
+    """The instructor cell's factory of the policy network: a notebook name, or ``harness:NAME`` for a function
+    of the assignment's ``harness`` module (then a student who redefines the notebook's factory changes
+    nothing: ``model`` must still be that network)."""
     value_factory: str = "make_value_network"
-    """The instructor cell's factory of the value network (with a baseline)."""
+    """The factory of the value network (with a baseline), likewise."""
+    harness: str | None = None
+    """A public file of the assignment (``harness.py``) installed on the student's side before training."""
     predict: str = "predict_probs"
     sample: str = "sample_actions"
     lr: float = 0.03
@@ -75,7 +79,8 @@ class Reinforce:
 
     def required(self) -> tuple[str, ...]:
         names = (self.model, self.model_factory, self.predict, self.sample, self.loss)
-        return (*names, self.value_factory) if self.baseline else names
+        names = (*names, self.value_factory) if self.baseline else names
+        return tuple(n for n in names if not n.startswith("harness:"))
 
     def _rollout(self, ctx: Any, side: StudentSide, envs: list[Any], seeds: list[int], budget: StepBudget,
                  trained: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
@@ -107,9 +112,10 @@ class Reinforce:
 
     def attempt(self, ctx: Any, side: StudentSide, seed: int, number: int = 1) -> Attempt:
         ctx.student.seed(derive_seed(seed, "student-rng"))
-        started = side.call("pg_start", Ref(self.model), self.model, Ref(self.model_factory), self.model_factory,
-                            derive_seed(seed, "init"), self.lr,
-                            Ref(self.value_factory) if self.baseline else None, self.value_factory,
+        started = side.call("pg_start", Ref(self.model), self.model, Ref(self.model_factory),
+                            self.model_factory.removeprefix("harness:"), derive_seed(seed, "init"), self.lr,
+                            Ref(self.value_factory) if self.baseline else None,
+                            self.value_factory.removeprefix("harness:"),
                             self.value_lr if self.baseline else None, where="While the grader set up training")
         if started.get("problem"):
             raise CheckFailed(str(started["problem"]))

@@ -236,8 +236,9 @@ def pg_start(model: Any, model_name: str, factory: Any, factory_name: str, seed:
         torch.manual_seed(seed)
         fresh = _student(factory_name, factory)
         if type(fresh) is not type(model) or _architecture(fresh) != _architecture(model):
-            return {"problem": f"`{model_name}` is not the network {factory_name}() makes; the grader trains "
-                               "that network, so run the instructor's cell as given and do not redefine the name."}
+            return {"problem": f"`{model_name}` is not the network of the instructor's cell ({factory_name}()); the "
+                               "grader trains that network, so run the instructor's cell as given and do not "
+                               "redefine the name."}
         with torch.no_grad():
             for p, q in zip(model.parameters(), fresh.parameters(), strict=True):
                 p.copy_(q)
