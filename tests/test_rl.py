@@ -1,0 +1,284 @@
+"""The framework's training protocols (grader/checks/rl), on small environments, in-process.
+
+The student is a namespace behind :class:`grader.local.LocalStudent` (every value still crosses the
+wire format); the sandboxed runs are the course's (tests/test_a2_content.py, tests/test_a3_content.py)
+and the scaffolds' (tests/test_scaffold.py).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import textwrap
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from grader.checks.context import CheckContext
+from grader.checks.rl import (
+    StudentSide,
+    TabularCEM,
+    TabularTD,
+    declared_check,
+    protocol_from_table,
+)
+from grader.config import CheckSpec, load_assignment
+from grader.errors import ConfigError
+from grader.grading import run_check
+from grader.local import LocalStudent
+from grader.results import CheckResult
+
+Q_AGENT = '''
+import random
+from collections import defaultdict
+
+
+class QLearningAgent:
+    def __init__(self, alpha, epsilon, discount, get_legal_actions):
+        self.q = defaultdict(lambda: defaultdict(float))
+        self.alpha, self.epsilon, self.discount, self.legal = alpha, epsilon, discount, get_legal_actions
+        self.calls = []
+
+    def get_qvalue(self, s, a):
+        return self.q[s][a]
+
+    def get_value(self, s):
+        return max(self.q[s][a] for a in self.legal(s))
+
+    def update(self, s, a, r, s2, terminated):
+        self.calls.append(terminated)
+        target = r + (0.0 if terminated else self.discount * self.get_value(s2))
+        self.q[s][a] = (1 - self.alpha) * self.q[s][a] + self.alpha * target
+
+    def get_best_action(self, s):
+        return max(self.legal(s), key=lambda a: self.q[s][a])
+
+    def get_action(self, s):
+        if random.random() < self.epsilon:
+            return random.choice(self.legal(s))
+        return self.get_best_action(s)
+'''
+
+SARSA_AGENT = Q_AGENT.replace("class QLearningAgent", "class SarsaAgent").replace(
+    '''    def update(self, s, a, r, s2, terminated):
+        self.calls.append(terminated)
+        target = r + (0.0 if terminated else self.discount * self.get_value(s2))''',
+    '''    def update(self, s, a, r, s2, next_action):
+        self.calls.append(next_action)
+        self.last_next = next_action
+        target = r + self.discount * self.q[s2][next_action]''').replace(
+    '''    def get_action(self, s):
+        if random.random()''', '''    def get_action(self, s):
+        self.asked = getattr(self, "asked", 0) + 1
+        if random.random()''')
+
+FROZEN = {"env": "FrozenLake-v1", "env_kwargs": {"is_slippery": False}}
+
+
+def td(**changes: Any) -> TabularTD:
+    base = TabularTD(agent="QLearningAgent", n_episodes=400, thresholds=(0.5, 0.9), max_env_steps=50_000,
+                     agent_kwargs={"alpha": 0.5, "epsilon": 1.0, "discount": 0.95},
+                     legal_actions_kwarg="get_legal_actions", epsilon=1.0, epsilon_decay=0.99, eval_episodes=20,
+                     **FROZEN)
+    return dataclasses.replace(base, **changes)
+
+
+def namespace(*sources: str) -> dict[str, Any]:
+    ns: dict[str, Any] = {"__name__": "__notebook__"}
+    for source in sources:
+        exec(textwrap.dedent(source), ns)  # noqa: S102 - the tests' own student code
+    return ns
+
+
+def grade(protocol: Any, ns: dict[str, Any], seed: int = 7, budget: float = 120) -> CheckResult:
+    spec = CheckSpec("training", "q", 10.0, "visible", "training", kind="performance", training=protocol)
+    ctx = CheckContext(spec=spec, student=LocalStudent(ns), seed=seed, assignment="x",
+                       deadline=time.monotonic() + budget)
+    return run_check(spec, declared_check(protocol), ctx)
+
+
+def comparable(result: CheckResult) -> tuple[Any, ...]:
+    return result.status, result.score, result.output, result.details
+
+
+# --------------------------------------------------------------------- declaring a protocol
+
+
+def test_a_training_table_becomes_its_protocol() -> None:
+    protocol = protocol_from_table({"protocol": "tabular_td", "agent": "A", "env": "Taxi-v4", "n_episodes": 10,
+                                    "thresholds": [1, 2.5], "max_env_steps": 100,
+                                    "agent_kwargs": {"sizes": [20, 20], "alpha": 0.5}}, "here")
+    assert isinstance(protocol, TabularTD) and protocol.thresholds == (1.0, 2.5)
+    assert protocol.agent_kwargs == {"sizes": (20, 20), "alpha": 0.5}  # TOML has no tuples
+
+
+@pytest.mark.parametrize(("table", "message"), [
+    ({"protocol": "tabular-td"}, "did you mean 'tabular_td'"),
+    ({"protocol": "tabular_td", "agent": "A", "env": "E", "n_episodes": 1, "thresholds": [1], "max_env_steps": 1,
+      "n_episode": 3}, "did you mean 'n_episodes'"),
+    ({"protocol": "tabular_td", "agent": "A", "env": "E", "thresholds": [1]}, "needs n_episodes, max_env_steps"),
+    ({"protocol": "weights_cem", "env": "E", "max_iterations": 1, "target": 1, "thresholds": []}, "at least one"),
+    ({"protocol": "weights_cem", "env": "E", "max_iterations": 1, "target": 1, "thresholds": ["high"]},
+     "list of numbers"),
+])
+def test_a_wrong_training_table_is_a_config_error(table: dict[str, Any], message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        protocol_from_table(table, "assignment.toml: checks[3]")
+
+
+def test_a_declared_check_needs_no_function(tmp_path: Path) -> None:
+    public = tmp_path / "assignments" / "fl"
+    public.mkdir(parents=True)
+    (public / "checks.py").write_text("")
+    toml = '''title = "FrozenLake"
+seed = 1
+[[questions]]
+id = "q1"
+title = "1. Q-learning"
+[[checks]]
+name = "frozen"
+question = "q1"
+points = 6
+[checks.training]
+protocol = "tabular_td"
+agent = "QLearningAgent"
+env = "FrozenLake-v1"
+env_kwargs = { is_slippery = false }
+n_episodes = 100
+max_env_steps = 10000
+thresholds = [0.5, 0.9]
+'''
+    (public / "assignment.toml").write_text(toml)
+    spec = load_assignment(public, tmp_path / "reference_solutions" / "fl").check("frozen")
+    assert spec.kind == "performance" and spec.training.env_kwargs == {"is_slippery": False}
+    (public / "assignment.toml").write_text(toml.replace('points = 6', 'points = 6\nfunction = "check_frozen"'))
+    with pytest.raises(ConfigError, match="remove function"):
+        load_assignment(public, tmp_path / "reference_solutions" / "fl")
+    (public / "assignment.toml").write_text(toml.replace('points = 6', 'points = 6\nkind = "unit"'))
+    with pytest.raises(ConfigError, match='kind = "performance"'):
+        load_assignment(public, tmp_path / "reference_solutions" / "fl")
+
+
+# --------------------------------------------------------------------- tabular TD
+
+
+def test_q_learning_is_trained_and_its_table_evaluated_by_the_grader() -> None:
+    ns = namespace(Q_AGENT)
+    first = grade(td(), ns)
+    assert first.status == "passed" and first.score == 10.0, first.output
+    assert comparable(first) == comparable(grade(td(), namespace(Q_AGENT)))  # a regrade is identical
+    (attempt,) = first.details["attempts"]
+    assert attempt["evaluation"]["episodes"] == 20 and attempt["training"]["episodes"] == 400
+    assert first.details["graded_mean"] == 1.0 and first.details["top_threshold"] == 0.9
+    assert first.details["protocol"]["name"] == "tabular_td"
+    assert first.artifacts and first.artifacts[0].mime == "image/png"
+    assert "meets 2 of 2 thresholds" in first.output
+
+
+def test_terminated_is_passed_where_update_takes_it() -> None:
+    ns = namespace(Q_AGENT)
+    protocol = td(n_episodes=30, thresholds=(0.0,))
+    spec = CheckSpec("training", "q", 10.0, "visible", "training", kind="performance", training=protocol)
+    ctx = CheckContext(spec=spec, student=LocalStudent(ns), seed=3, assignment="x", deadline=time.monotonic() + 60)
+    protocol.attempt(ctx, StudentSide(ctx), 3)
+    # The agent the helpers trained, as they keep it on the student's side (in-process here).
+    seen = ctx.student.harness_ns["rlgrade_rl"]._RUN["agent"].calls  # type: ignore[attr-defined]
+    # Every episode ends in the goal or a hole (terminated=True), or at the step limit (truncated, not terminated).
+    assert set(seen) == {True, False} and 0 < seen.count(True) <= 30
+
+
+def test_sarsa_gets_the_next_action_it_will_take() -> None:
+    ns = namespace(SARSA_AGENT)
+    protocol = td(agent="SarsaAgent", n_episodes=20, thresholds=(0.0,), n_streams=3)
+    spec = CheckSpec("training", "q", 10.0, "visible", "training", kind="performance", training=protocol)
+    ctx = CheckContext(spec=spec, student=LocalStudent(ns), seed=5, assignment="x", deadline=time.monotonic() + 60)
+    attempt = protocol.attempt(ctx, StudentSide(ctx), 5)
+    agent = ctx.student.harness_ns["rlgrade_rl"]._RUN["agent"]  # type: ignore[attr-defined]
+    assert agent.calls and all(isinstance(a, int) and 0 <= a < 4 for a in agent.calls)
+    # One get_action per step for the next action (used by update and then taken), plus one per episode start.
+    steps = attempt.details["training"]["env_steps"]
+    assert agent.asked == steps + 20
+
+
+def test_student_errors_name_the_function_and_the_episode_never_the_helpers() -> None:
+    raising = Q_AGENT.replace("        self.calls.append(terminated)\n",
+                              "        self.calls.append(terminated)\n        if len(self.calls) > 40:\n"
+                              "            raise KeyError(s)\n")
+    result = grade(td(attempts=1), namespace(raising))
+    assert result.status == "failed" and result.score == 0
+    assert "In the grader's training of QLearningAgent(alpha=0.5, epsilon=1.0, discount=0.95), episode" \
+        in result.output
+    assert "your `update` raised KeyError" in result.output and "harness" not in result.output
+    assert "rlgrade_rl" not in result.output and "td_step" not in result.output
+    wrong = Q_AGENT.replace("        return self.get_best_action(s)\n", "        return 'left'\n").replace(
+        "return random.choice(self.legal(s))", "return 'left'")
+    result = grade(td(attempts=1), namespace(wrong))
+    assert "your `get_action` returned something the grader cannot use" in result.output
+    assert "harness" not in result.output
+    result = grade(td(attempts=1), namespace("x = 1"))
+    assert result.status == "failed" and "`QLearningAgent` is not defined" in result.output
+    unfinished = Q_AGENT.replace("        self.calls.append(terminated)\n", "        raise NotImplementedError\n")
+    result = grade(td(attempts=1), namespace(unfinished))
+    assert "your `update` is not implemented yet" in result.output
+
+
+def test_a_first_attempt_that_runs_out_of_steps_is_recorded() -> None:
+    result = grade(td(max_env_steps=200), namespace(Q_AGENT))
+    assert result.status == "timeout" and result.score == 0
+    (attempt,) = result.details["attempts"]
+    assert attempt["fraction"] == 0.0 and "200 environment steps" in attempt["timeout"]
+    assert attempt["training"]["episodes_finished"] < 400
+
+
+def test_a_second_attempt_runs_only_when_the_first_falls_short() -> None:
+    slow = grade(td(n_episodes=40, thresholds=(0.5, 0.9)), namespace(Q_AGENT), seed=11)
+    fractions = [a["fraction"] for a in slow.details["attempts"]]
+    assert len(fractions) == 2 or fractions == [1.0]
+    if len(fractions) == 2:
+        assert fractions[0] < 1.0 and "best of 2 attempts" in slow.output
+
+
+# --------------------------------------------------------------------- tabular CEM on a stochastic environment
+
+CEM_FUNCTIONS = '''
+import numpy as np
+
+
+def initialize_policy(n_states, n_actions):
+    return np.full((n_states, n_actions), 1.0 / n_actions)
+
+
+def select_elites(states_batch, actions_batch, rewards_batch, percentile):
+    threshold = np.percentile(rewards_batch, percentile)
+    keep = [i for i, r in enumerate(rewards_batch) if r >= threshold]
+    return [s for i in keep for s in states_batch[i]], [a for i in keep for a in actions_batch[i]]
+
+
+def get_new_policy(elite_states, elite_actions, n_states=16, n_actions=4):
+    counts = np.zeros((n_states, n_actions))
+    for s, a in zip(elite_states, elite_actions):
+        counts[s, a] += 1
+    visits = counts.sum(axis=1, keepdims=True)
+    return np.where(visits > 0, counts / np.maximum(visits, 1), 1.0 / n_actions)
+
+
+def smooth_policy(policy, new_policy, learning_rate):
+    return learning_rate * np.asarray(new_policy) + (1 - learning_rate) * np.asarray(policy)
+'''
+
+
+def test_tabular_cem_samples_a_stochastic_environment_in_the_grader() -> None:
+    protocol = TabularCEM(env="FrozenLake-v1", n_iterations=3, n_sessions=50, thresholds=(0.0,), eval_episodes=10,
+                          env_kwargs={"is_slippery": True})
+    result = grade(protocol, namespace(CEM_FUNCTIONS))
+    assert result.status == "passed", result.output
+    training = result.details["attempts"][0]["training"]
+    assert len(training["batch_mean_return"]) == 3 and training["env_steps"] > 50
+    assert comparable(result) == comparable(grade(protocol, namespace(CEM_FUNCTIONS)))
+    broken = CEM_FUNCTIONS.replace("    return learning_rate * np.asarray(new_policy)",
+                                   "    return np.zeros((16, 4))\n    return learning_rate * np.asarray(new_policy)")
+    result = grade(protocol, namespace(broken))
+    assert result.status == "failed" and "iteration 1" in result.output and "smooth_policy" in result.output
+    assert np.isfinite(result.score)
