@@ -150,7 +150,9 @@ def cmd_validate(args: argparse.Namespace) -> int:
     if args.seeds:
         from grader.validate import seed_sweep  # noqa: PLC0415
 
-        report.items.extend(seed_sweep(assignment, args.seeds, console=console))
+        sweep = seed_sweep(assignment, args.seeds, console=console)
+        report.items.extend(sweep)
+        _print_sweep([item.figures for item in sweep if item.figures], args.seeds)
     if args.mutants:
         from grader.mutants import mutation_report  # noqa: PLC0415
 
@@ -167,6 +169,26 @@ def cmd_validate(args: argparse.Namespace) -> int:
     console.print(table)
     console.print("[green]valid[/]" if report.ok else "[red]not valid[/]")
     return 0 if report.ok else 1
+
+
+def _print_sweep(rows: list[dict[str, Any]], n_seeds: int) -> None:
+    """The performance checks' figures over the seeds: what choosing thresholds needs."""
+
+    def mmm(v: Any) -> str:
+        return "-" if not v else f"{v[0]:.3g} / {v[1]:.3g} / {v[2]:.3g}"
+
+    table = Table(title=f"Performance checks of the solution over {n_seeds} seeds")
+    for col in ("check", "full marks", "at 1st attempt", "retried", "graded value min/med/max",
+                "1st attempts min/med/max", "top threshold", "lowest margin", "in SE", "s/check"):
+        table.add_column(col, justify="left" if col == "check" else "right")
+    for r in rows:
+        table.add_row(escape(r["check"]), f"{r['full_marks']}/{r['seeds']}", str(r["first_attempt_full"]),
+                      str(r["retries"]), mmm(r["graded"]), mmm(r["first"]),
+                      "-" if r["top_threshold"] is None else f"{r['top_threshold']:g}",
+                      "-" if r["lowest_margin"] is None else f"{r['lowest_margin']:+.3g}",
+                      "-" if r["lowest_margin_in_se"] is None else f"{r['lowest_margin_in_se']:+.1f}",
+                      f"{r['max_seconds']:.1f}")
+    console.print(table)
 
 
 def _authoring_root(args: argparse.Namespace) -> Path:

@@ -7,8 +7,9 @@ results, and the committed template must match the solution it comes from.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 from grader.config import Assignment
 from grader.grading import AssignmentGrader
@@ -23,6 +24,45 @@ class ValidationItem:
     name: str
     ok: bool
     details: str = ""
+    figures: dict[str, Any] | None = field(default=None, compare=False)
+    """For a seed sweep: the check's figures over the seeds (:class:`SweepFigures` as a dict)."""
+
+
+@dataclass(frozen=True)
+class SweepFigures:
+    """What a seed sweep measured for one performance check: what choosing its thresholds needs."""
+
+    check: str
+    seeds: int
+    full_marks: int
+    """Runs that earned every point (with the retry)."""
+    first_attempt_full: int
+    """Runs whose first attempt alone earned every point."""
+    retries: int
+    timeouts: int
+    graded: tuple[float, float, float] | None
+    """Min, median and max of the graded value (the better attempt's evaluation mean)."""
+    first: tuple[float, float, float] | None
+    """The same for every first attempt: what the retry is there to rescue."""
+    top_threshold: float | None
+    lowest_margin: float | None
+    """The smallest (first-attempt value minus the top threshold) over the seeds."""
+    lowest_margin_in_se: float | None
+    """That margin in standard errors of its evaluation mean."""
+    max_seconds: float
+
+    def line(self) -> str:
+        def mmm(v: tuple[float, float, float] | None) -> str:
+            return "-" if v is None else f"{v[0]:.3g} / {v[1]:.3g} / {v[2]:.3g}"
+
+        margin = "-" if self.lowest_margin is None else f"{self.lowest_margin:+.3g}" + (
+            f" ({self.lowest_margin_in_se:+.1f} SE)" if self.lowest_margin_in_se is not None else "")
+        return (f"{self.full_marks}/{self.seeds} full marks ({self.first_attempt_full} at the first attempt, "
+                f"{self.retries} retried, {self.timeouts} timed out); graded value min/median/max {mmm(self.graded)}; "
+                f"first attempts {mmm(self.first)}; top threshold {self.top_threshold:g}, lowest first-attempt "
+                f"margin {margin}; {self.max_seconds:.1f} s per check at most"
+                if self.top_threshold is not None else
+                f"{self.full_marks}/{self.seeds} full marks; {self.max_seconds:.1f} s per check at most")
 
 
 @dataclass
@@ -116,8 +156,7 @@ def seed_sweep(assignment: Assignment, n_seeds: int, *, console: object | None =
     namespace = namespace_of_notebook(assignment.solution_notebook)
     items = []
     for spec in specs:
-        fractions: list[float] = []
-        numbers: dict[str, list[float]] = {}
+        results = []
         for k in range(n_seeds):
             plan = SeedPlan(assignment.seed, assignment.name, f"sweep-{k}")
             budget = spec.timeout_s or assignment.limits.check_timeout_s
@@ -125,18 +164,62 @@ def seed_sweep(assignment: Assignment, n_seeds: int, *, console: object | None =
                                assignment=assignment.name, deadline=time.monotonic() + budget,
                                reference_module=checks.reference if spec.hidden else None,
                                data_dir=assignment.public_dir)
+            started = time.monotonic()
             result = run_check(spec, checks.functions[spec.name], ctx)
-            fractions.append(result.score / spec.points if spec.points else 1.0)
-            for key, value in result.details.items():
-                if isinstance(value, (int, float)) and not isinstance(value, bool):
-                    numbers.setdefault(key, []).append(float(value))
+            results.append((result, time.monotonic() - started))
             if console is not None:
                 console.print(f"  {spec.name} seed {k + 1}/{n_seeds}: {result.status} {result.score:g}/{spec.points:g}")
-        passed = sum(f >= 1.0 for f in fractions)
-        spread = "; ".join(f"{key} min {min(v):.3g} median {statistics.median(v):.3g} max {max(v):.3g}"
-                           for key, v in sorted(numbers.items()))
-        items.append(ValidationItem(
-            f"{spec.name}: pass rate over {n_seeds} seeds", passed / n_seeds >= 0.99,
-            f"{passed}/{n_seeds} full marks, mean fraction {statistics.mean(fractions):.3f}"
-            + (f"; {spread}" if spread else "")))
+        figures = sweep_figures(spec, results, statistics)
+        items.append(ValidationItem(f"{spec.name}: pass rate over {n_seeds} seeds",
+                                    figures.full_marks / n_seeds >= 0.99, figures.line(), asdict(figures)))
     return items
+
+
+def _attempt_value(attempt: dict[str, Any]) -> tuple[float | None, float | None]:
+    evaluation = attempt.get("evaluation") or {}
+    mean = evaluation.get("mean_return")
+    if mean is None:
+        return None, None
+    sem = evaluation.get("standard_error")
+    if sem is None and evaluation.get("returns"):
+        import statistics  # noqa: PLC0415
+
+        returns = evaluation["returns"]
+        sem = statistics.stdev(returns) / len(returns) ** 0.5 if len(returns) > 1 else 0.0
+    return float(mean), (float(sem) if sem is not None else None)
+
+
+def sweep_figures(spec: Any, results: list[tuple[Any, float]], statistics: Any) -> SweepFigures:
+    """The figures of one performance check over a sweep's results (nested attempts read as well)."""
+    fractions = [r.score / spec.points if spec.points else 1.0 for r, _ in results]
+    attempts = [r.details.get("attempts") or [] for r, _ in results]
+    top = None
+    protocol = getattr(spec, "training", None)
+    if protocol is not None:
+        top = float(max(protocol.thresholds))
+    else:
+        tops = [r.details.get("top_threshold") for r, _ in results if r.details.get("top_threshold") is not None]
+        top = float(tops[0]) if tops else None
+    firsts = [_attempt_value(a[0]) for a in attempts if a]
+    graded = []
+    for (result, _), runs in zip(results, attempts, strict=True):
+        if "graded_mean" in result.details:
+            graded.append(float(result.details["graded_mean"]))
+        elif runs:
+            values = [_attempt_value(a)[0] for a in runs if _attempt_value(a)[0] is not None]
+            if values:
+                graded.append(max(values))
+
+    def mmm(values: list[float]) -> tuple[float, float, float] | None:
+        return (min(values), statistics.median(values), max(values)) if values else None
+
+    margins = [(v - top, s) for v, s in firsts if v is not None and top is not None]
+    low = min(margins, key=lambda m: m[0]) if margins else None
+    return SweepFigures(
+        check=spec.name, seeds=len(results), full_marks=sum(f >= 1.0 for f in fractions),
+        first_attempt_full=sum(1 for a in attempts if a and a[0].get("fraction", 0) >= 1.0),
+        retries=sum(len(a) > 1 for a in attempts), timeouts=sum(r.status == "timeout" for r, _ in results),
+        graded=mmm(graded), first=mmm([v for v, _ in firsts if v is not None]), top_threshold=top,
+        lowest_margin=round(low[0], 4) if low else None,
+        lowest_margin_in_se=round(low[0] / low[1], 2) if low and low[1] else None,
+        max_seconds=max((s for _, s in results), default=0.0))

@@ -37,7 +37,7 @@ from collections import defaultdict
 
 class QLearningAgent:
     def __init__(self, alpha, epsilon, discount, get_legal_actions):
-        self.q = defaultdict(lambda: defaultdict(float))
+        self.q = defaultdict(lambda: defaultdict(lambda: 1.0))  # optimistic: every path gets tried
         self.alpha, self.epsilon, self.discount, self.legal = alpha, epsilon, discount, get_legal_actions
         self.calls = []
 
@@ -282,3 +282,49 @@ def test_tabular_cem_samples_a_stochastic_environment_in_the_grader() -> None:
     result = grade(protocol, namespace(broken))
     assert result.status == "failed" and "iteration 1" in result.output and "smooth_policy" in result.output
     assert np.isfinite(result.score)
+
+
+# --------------------------------------------------------------------- validate --seeds
+
+
+def test_the_seed_sweep_reports_pass_rate_spread_and_margin_in_standard_errors(tmp_path: Path) -> None:
+    from conftest import make_notebook
+
+    from grader.validate import seed_sweep
+
+    public, private = tmp_path / "assignments" / "fl", tmp_path / "reference_solutions" / "fl"
+    public.mkdir(parents=True)
+    private.mkdir(parents=True)
+    (public / "checks.py").write_text("")
+    (public / "assignment.toml").write_text('''title = "FrozenLake"
+seed = 1
+[[questions]]
+id = "q1"
+title = "1. Q-learning"
+[[checks]]
+name = "frozen"
+question = "q1"
+points = 6
+[checks.training]
+protocol = "tabular_td"
+agent = "QLearningAgent"
+agent_kwargs = { alpha = 0.5, epsilon = 1.0, discount = 0.95 }
+legal_actions_kwarg = "get_legal_actions"
+env = "FrozenLake-v1"
+env_kwargs = { is_slippery = false }
+epsilon = 1.0
+epsilon_decay = 0.99
+n_episodes = 400
+eval_episodes = 20
+max_env_steps = 50000
+thresholds = [0.5, 0.9]
+''')
+    make_notebook([Q_AGENT], private / "fl_solution.ipynb")
+    assignment = load_assignment(public, private)
+    (item,) = seed_sweep(assignment, 3)
+    figures = item.figures
+    assert item.ok and figures["full_marks"] == 3 and figures["seeds"] == 3
+    assert figures["graded"] == (1.0, 1.0, 1.0) and figures["top_threshold"] == 0.9
+    assert figures["lowest_margin"] == pytest.approx(0.1)
+    assert figures["lowest_margin_in_se"] is None  # every episode succeeded: no spread, no standard error
+    assert "3/3 full marks" in item.details and "top threshold 0.9" in item.details
