@@ -1,0 +1,129 @@
+"""The boundary cost of grader-run training: the same check in process and through the sandbox, in one run.
+
+1. ``a2_cem_qlearning``'s Q-learning check on Taxi (3000 episodes, one round trip per lockstep step)
+   on the reference solution: in process (``grader.local.LocalStudent``: values still cross the wire
+   format) and through the sandbox (``AssignmentGrader`` grading the full-marks example with only that
+   check). Goal: the sandbox within 1.5x of in process.
+2. One a2 full-marks submission graded whole through the sandbox (goal: 20 s on an idle 2-core machine).
+3. With ``--baseline REV``: the a2 and a3 example batches (``rlgrade demo``) with the code of REV (a git
+   revision of this repository, checked out in a temporary worktree) and with this checkout, one after the
+   other in this run; goal: 30% faster (ratio <= 0.7), same scores.
+
+Usage::
+
+    .venv/bin/python bench/bench_rl_boundary.py [--repeat 3] [--baseline e776d2d]
+
+Each timing is the best of ``--repeat`` runs (the machine is shared: the best run is the least disturbed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+CHECK = "qlearning_taxi"
+
+
+def in_process(repeat: int) -> float:
+    from grader.checks.context import CheckContext
+    from grader.config import Course
+    from grader.grading import load_checks, run_check
+    from grader.local import LocalStudent, namespace_of_notebook
+    from grader.seeding import SeedPlan
+
+    course = Course(ROOT)
+    a2 = course.load("a2_cem_qlearning")
+    checks = load_checks(a2, hidden=False)
+    ns = namespace_of_notebook(a2.private_dir / "examples" / "full_marks.ipynb")
+    spec = a2.check(CHECK)
+    best = float("inf")
+    for _ in range(repeat):
+        ctx = CheckContext(spec=spec, student=LocalStudent(ns), seed=SeedPlan(a2.seed, a2.name, "full_marks").check(CHECK),
+                           assignment=a2.name, deadline=time.monotonic() + 600, data_dir=a2.public_dir)
+        started = time.perf_counter()
+        result = run_check(spec, checks.functions[CHECK], ctx)
+        best = min(best, time.perf_counter() - started)
+        assert result.status == "passed", result.output
+    return best
+
+
+def through_sandbox(repeat: int, only: set[str] | None) -> tuple[float, float]:
+    """Best time of the one check (as its result records it) and of the whole grading of the notebook."""
+    from grader.config import Course
+    from grader.grading import AssignmentGrader
+
+    a2 = Course(ROOT).load("a2_cem_qlearning")
+    notebook = a2.private_dir / "examples" / "full_marks.ipynb"
+    best_check, best_total = float("inf"), float("inf")
+    with AssignmentGrader(a2, hidden=True, only=only) as grader:
+        grader.host  # noqa: B018 - warm the sandbox host first: starting it is not part of grading
+        for _ in range(repeat):
+            started = time.perf_counter()
+            result = grader.grade_file(notebook, "full_marks")
+            best_total = min(best_total, time.perf_counter() - started)
+            test = next(t for t in result.tests if t.name == CHECK)
+            assert test.status == "passed", test.output
+            best_check = min(best_check, test.duration_s)
+            if only is None:
+                assert result.score == result.max_score, [(t.name, t.output) for t in result.tests if t.score < t.max_score]
+    return best_check, best_total
+
+
+def demo(tree: Path, out: Path) -> tuple[float, str]:
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    started = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-m", "grader.cli", "--course", str(tree), "demo", "a2_cem_qlearning",
+                           "a3_policy_gradient", "--out", str(out), "--no-resume"], env=env, capture_output=True,
+                          text=True, check=False, cwd=tree)
+    wall = time.perf_counter() - started
+    if proc.returncode != 0:
+        raise SystemExit(proc.stdout[-2000:] + proc.stderr[-2000:])
+    scores = " ".join(re.findall(r"│ (\w+)\s+│\s+(\d+) │", proc.stdout) and
+                      [f"{s}={v}" for s, v in re.findall(r"│ (\w+)\s+│\s+(\d+) │", proc.stdout)])
+    return wall, scores
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--baseline", metavar="REV", help="also time the a2 + a3 demo against this revision")
+    args = parser.parse_args()
+    import torch
+
+    torch.set_num_threads(1)
+    local = in_process(args.repeat)
+    boxed, _ = through_sandbox(args.repeat, {CHECK})
+    print(f"Q-learning on Taxi ({CHECK}), reference solution, best of {args.repeat}:")
+    print(f"  in process: {local:.2f} s   through the sandbox: {boxed:.2f} s   ratio {boxed / local:.2f}x (goal <= 1.5x)")
+    _, total = through_sandbox(1, None)
+    print(f"One a2 full-marks submission graded whole through the sandbox: {total:.1f} s (goal <= 20 s idle)")
+    if args.baseline:
+        with tempfile.TemporaryDirectory() as tmp:
+            old = Path(tmp) / "baseline"
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(old), args.baseline],
+                           check=True, capture_output=True)
+            try:
+                before, scores_before = demo(old, Path(tmp) / "out-before")
+                after, scores_after = demo(ROOT, Path(tmp) / "out-after")
+            finally:
+                subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(old)], check=False,
+                               capture_output=True)
+                shutil.rmtree(old, ignore_errors=True)
+        print(f"a2 + a3 example batches (rlgrade demo): {args.baseline}: {before:.0f} s, this checkout: {after:.0f} s, "
+              f"ratio {after / before:.2f} (goal <= 0.70)")
+        print(f"  scores {args.baseline}: {scores_before}")
+        print(f"  scores now:      {scores_after}")
+
+
+if __name__ == "__main__":
+    main()
