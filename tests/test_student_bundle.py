@@ -12,8 +12,9 @@ Then the same commands run again with the Linux-only parts hidden (a ``.pth``
 file loads ``tests/files/platforms/rlgrade_hide_linux.py`` into every Python
 process of the venv): what a student on macOS or Windows runs.
 
-One venv serves the three bundles, installed one after the other: a1's install
-must not pull torch (it needs numpy only); a2's adds it.
+a1 gets a venv of its own (its install must not pull torch: it needs numpy only);
+a2 and a3 share one, installed one after the other (a2's brings torch). The two
+tracks run side by side.
 """
 
 from __future__ import annotations
@@ -111,82 +112,91 @@ def _hide_linux(venv: Path) -> None:
     (site / "zz_rlgrade_hide_linux.pth").write_text("import rlgrade_hide_linux; rlgrade_hide_linux.install()\n")
 
 
-def _show_linux(venv: Path) -> None:
-    site = next((venv / "lib").glob("python*/site-packages"))
-    (site / "zz_rlgrade_hide_linux.pth").unlink(missing_ok=True)
-
-
-def test_student_path_from_the_bundles_alone(tmp_path: Path) -> None:
-    bundles = {name: _release(tmp_path, name) for name in ("a1_math", "a2_cem_qlearning", "a3_policy_gradient")}
-    home = tmp_path / "student"
-    home.mkdir()
+def _fresh_venv(home: Path) -> Path:
+    home.mkdir(parents=True)
     venv = home / ".venv"
     _ok(subprocess.run([_base_python(), "-m", "venv", str(venv)], cwd=home, capture_output=True, text=True,
                        check=False))
-    rlgrade, python = str(venv / "bin" / "rlgrade"), str(venv / "bin" / "python")
-    timings: dict[str, float] = {}
+    return venv
 
-    # ------------------------------------------------------------------ a1: numpy only
-    a1 = bundles["a1_math"]
-    timings["install a1"] = _install(venv, a1, home)
+
+def _a1_track(bundle: Path, home: Path, timings: dict[str, float]) -> None:
+    """a1 in its own fresh venv: numpy only; then the same commands with the Linux parts hidden."""
+    venv = _fresh_venv(home)
+    rlgrade, python = str(venv / "bin" / "rlgrade"), str(venv / "bin" / "python")
+    timings["install a1_math"] = _install(venv, bundle, home)
     where = _ok(_run(venv, [python, "-c", "import grader; print(grader.__file__)"], home)).strip()
     assert Path(where).resolve().is_relative_to(venv.resolve()), f"grader imported from {where}, not the venv"
     installed = _installed(venv, home)
     assert "rlgrade" in installed and "numpy" in installed and "ipykernel" in installed
     assert not installed & {"torch", "flask", "waitress", "dask", "distributed", "selenium", "pytest"}, installed
 
-    out = _ok(_run(venv, [rlgrade, "check", "a1_math.ipynb"], a1))
+    out = _ok(_run(venv, [rlgrade, "check", "a1_math.ipynb"], bundle))
     assert "0 of 15 public checks pass" in out and "Hidden checks run when the course grades" in out
     assert "…" not in out  # nothing cut without a terminal
     assert "raise NotImplementedError()" in out or "still raises NotImplementedError" in out
     # From the bundle's parent folder too: the bundle is found from the notebook's own folder.
-    out = _ok(_run(venv, [rlgrade, "check", str(a1 / "a1_math.ipynb"), "--question", "q1_discounted_return"],
-                   a1.parent))
+    out = _ok(_run(venv, [rlgrade, "check", str(bundle / "a1_math.ipynb"), "--question", "q1_discounted_return"],
+                   bundle.parent))
     assert "public checks pass" in out
 
-    template = (a1 / "a1_math.ipynb").read_bytes()
-    out = _ok(_run(venv, [rlgrade, "submit", "a1_math.ipynb", "--student", "alice"], a1), 9)
+    template = (bundle / "a1_math.ipynb").read_bytes()
+    out = _ok(_run(venv, [rlgrade, "submit", "a1_math.ipynb", "--student", "alice"], bundle), 9)
     assert "Written with warnings" in out and "did not run to the end" in out
-    assert (a1 / "a1_math-alice-submission.zip").is_file()
+    assert (bundle / "a1_math-alice-submission.zip").is_file()
 
-    _filled(a1, "a1_math", "full_marks")
-    out = _ok(_run(venv, [rlgrade, "check", "a1_math.ipynb"], a1))
+    _filled(bundle, "a1_math", "full_marks")
+    out = _ok(_run(venv, [rlgrade, "check", "a1_math.ipynb"], bundle))
     assert "15 of 15 public checks pass" in out
-    assert "2 of 2 passed" in _check_in_kernel(venv, a1, "q1_discounted_return")
-    out = _ok(_run(venv, [rlgrade, "submit", "a1_math.ipynb", "--student", "alice"], a1))
+    assert "2 of 2 passed" in _check_in_kernel(venv, bundle, "q1_discounted_return")
+    out = _ok(_run(venv, [rlgrade, "submit", "a1_math.ipynb", "--student", "alice"], bundle))
     assert "ran top to bottom" in out and "Kernel is running over TCP" not in out
-    with zipfile.ZipFile(a1 / "a1_math-alice-submission.zip") as zf:
+    with zipfile.ZipFile(bundle / "a1_math-alice-submission.zip") as zf:
         manifest = json.loads(zf.read("manifest.json"))
     assert manifest["student_id"] == "alice" and manifest["failed_cells"] == []
-    assert manifest["versions"]["rlgrade"] == json.loads((a1 / ".rlgrade-release.json").read_text())["rlgrade"]
+    assert manifest["versions"]["rlgrade"] == json.loads((bundle / ".rlgrade-release.json").read_text())["rlgrade"]
 
-    # ------------------------------------------------------------------ a1 with the Linux parts hidden
+    # The same student commands as on macOS or Windows: the Linux-only parts hidden in every process.
     _hide_linux(venv)
-    try:
-        out = _ok(_run(venv, [python, "-c", "import os; print(hasattr(os, 'fork'))"], home))
-        assert out.strip() == "False"
-        out = _ok(_run(venv, [rlgrade, "check", "a1_math.ipynb"], a1))
-        assert "15 of 15 public checks pass" in out and "plain separate process" in out
-        assert "2 of 2 passed" in _check_in_kernel(venv, a1, "q5_policy_evaluation")
-        (a1 / "a1_math.ipynb").write_bytes(template)
-        out = _ok(_run(venv, [rlgrade, "check", "a1_math.ipynb"], a1))
-        assert "0 of 15 public checks pass" in out
-        out = _ok(_run(venv, [rlgrade, "submit", "a1_math.ipynb", "--student", "bob"], a1), 9)
-        assert (a1 / "a1_math-bob-submission.zip").is_file()
-    finally:
-        _show_linux(venv)
+    out = _ok(_run(venv, [python, "-c", "import os; print(hasattr(os, 'fork'))"], home))
+    assert out.strip() == "False"
+    out = _ok(_run(venv, [rlgrade, "check", "a1_math.ipynb"], bundle))
+    assert "15 of 15 public checks pass" in out and "plain separate process" in out
+    assert "2 of 2 passed" in _check_in_kernel(venv, bundle, "q5_policy_evaluation")
+    (bundle / "a1_math.ipynb").write_bytes(template)
+    out = _ok(_run(venv, [rlgrade, "check", "a1_math.ipynb"], bundle))
+    assert "0 of 15 public checks pass" in out
+    _ok(_run(venv, [rlgrade, "submit", "a1_math.ipynb", "--student", "bob"], bundle), 9)
+    assert (bundle / "a1_math-bob-submission.zip").is_file()
 
-    # ------------------------------------------------------------------ a2 and a3: torch
-    for name, example in (("a2_cem_qlearning", "full_marks"), ("a3_policy_gradient", "full_marks")):
+
+def _torch_track(bundles: dict[str, Path], home: Path, timings: dict[str, float]) -> None:
+    """a2, then a3, in one fresh venv: each bundle's requirements installed in turn (a2's brings torch)."""
+    venv = _fresh_venv(home)
+    rlgrade = str(venv / "bin" / "rlgrade")
+    for name in ("a2_cem_qlearning", "a3_policy_gradient"):
         bundle = bundles[name]
         timings[f"install {name}"] = _install(venv, bundle, home)
         assert "torch" in _installed(venv, home)
         out = _ok(_run(venv, [rlgrade, "check", f"{name}.ipynb", "--skip-training"], bundle))
         assert "public checks pass" in out and "without the training checks" in out
-        _filled(bundle, name, example)
+        _filled(bundle, name, "full_marks")
         out = _ok(_run(venv, [rlgrade, "check", f"{name}.ipynb", "--skip-training"], bundle))
         passed, total = out.split(" public checks pass")[0].rsplit("\n", 1)[-1].split(" of ")
         assert passed == total, out
-        out = _ok(_run(venv, [rlgrade, "submit", f"{name}.ipynb", "--student", "alice"], bundle))
+        _ok(_run(venv, [rlgrade, "submit", f"{name}.ipynb", "--student", "alice"], bundle))
         assert (bundle / f"{name}-alice-submission.zip").is_file()
-    print("fresh-venv install times:", {k: f"{v:.0f} s" for k, v in timings.items()})
+
+
+def test_student_path_from_the_bundles_alone(tmp_path: Path) -> None:
+    from concurrent.futures import ThreadPoolExecutor
+
+    bundles = {name: _release(tmp_path, name) for name in ("a1_math", "a2_cem_qlearning", "a3_policy_gradient")}
+    timings: dict[str, float] = {}
+    # Two students' laptops side by side: the suite runs one test at a time, these two tracks use both cores.
+    with ThreadPoolExecutor(2) as pool:
+        tracks = [pool.submit(_a1_track, bundles["a1_math"], tmp_path / "student-a1", timings),
+                  pool.submit(_torch_track, bundles, tmp_path / "student-a2-a3", timings)]
+        for track in tracks:
+            track.result()
+    print("fresh-venv install times (pip --no-compile):", {k: f"{v:.0f} s" for k, v in timings.items()})

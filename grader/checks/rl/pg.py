@@ -20,7 +20,7 @@ nothing (a network that did not learn can still, by luck, play well greedily).
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -69,7 +69,7 @@ class Reinforce:
     window: int = 100
     max_episodes: int = 1500
     min_training_mean: float = 100.0
-    env_kwargs: dict[str, Any] | None = None
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
     eval_episodes: int = 100
     max_env_steps: int = 0
     """0: the protocol's own bound (every episode at the step limit)."""
@@ -171,6 +171,3 @@ class Reinforce:
                              "evaluation": derive_seed(seed, "evaluation")},
                    "evaluation": ev.details()}
         return Attempt(seed, partial.fraction, story + partial.message, details)
-
-    def describe(self) -> dict[str, Any]:
-        return asdict(self)
