@@ -52,7 +52,8 @@ import difflib
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
-__all__ = ["BODY_DEPTH", "BODY_MIN_TOKENS", "BODY_THRESHOLD", "MIN_TOKENS", "THRESHOLD", "CodeUnit", "Likeness", "find_alike", "units_of"]
+__all__ = ["BODY_DEPTH", "BODY_MIN_TOKENS", "BODY_THRESHOLD", "MIN_TOKENS", "THRESHOLD", "CodeUnit", "Likeness",
+           "find_alike", "units_of"]
 
 MIN_TOKENS = 16
 """Expressions with fewer normalised tokens are too small to be an answer (``np.sum(x * y)``)."""

@@ -376,7 +376,8 @@ def load_assignment(public_dir: Path, private_dir: Path) -> Assignment:
         if "training" in c:
             from grader.checks.rl.declare import protocol_from_table  # noqa: PLC0415 - only RL assignments need it
 
-            training = protocol_from_table(_table(c["training"], f"{cw}: [checks.training]"), f"{cw}: [checks.training]")
+            tw = f"{cw}: [checks.training]"
+            training = protocol_from_table(_table(c["training"], tw), tw)
             if "function" in c:
                 raise ConfigError(f"{cw}: a check with a [checks.training] table runs that protocol; remove "
                                   f"function = {c['function']!r} (or the table)")

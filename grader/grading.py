@@ -423,12 +423,14 @@ class AssignmentGrader:
 
         for cell in failed:
             if name in defined_names(cell.source):
-                return f"A likely cause: cell [{cell.label}], which defines `{name}`, did not run to the end ({why(cell)})."
+                return (f"A likely cause: cell [{cell.label}], which defines `{name}`, did not run to the end "
+                        f"({why(cell)}).")
         titles = {q.id: q.title for q in self.assignment.questions}
         for cell in failed:
             if run.questions.get(cell.index) == spec.question:
-                return (f"A likely cause: cell [{cell.label}] (in question \"{titles.get(spec.question, spec.question)}\") "
-                        f"did not run to the end ({why(cell)}).")
+                title = titles.get(spec.question, spec.question)
+                return (f"A likely cause: cell [{cell.label}] (in question \"{title}\") did not run to the end "
+                        f"({why(cell)}).")
         if any(name in defined_names(c.source) for c in run.cells):
             return None  # the name is defined in a cell that ran: the failure is elsewhere
         cell = failed[0]

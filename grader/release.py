@@ -461,7 +461,8 @@ def uses_module(assignment: Assignment, module: str) -> bool:
     """Whether the assignment's student side needs ``module``: preloaded, or imported by the template or public code."""
     if module in {m.split(".")[0] for m in assignment.preload}:
         return True
-    sources = [path.read_text(encoding="utf-8", errors="replace") for path in sorted(assignment.public_dir.rglob("*.py"))]
+    sources = [path.read_text(encoding="utf-8", errors="replace")
+               for path in sorted(assignment.public_dir.rglob("*.py"))]
     if assignment.template_notebook.is_file():
         sources.append(_notebook_code(_read(assignment.template_notebook)))
     return any(module in _imports(source) for source in sources)
@@ -472,7 +473,7 @@ def requirements_text(assignment: Assignment, wheel: WheelInfo) -> str:
     minor = ".".join(platform.python_version_tuple()[:2])
     lines = [
         "# pip install -r requirements.txt  (paths in this file are relative to it: run it from any folder)",
-        f"# The grading environment's versions: with them you get the results the grader gets (it runs Python {minor}).",
+        f"# The grading environment's versions: with them you get the grader's results (it runs Python {minor}).",
         f"--find-links {WHEELS_DIR}",
         f"rlgrade=={wheel.version}",
     ]
@@ -481,7 +482,7 @@ def requirements_text(assignment: Assignment, wheel: WheelInfo) -> str:
         # A local label (2.13.0+cpu) names a build, not a version students can ask pip for.
         lines.append(f"{dist}=={version.split('+', 1)[0]}" if version else dist)
     if uses_module(assignment, "torch"):
-        lines.append("# The CPU build is all the assignment needs; on Linux see README.md to avoid the large CUDA build.")
+        lines.append("# The CPU build is all the assignment needs; on Linux, README.md says how to avoid the CUDA one.")
         lines.append(f"torch=={TORCH_VERSION}")
     return "\n".join(lines) + "\n"
 

@@ -81,9 +81,9 @@ def _installed(venv: Path, cwd: Path) -> set[str]:
 
 def _install(venv: Path, bundle: Path, cwd: Path) -> float:
     started = time.monotonic()
-    # --no-compile: byte-compiling torch's thousands of modules is most of the install time, and tests nothing.
-    _ok(_run(venv, [str(venv / "bin" / "python"), "-m", "pip", "install", "-q", "--disable-pip-version-check", "--no-compile",
-                    "-r", str(bundle / "requirements.txt")], cwd))
+    # --no-compile: byte-compiling torch's thousands of modules is most of the install time and tests nothing.
+    _ok(_run(venv, [str(venv / "bin" / "python"), "-m", "pip", "install", "-q", "--disable-pip-version-check",
+                    "--no-compile", "-r", str(bundle / "requirements.txt")], cwd))
     return time.monotonic() - started
 
 

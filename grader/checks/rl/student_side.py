@@ -184,7 +184,8 @@ def cem_iteration(select_elites: Any, get_new_policy: Any, smooth_policy: Any, n
         elites = _student(names[0], select_elites, states_batch, actions_batch, rewards_batch, percentile)
         if not isinstance(elites, (tuple, list)) or len(elites) != 2:
             raise _Raised({"function": names[0], "ename": "TypeError", "traceback": [],
-                           "evalue": f"it should return a pair (elite_states, elite_actions), got {type(elites).__name__}"})
+                           "evalue": "it should return a pair (elite_states, elite_actions), got "
+                                     f"{type(elites).__name__}"})
         elite_states, elite_actions = elites
         new_policy = _student(names[1], get_new_policy, elite_states, elite_actions)
         smoothed = _student(names[2], smooth_policy, policy, new_policy, learning_rate)

@@ -109,7 +109,8 @@ class TabularTD:
         training = {"episodes": len(returns), "env_steps": budget.used,
                     "last_100_mean": round(float(np.mean(returns[-100:])), 3)}
         add_curve(ctx, f"{self.agent}_{self.env}_seed{seed}.png", returns,
-                  title=f"{self.agent} on {self.env} (seed {seed}): {mode.split(maxsplit=1)[0]} evaluation {ev.mean:.2f}",
+                  title=f"{self.agent} on {self.env} (seed {seed}): {mode.split(maxsplit=1)[0]} evaluation "
+                  f"{ev.mean:.2f}",
                   xlabel="training episode", ylabel="episode return", smooth=50 if len(returns) >= 50 else 0,
                   thresholds=self.thresholds, caption=f"Return of every training episode (exploring with epsilon) and "
                   f"the mean of the last 50. Dashed lines: the thresholds {list(self.thresholds)} for the {mode} mean "
@@ -119,7 +120,8 @@ class TabularTD:
         partial = score_thresholds(ev.mean, self.thresholds, what=what)
         ctx.log(f"Run with seed {seed}: {budget.used:,} environment steps of training; evaluation over "
                 f"{len(ev.returns)} episodes: mean {ev.mean:.2f} (standard error {ev.sem:.2f}), min "
-                f"{ev.returns.min():g}, max {ev.returns.max():g}.\n  returns: " + " ".join(f"{r:g}" for r in ev.returns))
+                f"{ev.returns.min():g}, max {ev.returns.max():g}.\n  returns: "
+                + " ".join(f"{r:g}" for r in ev.returns))
         return Attempt(seed, partial.fraction, partial.message, {"training": training, "evaluation": ev.details()})
 
     def _evaluation_policy(self, table: np.ndarray, seed: int, n_actions: int) -> Any:
