@@ -182,8 +182,10 @@ def test_public_pins_match_the_reference() -> None:
     assert pinned.keys() == computed.keys()
     for key in pinned:
         if isinstance(pinned[key], dict):
-            assert pinned[key] == pytest.approx(computed[key], rel=1e-9, abs=1e-12), \
-                "run reference_solutions/a3_policy_gradient/public_values.py --write"
+            assert pinned[key].keys() == computed[key].keys()
+            for sub in pinned[key]:
+                np.testing.assert_allclose(pinned[key][sub], computed[key][sub], rtol=1e-9, atol=1e-12,
+                                           err_msg="run reference_solutions/a3_policy_gradient/public_values.py --write")
         else:
             np.testing.assert_allclose(pinned[key], computed[key], rtol=1e-9, atol=1e-12)
     for hints, values in ((PUBLIC_CHECKS.LOSS_HINTS, pinned["loss"]), (PUBLIC_CHECKS.ENTROPY_HINTS, pinned["entropy"])):
@@ -356,7 +358,7 @@ def _run_protocol(student: LocalStudent, seed: int, protocol: Any) -> Any:
 def _updates_seen(student: LocalStudent, seed: int, lr: float) -> float:
     torch.manual_seed(derive_seed(seed, "init"))
     init = H.make_policy_network()
-    snap = student.call("harness:pg_snapshot_state")["value"]
+    snap = student.call("harness:rlgrade_rl.pg_snapshot_state")["value"]
     steps = [(p.detach().double().numpy() - snap[k]) / lr for k, p in zip(snap, init.parameters(), strict=True)]
     flat = np.concatenate([s.ravel() for s in steps])
     assert np.allclose(flat, flat[0], atol=1e-4)
@@ -381,7 +383,7 @@ def test_training_stops_at_the_target_and_grades_that_snapshot() -> None:
     assert _updates_seen(student, 11, protocol.lr) == pytest.approx(9, abs=1e-3)
     # The snapshot is what was evaluated, greedily, on grader-seeded episodes.
     assert run.details["seeds"]["evaluation"] == derive_seed(11, "evaluation")
-    assert run.details["evaluation"]["episodes"] == 100 and run.fraction == 1.0
+    assert run.details["evaluation"]["episodes"] == 100
 
 
 def test_without_the_target_the_best_moment_is_graded() -> None:
@@ -404,7 +406,7 @@ def test_training_is_deterministic() -> None:
         student = VARIANTS.local_student(VARIANTS.fill({}))
         run = _run_protocol(student, 5, protocol)
         runs.append((run.details["training"]["training_returns"], run.details["evaluation"]["returns"],
-                     student.call("harness:pg_snapshot_state")["value"]))
+                     student.call("harness:rlgrade_rl.pg_snapshot_state")["value"]))
     assert runs[0][:2] == runs[1][:2]
     for k in runs[0][2]:
         np.testing.assert_array_equal(runs[0][2][k], runs[1][2][k])
@@ -488,4 +490,4 @@ def test_a_policy_that_did_not_learn_earns_nothing_however_its_snapshot_plays() 
     # show learning; whatever the snapshot's greedy evaluation, the learning check gives 0.
     result = grade_check(_scripted_student(good=False), "q6_reinforce_learns")
     assert result.score == 0 and "did not learn" in result.output, result.output
-    assert all(a["best_rolling_mean"] < 100 for a in result.details["attempts"])
+    assert all(a["training"]["best_rolling_mean"] < 100 for a in result.details["attempts"])

@@ -104,5 +104,5 @@ def test_variant_that_cannot_learn_fails_the_learning_checks(variant: str, check
     assert result.score == 0, result.output
     attempts = result.details["attempts"]
     assert len(attempts) == 2, "a run short of full marks is retried once, and both attempts are recorded"
-    assert all(a["target_reached_at"] is None and a["evaluation"]["mean_return"] < 50 for a in attempts)
+    assert all(a["training"]["target_reached_at"] is None and a["evaluation"]["mean_return"] < 50 for a in attempts)
     assert len(result.artifacts) == 2 and "best of 2 attempts" in result.output
