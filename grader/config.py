@@ -22,6 +22,8 @@ from grader.seeding import RESERVED_NAMES
 COURSE_ENV_VAR = "RLGRADE_COURSE"
 NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,63}$")
 VISIBILITIES = ("visible", "hidden")
+MANUAL_SCORINGS = ("positive", "negative")
+"""How a manual part is scored: ``positive`` from zero up (items add points), ``negative`` from full points down."""
 
 
 @dataclass(frozen=True)
@@ -89,6 +91,43 @@ class CheckSpec:
 
 
 @dataclass(frozen=True)
+class RubricItemSpec:
+    """One item of a manual part's initial rubric, as declared in ``assignment.toml``."""
+
+    description: str
+    """What the TA looks for ("explains why the coordinates alone are not Markov")."""
+    points: float
+    """Points the item adds (positive) or takes off (negative) when it applies."""
+
+
+@dataclass(frozen=True)
+class ManualPart:
+    """A part of a question graded by a TA: an answer cell and a rubric (``[[manual]]`` in ``assignment.toml``).
+
+    The answer cell is the cell of the solution notebook (and so of the template) whose metadata is
+    ``{"rlgrade": {"manual": NAME}}``. Its score is decided in the gradebook, not by a check.
+    """
+
+    name: str
+    """Unique among the assignment's checks and manual parts (shown to students)."""
+    question: str
+    """Id of the question it belongs to."""
+    points: float
+    """Points the part is worth."""
+    scoring: str = "positive"
+    """``positive``: from 0 up, the items' points are added; ``negative``: from ``points`` down."""
+    description: str = ""
+    """What the student is asked to write, in one line (shown to TAs and students)."""
+    rubric: tuple[RubricItemSpec, ...] = ()
+    """The initial rubric; once grading starts, the gradebook's copy (edited by TAs) is the one used."""
+
+    @property
+    def base(self) -> float:
+        """The score before any item applies: 0 (positive scoring) or the full points (negative scoring)."""
+        return 0.0 if self.scoring == "positive" else self.points
+
+
+@dataclass(frozen=True)
 class Assignment:
     """An assignment loaded from a course directory."""
 
@@ -112,6 +151,8 @@ class Assignment:
     preload: tuple[str, ...] = ("numpy",)
     """Modules imported once per worker before any submission runs."""
     raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+    manual: tuple[ManualPart, ...] = ()
+    """Parts graded by TAs with a rubric (``[[manual]]``); their points count in ``max_score``."""
 
     @property
     def template_notebook(self) -> Path:
@@ -119,13 +160,33 @@ class Assignment:
 
     @property
     def max_score(self) -> float:
-        return float(sum(c.points for c in self.checks))
+        """Points of the automatic checks and of the manual parts together."""
+        return float(sum(c.points for c in self.checks) + sum(m.points for m in self.manual))
+
+    @property
+    def manual_points(self) -> float:
+        """Points decided by TAs."""
+        return float(sum(m.points for m in self.manual))
+
+    def manual_part(self, name: str) -> ManualPart:
+        for part in self.manual:
+            if part.name == name:
+                return part
+        known = ", ".join(m.name for m in self.manual) or "none"
+        raise UsageError(f"assignment {self.name} has no manual part named {name!r} (manual parts: {known})")
+
+    def graded_names(self) -> list[str]:
+        """Every check and manual part, in the order exports list them."""
+        return [c.name for c in self.checks] + [m.name for m in self.manual]
 
     def check(self, name: str) -> CheckSpec:
         for spec in self.checks:
             if spec.name == name:
                 return spec
-        raise UsageError(f"assignment {self.name} has no check named {name!r}")
+        hint = _did_you_mean(name, self.graded_names())
+        if any(m.name == name for m in self.manual):
+            hint = f" ({name!r} is a manual part, graded by TAs)"
+        raise UsageError(f"assignment {self.name} has no check named {name!r}{hint}")
 
     def questions_with_checks(self) -> list[tuple[Question, list[CheckSpec]]]:
         return [(q, [c for c in self.checks if c.question == q.id]) for q in self.questions]
@@ -267,6 +328,8 @@ def _limits(table: dict[str, Any], where: str) -> Limits:
 CHECK_KEYS = ("name", "question", "points", "visibility", "function", "timeout_s", "description", "after", "kind")
 CHECK_KINDS = ("unit", "performance")
 QUESTION_KEYS = ("id", "title")
+MANUAL_KEYS = ("name", "question", "points", "scoring", "description", "rubric")
+RUBRIC_KEYS = ("description", "points")
 FILE_KEYS = ("public_checks", "hidden_checks", "reference", "solution", "data")
 
 
@@ -342,8 +405,9 @@ def load_assignment(public_dir: Path, private_dir: Path) -> Assignment:
     names = [c.name for c in checks]
     if _duplicates(names):
         raise ConfigError(f"{where}: duplicate check names: {', '.join(_duplicates(names))}")
-    if not checks:
-        raise ConfigError(f"{where}: an assignment needs at least one [[checks]] entry")
+    manual = _manual_parts(raw, where, qids, names)
+    if not checks and not manual:
+        raise ConfigError(f"{where}: an assignment needs at least one [[checks]] entry (or a [[manual]] part)")
     for c in checks:
         for dep in c.after:
             if dep not in names:
@@ -377,5 +441,52 @@ def load_assignment(public_dir: Path, private_dir: Path) -> Assignment:
         hidden_checks_file=hidden.resolve() if hidden.is_file() else None,
         reference_file=reference.resolve() if reference.is_file() else None,
         solution_notebook=solution.resolve() if solution.is_file() else None,
-        data_files=data_files, preload=preload, raw=raw,
+        data_files=data_files, preload=preload, raw=raw, manual=manual,
     )
+
+
+def _manual_parts(raw: dict[str, Any], where: str, qids: list[str], check_names: list[str]) -> tuple[ManualPart, ...]:
+    """The ``[[manual]]`` tables: parts graded by TAs, each with its initial ``[[manual.rubric]]``."""
+    parts = []
+    for i, m in enumerate(_tables(raw, "manual", where)):
+        mw = f"{where}: manual[{i}]"
+        _no_unknown(m, MANUAL_KEYS, mw)
+        name = _req(m, "name", str, mw)
+        mw = f"{mw} ({name})"
+        if not NAME_RE.match(name):
+            raise ConfigError(f"{mw}: the name {name!r} must be an identifier")
+        if name in RESERVED_NAMES:
+            raise ConfigError(f"{mw}: {name!r} is reserved (it names a seed in every result); choose another name")
+        if name in check_names:
+            raise ConfigError(f"{mw}: {name!r} is already the name of a check; a manual part needs its own name")
+        question = _req(m, "question", str, mw)
+        if question not in qids:
+            raise ConfigError(f"{mw}: question {question!r} is not declared in [[questions]]"
+                              f"{_did_you_mean(question, qids)}")
+        points = _finite(_req(m, "points", (int, float), mw), "points", mw)
+        if points <= 0:
+            raise ConfigError(f"{mw}: points must be > 0, got {points!r}")
+        scoring = m.get("scoring", "positive")
+        if scoring not in MANUAL_SCORINGS:
+            raise ConfigError(f"{mw}: scoring must be \"positive\" (from 0 up: items add points) or \"negative\" "
+                              f"(from full points down: items take points off), got {scoring!r}")
+        description = m.get("description", "")
+        if not isinstance(description, str):
+            raise ConfigError(f"{mw}: description must be a string, got {description!r}")
+        items = []
+        for k, item in enumerate(_tables(m, "rubric", mw)):
+            iw = f"{mw}: rubric[{k}]"
+            _no_unknown(item, RUBRIC_KEYS, iw)
+            text = _req(item, "description", str, iw).strip()
+            if not text:
+                raise ConfigError(f"{iw}: the description must say what the TA looks for")
+            value = float(_finite(_req(item, "points", (int, float), iw), "points", iw))
+            if abs(value) > points:
+                raise ConfigError(f"{iw}: an item of {value:g} points is worth more than the part ({points:g})")
+            items.append(RubricItemSpec(description=text, points=value))
+        parts.append(ManualPart(name=name, question=question, points=float(points), scoring=scoring,
+                                description=description, rubric=tuple(items)))
+    names = [p.name for p in parts]
+    if _duplicates(names):
+        raise ConfigError(f"{where}: duplicate manual part names: {', '.join(_duplicates(names))}")
+    return tuple(parts)

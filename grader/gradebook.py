@@ -42,6 +42,7 @@ from types import TracebackType
 from typing import Any, TypeVar
 
 from grader.errors import GradebookError
+from grader.manual import tables as manual_tables
 from grader.results import SubmissionResult, write_bytes_atomic
 
 SCHEMA_VERSION = 1
@@ -320,6 +321,7 @@ class Gradebook:
                 [(sid, i, t.name, t.question, t.score, t.max_score, t.status, t.visibility, t.output)
                  for i, t in enumerate(result.tests)],
             )
+            manual_tables.store_answers(conn, sid, result.tests)
             return sid
 
         return self._write(write)
@@ -439,22 +441,30 @@ class Gradebook:
         ``overridden`` (whether an override is in force on a check) and also
         ``assignment_version``, ``late_days``, ``penalty``, and ``checks``
         (check name to score after overrides, in the result's order).
+
+        Manual parts (graded by TAs, :mod:`grader.manual`) are in ``checks``
+        too, with the score of the TA's grading in force (0 while none is);
+        ``pending`` sums the points still waiting for a TA and ``manual``
+        maps each manual part to ``{"score", "grader", "graded_at",
+        "pending"}``. An override beats a TA's grading.
         """
         def read(conn: sqlite3.Connection) -> list[dict[str, Any]]:
             rows = conn.execute(_CURRENT_SQL + " ORDER BY student", (assignment,)).fetchall()
-            checks: dict[int, list[tuple[str, float, float]]] = {}
-            for sid, name, score, max_score in conn.execute(
-                f"WITH cur AS ({_CURRENT_SQL}) SELECT c.submission_id, c.name, c.score, c.max_score "  # noqa: S608
-                "FROM check_results c JOIN cur ON cur.id = c.submission_id ORDER BY c.submission_id, c.position",
+            checks: dict[int, list[tuple[str, float, float, str]]] = {}
+            for sid, name, score, max_score, visibility in conn.execute(
+                f"WITH cur AS ({_CURRENT_SQL}) SELECT c.submission_id, c.name, c.score, c.max_score, "  # noqa: S608
+                "c.visibility FROM check_results c JOIN cur ON cur.id = c.submission_id "
+                "ORDER BY c.submission_id, c.position",
                 (assignment,),
             ):
-                checks.setdefault(sid, []).append((name, score, max_score))
+                checks.setdefault(sid, []).append((name, score, max_score, visibility))
             latest: dict[tuple[str, str], float] = {}
             for student, check_name, score in conn.execute(
                 "SELECT student, check_name, score FROM overrides WHERE assignment = ? ORDER BY id", (assignment,)
             ):
                 latest[(student, check_name)] = score
-            return [_effective(_row(r[:-1]), int(r[-1]), checks.get(r[0], []), latest) for r in rows]
+            gradings = manual_tables.current_gradings(conn, assignment, {int(r[0]): str(r[3]) for r in rows})
+            return [_effective(_row(r[:-1]), int(r[-1]), checks.get(r[0], []), latest, gradings) for r in rows]
 
         return self._read(read)
 
@@ -490,8 +500,19 @@ class Gradebook:
 
     # -- plumbing ----------------------------------------------------------
 
+    # -- for modules that keep their own tables in this file (grader.manual) ----------------------
+
+    def read_transaction(self, fn: Callable[[sqlite3.Connection], _T]) -> _T:
+        """Run ``fn(conn)`` in one read transaction (a consistent snapshot) of this gradebook's connection."""
+        return self._read(fn)
+
+    def write_transaction(self, fn: Callable[[sqlite3.Connection], _T]) -> _T:
+        """Run ``fn(conn)`` in one write transaction (``BEGIN IMMEDIATE``, retried while the file is locked)."""
+        return self._write(fn)
+
     def _migrate(self) -> None:
-        if self._read(_stored_version) == SCHEMA_VERSION:
+        current = self._read(lambda c: (_stored_version(c), manual_tables.stored_version(c)))
+        if current == (SCHEMA_VERSION, manual_tables.MANUAL_SCHEMA_VERSION):
             return  # the usual case: no write lock needed to open the file
 
         def migrate(conn: sqlite3.Connection) -> None:
@@ -506,6 +527,11 @@ class Gradebook:
                     conn.execute(statement)
             conn.execute("INSERT OR REPLACE INTO meta (key, value) VALUES ('schema_version', ?)",
                          (str(SCHEMA_VERSION),))
+            try:
+                manual_tables.migrate(conn)
+            except ValueError as exc:
+                raise GradebookError(f"the gradebook {self.path} cannot be used by this rlgrade: {exc}; "
+                                     "upgrade rlgrade or pass --db to use another file") from None
 
         self._write(migrate)
 
@@ -630,16 +656,29 @@ def _students(conn: sqlite3.Connection, assignment: str) -> list[str]:
 
 
 def _effective(
-    row: SubmissionRow, n_attempts: int, checks: list[tuple[str, float, float]], latest: dict[tuple[str, str], float]
+    row: SubmissionRow, n_attempts: int, checks: list[tuple[str, float, float, str]],
+    latest: dict[tuple[str, str], float], gradings: dict[tuple[str, str], manual_tables.CurrentGrading],
 ) -> dict[str, Any]:
     scores: dict[str, float] = {}
+    manual: dict[str, dict[str, Any]] = {}
     overridden = False
-    for name, score, max_score in checks:
+    pending = 0.0
+    for name, score, max_score, visibility in checks:
         override = latest.get((row.student, name))
+        if visibility == "manual":
+            grading = gradings.get((row.student, name))
+            waiting = grading is None and override is None and row.status != "failed"
+            score = grading.score(max_score) if grading is not None else 0.0
+            manual[name] = {"score": None if waiting else score, "pending": waiting,
+                            "grader": grading.grader if grading else None,
+                            "graded_at": grading.graded_at if grading else None}
+            pending += max_score if waiting else 0.0
         if override is not None:
             # The check's points may have changed since the override was made.
             score = min(max(override, 0.0), max_score)
             overridden = True
+            if name in manual:
+                manual[name]["score"] = score
         scores[name] = score
     return {
         "student": row.student,
@@ -655,6 +694,8 @@ def _effective(
         "late_days": row.late_days,
         "penalty": row.penalty,
         "checks": scores,
+        "pending": round(pending, 6),
+        "manual": manual,
     }
 
 

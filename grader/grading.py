@@ -234,6 +234,7 @@ class AssignmentGrader:
             self.checks = LoadedChecks({k: v for k, v in self.checks.functions.items() if k in only},
                                        self.checks.reference)
         self.hidden = hidden
+        self.only = only
         probe_plan = SeedPlan(assignment.seed, assignment.name, "")
         self.policy = SandboxPolicy(
             forbidden=(assignment.private_dir, *forbidden), preload=assignment.preload,
@@ -299,22 +300,37 @@ class AssignmentGrader:
                      if spec.name in self.checks.functions]
         finally:
             run.close()
+        executed = _executed(nb, run)
+        tests += self._manual_results(executed)
         result = SubmissionResult(
             assignment=self.assignment.name, assignment_version=self.assignment.version, student=student,
             submission_path=path_label, sha256=sha, status="graded", tests=tests, seeds=plan.as_dict(),
             environment=self.environment, sandbox=self.host.isolation.describe(),
             cells=[run.outcomes[c.index].run for c in run.cells if c.index in run.outcomes],
             notes=notes + _cell_notes(run), duration_s=time.monotonic() - started, graded_at=_now(),
-            executed_notebook=_executed(nb, run), raw_output="".join(run.raw_output)[-65536:],
+            executed_notebook=executed, raw_output="".join(run.raw_output)[-65536:],
         )
         return result
 
     # ---------------------------------------------------------------- internals
 
+    def _manual_parts(self) -> list[Any]:
+        return [m for m in self.assignment.manual if self.only is None or m.name in self.only]
+
+    def _manual_results(self, executed: dict[str, Any]) -> list[CheckResult]:
+        """The manual parts, ``pending``, each with the student's answer copied out of the executed notebook."""
+        from grader.manual.answers import answer_cell_ids, extract_answer, pending_result  # noqa: PLC0415
+
+        stubs = answer_cell_ids(self.template)
+        return [pending_result(part, extract_answer(executed, part, stubs)) for part in self._manual_parts()]
+
     def _failed(self, student: str, path: str, sha: str, message: str, started: float) -> SubmissionResult:
+        from grader.manual.answers import failed_result  # noqa: PLC0415
+
         tests = [CheckResult(s.name, s.question, 0.0, s.points, "skipped", "not run: the submission could not be read",
                              s.visibility, s.description) for s in self.assignment.checks
                  if s.name in self.checks.functions]
+        tests += [failed_result(m, "the submission could not be read") for m in self._manual_parts()]
         return SubmissionResult(
             assignment=self.assignment.name, assignment_version=self.assignment.version, student=student,
             submission_path=path, sha256=sha, status="failed", tests=tests, error=message,

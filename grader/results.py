@@ -7,6 +7,12 @@ holds a clear message), ``score``, ``max_score`` (sums over ``tests``),
 ``tests`` (each ``name``, ``score``, ``max_score``, ``status``, ``output``,
 ``visibility``), ``seeds``, ``environment``, ``duration_s``. More keys may be
 added; none may be removed.
+
+A manual part (graded by a TA with a rubric, see :mod:`grader.manual`) is an
+entry of ``tests`` with ``visibility`` ``manual``; at grading time its status is
+``pending`` and its score 0, its ``details["answer"]`` holds the student's
+answer cells, and ``pending_points`` (top level) sums the points that wait for
+a TA. Its score is decided later, in the gradebook.
 """
 
 from __future__ import annotations
@@ -18,7 +24,9 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-CHECK_STATUSES = ("passed", "failed", "error", "timeout", "skipped")
+CHECK_STATUSES = ("passed", "failed", "error", "timeout", "skipped", "pending")
+MANUAL = "manual"
+"""The ``visibility`` of a manual part's entry: graded by a TA, not by a check."""
 RESULT_FORMAT_VERSION = 1
 
 
@@ -59,6 +67,11 @@ class CheckResult:
     @property
     def hidden(self) -> bool:
         return self.visibility == "hidden"
+
+    @property
+    def manual(self) -> bool:
+        """True for a manual part (graded by a TA)."""
+        return self.visibility == MANUAL
 
 
 @dataclass
@@ -106,6 +119,11 @@ class SubmissionResult:
     def max_score(self) -> float:
         return round(sum(t.max_score for t in self.tests), 6)
 
+    @property
+    def pending_points(self) -> float:
+        """Points of manual parts that still wait for a TA (their score here is 0)."""
+        return round(sum(t.max_score for t in self.tests if t.status == "pending"), 6)
+
     def to_json(self) -> dict[str, Any]:
         """The result in its documented JSON form."""
         tests = []
@@ -123,6 +141,7 @@ class SubmissionResult:
             "error": self.error,
             "score": self.score,
             "max_score": self.max_score,
+            "pending_points": self.pending_points,
             "tests": tests,
             "seeds": self.seeds,
             "environment": self.environment,

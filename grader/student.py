@@ -38,6 +38,7 @@ def check_notebook(path: Path, course: Course, *, assignment: str | None = None,
     only = None
     if question:
         only = {c.name for c in spec.checks if question in (c.question, c.name)}
+        only |= {m.name for m in spec.manual if question in (m.question, m.name)}
         if not only:
             raise UsageError(f"{spec.name} has no question or check {question!r}; questions: "
                              + ", ".join(q.id for q in spec.questions))

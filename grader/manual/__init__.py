@@ -1,0 +1,45 @@
+"""Manual grading: written answers graded by TAs with shared rubrics, and regrade requests.
+
+An assignment may declare *manual parts* (``[[manual]]`` in ``assignment.toml``,
+:class:`grader.config.ManualPart`): an answer cell of the notebook, marked in
+the solution notebook with the metadata ``{"rlgrade": {"manual": NAME}}``,
+points, and an initial rubric. Grading a submission records each part as a
+``pending`` entry holding the student's answer; a TA's grading, kept in the
+gradebook file, decides its score later.
+
+Modules, one job each:
+
+- :mod:`~grader.manual.answers`: find and copy a submission's answer cells (plain data);
+- :mod:`~grader.manual.tables`: the tables in the gradebook file and the hooks the gradebook calls;
+- :mod:`~grader.manual.store`: rubrics (shared items, history), gradings (claims, versions), regrade requests;
+- :mod:`~grader.manual.render`: an answer as HTML for TAs (markdown with maths, code with outputs);
+- :mod:`~grader.manual.offline`: CSV export and import for TAs who grade offline.
+
+Importing this package loads nothing but the module asked for.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+__all__ = ["GradingConflict", "ManualBook", "extract_answer", "export_csv", "import_csv", "render_answer"]
+
+
+def __getattr__(name: str) -> Any:
+    if name in ("ManualBook", "GradingConflict"):
+        from grader.manual import store  # noqa: PLC0415
+
+        return getattr(store, name)
+    if name == "extract_answer":
+        from grader.manual.answers import extract_answer  # noqa: PLC0415
+
+        return extract_answer
+    if name == "render_answer":
+        from grader.manual.render import render_answer  # noqa: PLC0415
+
+        return render_answer
+    if name in ("export_csv", "import_csv"):
+        from grader.manual import offline  # noqa: PLC0415
+
+        return getattr(offline, name)
+    raise AttributeError(name)
