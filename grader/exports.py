@@ -6,7 +6,9 @@ beside it (see :mod:`grader.scoring`) is subtracted: the final score is
 ``score - penalty``, never below 0.
 
 - :func:`write_grades_csv`: ``grades.csv`` as :meth:`Gradebook.export_csv`
-  writes it, plus ``late_days``, ``penalty`` and ``final_score`` columns.
+  writes it (a column per check and per manual part), plus ``late_days``,
+  ``penalty``, ``final_score`` and (with manual parts) ``pending_points``. A manual part
+  still waiting for a TA has an empty cell, and its points in ``pending_points``.
 - :func:`export_gradescope`: one ``<student>/results.json`` per student in
   the format of Gradescope's autograder results (``score``,
   ``execution_time``, ``output``, ``tests`` with ``name``, ``score``,
@@ -15,6 +17,8 @@ beside it (see :mod:`grader.scoring`) is subtracted: the final score is
   Visible checks are ``visible``. Hidden checks get the visibility set by
   ``hidden_visibility`` (default ``after_published``: shown once grades are
   published) and never their output, which could give the expected answers away.
+  Manual parts are tests too: the rubric items that applied, the adjustment
+  and the TA's comment, or "waiting for a TA".
 - :func:`export_canvas_csv`: a CSV for Canvas's Grades > Import. Its columns
   are ``Student``, ``ID``, ``SIS User ID``, ``SIS Login ID``, ``Section``
   and one assignment column ``<title> (<Canvas assignment id>)``; a ``Points
@@ -39,7 +43,9 @@ from a Gradescope e-mail). Without a roster the student id is written in the
 ``id_column`` column (``ID`` by default: the Canvas user id that intake reads
 from Canvas exports) and the other columns stay empty. Students whose
 submission could not be graded get an empty cell (Canvas leaves the grade as
-it is) and are listed in :attr:`CanvasExport.needs_review`.
+it is) and are listed in :attr:`CanvasExport.needs_review`; so are students
+with written answers still waiting for a TA (:attr:`CanvasExport.manual_pending`),
+so that no partial grade reaches Canvas.
 """
 
 from __future__ import annotations
@@ -57,7 +63,7 @@ from grader.config import Assignment
 from grader.errors import ConfigError, UsageError
 from grader.gradebook import Gradebook
 from grader.notebook import sanitize_student_id
-from grader.results import SubmissionResult, write_bytes_atomic
+from grader.results import CheckResult, SubmissionResult, write_bytes_atomic
 
 __all__ = [
     "CANVAS_COLUMNS",
@@ -95,6 +101,8 @@ class CanvasExport:
     """Students whose submission could not be graded: their cell is empty."""
     missing_id: bool = False
     """True when no Canvas assignment id is set: Canvas would create a new assignment."""
+    manual_pending: list[str] = field(default_factory=list)
+    """Students with written answers not graded yet: their cell is empty."""
 
 
 @dataclass(frozen=True)
@@ -121,25 +129,32 @@ def final_score(grade: Mapping[str, Any]) -> float:
 
 
 def write_grades_csv(book: Gradebook, assignment: Assignment, path: Path) -> Path:
-    """Write ``grades.csv``: :meth:`Gradebook.export_csv`'s columns, then ``late_days``, ``penalty``, ``final_score``.
+    """Write ``grades.csv``: :meth:`Gradebook.export_csv`'s columns (checks, then manual parts), then
+    ``late_days``, ``penalty``, ``final_score`` and ``pending_points``.
 
     Raises:
         GradebookError: the file cannot be written.
     """
     path = Path(path)
-    book.export_csv(assignment.name, path, checks=[c.name for c in assignment.checks])
+    names = assignment.graded_names()
+    book.export_csv(assignment.name, path, checks=names)
     grades = {g["student"]: g for g in book.effective_scores(assignment.name)}
     rows = list(csv.reader(io.StringIO(path.read_text(encoding="utf-8"))))
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
+    extra = ["pending_points"] if assignment.manual else []  # the column exists where manual parts do
     if rows:
-        writer.writerow([*rows[0], "late_days", "penalty", "final_score"])
+        writer.writerow([*rows[0], "late_days", "penalty", "final_score", *extra])
+    manual_columns = {4 + names.index(m.name): m.name for m in assignment.manual}
     for row in rows[1:]:
         g = grades.get(row[0])
         if g is None:
-            writer.writerow([*row, "", "", ""])
+            writer.writerow([*row, "", "", "", *("" for _ in extra)])
             continue
-        writer.writerow([*row, _fmt(g["late_days"]), _fmt(g["penalty"]), _fmt(final_score(g))])
+        waiting = {name for name, m in (g.get("manual") or {}).items() if m.get("pending")}
+        row = [("" if manual_columns.get(i) in waiting else cell) for i, cell in enumerate(row)]
+        writer.writerow([*row, _fmt(g["late_days"]), _fmt(g["penalty"]), _fmt(final_score(g)),
+                         *(_fmt(g.get("pending") or 0.0) for _ in extra)])
     write_bytes_atomic(path, out.getvalue().encode("utf-8"))
     return path
 
@@ -169,26 +184,56 @@ def export_gradescope(book: Gradebook, assignment: Assignment, out_dir: Path, *,
     if visibility not in GRADESCOPE_VISIBILITIES:
         raise ConfigError(f"{assignment.name}: hidden_visibility {visibility!r} is not a Gradescope visibility "
                           f"({', '.join(GRADESCOPE_VISIBILITIES)})")
+    from grader.manual.store import ManualBook  # noqa: PLC0415
+
     written = []
+    manual = ManualBook(book).feedback_all(assignment.name) if assignment.manual else {}
     for grade in book.effective_scores(assignment.name):
         student = grade["student"]
         result = book.result(assignment.name, student, grade["sha256"])
         if result is None:
             continue
-        data = gradescope_results(result, grade, hidden_visibility=visibility)
+        data = gradescope_results(result, grade, hidden_visibility=visibility, manual=manual.get(student))
         path = Path(out_dir) / _safe_name(student) / "results.json"
         write_bytes_atomic(path, (json.dumps(data, indent=2, ensure_ascii=False) + "\n").encode("utf-8"))
         written.append(path)
     return written
 
 
+def _manual_test(t: CheckResult, grade: Mapping[str, Any], graded: Mapping[str, Any] | None) -> dict[str, Any]:
+    score = float(grade.get("checks", {}).get(t.name, 0.0))
+    state = (grade.get("manual") or {}).get(t.name) or {}
+    lines = [t.description] if t.description else []
+    if state.get("pending"):
+        lines.append("Written answer: waiting for a TA.")
+    else:
+        for item in (graded or {}).get("items", []):
+            lines.append(f"{_signed(float(item['points']))}  {item['description']}")
+        if graded and graded.get("adjustment"):
+            lines.append(f"{_signed(float(graded['adjustment']))}  point adjustment")
+        if graded and str(graded.get("comment") or "").strip():
+            lines.append(f"Comment: {graded['comment']}")
+        if graded is None:
+            lines.append(f"Score set by an instructor: {_num(score)}.")
+    return {"name": t.name, "score": round(score, 6), "max_score": t.max_score,
+            "status": "passed" if score >= t.max_score - 1e-9 else "failed", "output": "\n".join(lines),
+            "output_format": "text", "tags": [t.question, "manual"], "visibility": "visible"}
+
+
 def gradescope_results(result: SubmissionResult, grade: Mapping[str, Any], *,
-                       hidden_visibility: str = "after_published") -> dict[str, Any]:
-    """One student's ``results.json`` content, from the stored result and their ``effective_scores`` row."""
+                       hidden_visibility: str = "after_published",
+                       manual: Mapping[str, Mapping[str, Any]] | None = None) -> dict[str, Any]:
+    """One student's ``results.json`` content, from the stored result and their ``effective_scores`` row.
+
+    ``manual`` is the student's manual part gradings (``ManualBook.feedback``), shown in their tests.
+    """
     checks: Mapping[str, float] = grade.get("checks", {})
     tests = []
     overridden = []
     for t in result.tests:
+        if t.manual:
+            tests.append(_manual_test(t, grade, (manual or {}).get(t.name)))
+            continue
         score = float(checks.get(t.name, t.score))
         lines = []
         if not t.hidden:
@@ -236,6 +281,7 @@ def gradescope_results(result: SubmissionResult, grade: Mapping[str, Any], *,
             "late_days": grade.get("late_days"),
             "penalty": grade.get("penalty"),
             "overridden_checks": overridden,
+            "pending_points": grade.get("pending", 0.0),
         },
     }
 
@@ -279,7 +325,7 @@ def export_canvas_csv(book: Gradebook, assignment: Assignment, path: Path, *, ro
     writer = csv.writer(out, lineterminator="\n")
     writer.writerow([*CANVAS_COLUMNS, column])
     writer.writerow(["Points Possible", "", "", "", "", _fmt(possible)])
-    written, unmatched, review = [], [], []
+    written, unmatched, review, waiting = [], [], [], []
     for grade in book.effective_scores(assignment.name):
         student = grade["student"]
         if people is not None:
@@ -294,13 +340,17 @@ def export_canvas_csv(book: Gradebook, assignment: Assignment, path: Path, *, ro
         if grade["status"] == "failed":
             cell = ""
             review.append(student)
+        elif grade.get("pending"):
+            cell = ""  # a partial grade in Canvas would look final to the student
+            waiting.append(student)
         else:
             cell = _fmt(round(final_score(grade) * scale, 4))
         ident[0], ident[4] = _cell_text(ident[0]), _cell_text(ident[4])
         writer.writerow([*ident, cell])
         written.append(student)
     write_bytes_atomic(Path(path), out.getvalue().encode("utf-8"))
-    return CanvasExport(Path(path), column, written, unmatched, review, missing_id=not cid_text)
+    return CanvasExport(Path(path), column, written, unmatched, review, missing_id=not cid_text,
+                        manual_pending=waiting)
 
 
 def _read_roster(path: Path) -> list[dict[str, str]]:
@@ -395,3 +445,7 @@ def _fmt(value: float | None) -> str:
 
 def _num(x: float) -> str:
     return f"{round(x, 2):g}"
+
+
+def _signed(x: float) -> str:
+    return ("+" if x > 0 else _MINUS if x < 0 else "") + _num(abs(x))

@@ -15,6 +15,10 @@ artifacts are left out unless ``show_hidden_details=True`` (instructors' copies)
 out too because the check's author decides what a plot shows: a learning curve with the pass
 threshold drawn on it would give away the expected value. ``internal_error`` (a traceback from the
 check's own code) is shown to instructors only.
+
+Manual parts (written answers graded by TAs) appear as ``pending`` until their grading is passed in
+``manual`` (the portal does so once grades are released): then the rubric items that applied, with their
+points, and the TA's comment. Pending points are left out of the score and named beside it.
 """
 
 from __future__ import annotations
@@ -66,6 +70,10 @@ tr:has(+ tr.more) td { border-bottom: none; } tr.more td { padding-top: 0; }
          font-weight: 600; }
 .passed { background: var(--ok); } .failed { background: var(--bad); } .error { background: var(--err); }
 .timeout { background: var(--time); } .skipped, .other { background: var(--skip); }
+.pending { background: #8250df; } .graded { background: var(--ok); }
+ul.rubric { list-style: none; padding: 0; margin: .3rem 0; } ul.rubric li { padding: .1rem 0; }
+ul.rubric .pts { display: inline-block; min-width: 3.2rem; font-weight: 600; }
+.comment { border-left: 3px solid #8250df; background: #fbefff; padding: .4rem .75rem; white-space: pre-wrap; }
 .tag { border: 1px solid var(--skip); color: var(--skip); border-radius: .3rem; padding: 0 .3rem; font-size: .8em; }
 pre { background: #f6f8fa; border: 1px solid var(--line); border-radius: .3rem; padding: .5rem .75rem;
       white-space: pre-wrap; overflow-wrap: anywhere; font: 13px/1.4 ui-monospace, Menlo, Consolas, monospace;
@@ -89,7 +97,8 @@ _CSP = "default-src 'none'; img-src data:; style-src 'unsafe-inline'; base-uri '
 
 
 def render_feedback(result: SubmissionResult, *, title: str, questions: list[tuple[str, str]] | None = None,
-                    show_hidden_details: bool = False) -> str:
+                    show_hidden_details: bool = False, manual: Mapping[str, Mapping[str, Any]] | None = None,
+                    scores: Mapping[str, float] | None = None) -> str:
     """Render one submission's feedback page as a self-contained HTML document.
 
     Args:
@@ -99,6 +108,9 @@ def render_feedback(result: SubmissionResult, *, title: str, questions: list[tup
             listed come last. ``None`` groups by question id in the order the checks appear.
         show_hidden_details: also show hidden checks' output, artifacts and the checks' internal errors
             (for instructors; never for pages that students see).
+        manual: manual part name to its grading (``score``, ``items`` as ``{"description", "points"}``,
+            ``adjustment``, ``comment``), for the parts whose grading may be shown; the others are pending.
+        scores: check name to the score that counts (after overrides), where it differs from the check's.
 
     Returns:
         The HTML document.
@@ -109,7 +121,9 @@ def render_feedback(result: SubmissionResult, *, title: str, questions: list[tup
     True
     """
     failed = result.status == "failed"
-    parts = [_header(result, title, failed)]
+    manual = manual or {}
+    scores = scores or {}
+    parts = [_header(result, title, failed, manual, scores)]
     if failed:
         message = result.error or "The submission could not be graded."
         parts.append(f'<div class="box" role="alert"><strong>Your submission could not be graded.</strong>'
@@ -118,7 +132,7 @@ def render_feedback(result: SubmissionResult, *, title: str, questions: list[tup
         items = "".join(f"<li>{_esc(n)}</li>" for n in result.notes)
         parts.append(f'<div class="notes"><strong>Notes</strong><ul>{items}</ul></div>')
     if not failed:
-        parts.append(_checks(result.tests, questions, show_hidden_details))
+        parts.append(_checks(result.tests, questions, show_hidden_details, manual, scores))
     if isinstance(result.executed_notebook, Mapping):
         parts.append(_notebook(result.executed_notebook, {c.index: c.status for c in result.cells}))
     if result.raw_output.strip():
@@ -153,24 +167,43 @@ def write_feedback(result: SubmissionResult, out_dir: Path, **kwargs: Any) -> Pa
     return path
 
 
-def _header(result: SubmissionResult, title: str, failed: bool) -> str:
+def _shown_score(check: CheckResult, manual: Mapping[str, Mapping[str, Any]],
+                 scores: Mapping[str, float]) -> float | None:
+    """The score shown for an entry; ``None`` for a manual part still waiting for a TA."""
+    if check.manual:
+        if check.name in scores:
+            return float(scores[check.name])
+        graded = manual.get(check.name)
+        return None if graded is None else float(graded.get("score", 0.0))
+    return float(scores.get(check.name, check.score))
+
+
+def _header(result: SubmissionResult, title: str, failed: bool, manual: Mapping[str, Mapping[str, Any]],
+            scores: Mapping[str, float]) -> str:
     if failed:
         score = '<p class="score">Score: not graded</p>'
     else:
-        total, best = result.score, result.max_score
+        shown = [(t, _shown_score(t, manual, scores)) for t in result.tests]
+        total = sum(s for _, s in shown if s is not None)
+        best = sum(t.max_score for t, s in shown if s is not None)
+        waiting = sum(t.max_score for t, s in shown if s is None)
+        checks = [t for t in result.tests if not t.manual]
         pct = min(max(100 * total / best, 0.0), 100.0) if best > 0 else 0.0
-        passed = sum(t.status == "passed" for t in result.tests)
+        passed = sum(t.status == "passed" for t in checks)
+        pending = (f'<p class="muted" id="pending-points">{_num(waiting)} more point{"s" if waiting != 1 else ""} '
+                   "from written answers, graded by the course staff: not counted yet.</p>") if waiting else ""
         score = (f'<p class="score">Score: {_num(total)} / {_num(best)} '
-                 f'<span class="muted">({pct:.0f}%, {passed} of {len(result.tests)} checks passed)</span></p>'
+                 f'<span class="muted">({pct:.0f}%, {passed} of {len(checks)} checks passed)</span></p>'
                  f'<div class="bar" role="img" aria-label="{pct:.0f} percent"><span style="width: {pct:.1f}%">'
-                 "</span></div>")
+                 f"</span></div>{pending}")
     meta = [("Student", result.student), ("Status", result.status), ("Graded", result.graded_at),
             ("Submission", result.sha256[:12]), ("Took", f"{result.duration_s:.1f} s")]
     spans = "".join(f"<span>{k}: <strong>{_esc(v)}</strong></span>" for k, v in meta if v)
     return f'<header><h1>{_esc(title)}</h1><p class="meta">{spans}</p>{score}</header>'
 
 
-def _checks(tests: list[CheckResult], questions: list[tuple[str, str]] | None, show_hidden: bool) -> str:
+def _checks(tests: list[CheckResult], questions: list[tuple[str, str]] | None, show_hidden: bool,
+            manual: Mapping[str, Mapping[str, Any]], scores: Mapping[str, float]) -> str:
     if not tests:
         return "<h2>Checks</h2><p>No checks were run.</p>"
     order = list(questions) if questions is not None else [(q, q) for q in dict.fromkeys(t.question for t in tests)]
@@ -181,9 +214,11 @@ def _checks(tests: list[CheckResult], questions: list[tuple[str, str]] | None, s
         group = [t for t in tests if t.question == qid]
         if not group:
             continue
-        got, best = sum(t.score for t in group), sum(t.max_score for t in group)
+        shown = [(t, _shown_score(t, manual, scores)) for t in group]
+        got, best = sum(s for _, s in shown if s is not None), sum(t.max_score for t, s in shown if s is not None)
         heading = _esc(qtitle) if qtitle == qid else f"{_esc(qid)}: {_esc(qtitle)}"
-        rows = "".join(_check_rows(t, show_hidden) for t in group)
+        rows = "".join(_manual_rows(t, manual.get(t.name), scores.get(t.name)) if t.manual
+                       else _check_rows(t, show_hidden, scores.get(t.name)) for t in group)
         parts.append(f'<h3>{heading} <span class="muted">({_num(got)} / {_num(best)})</span></h3>'
                      '<table class="checks"><thead><tr><th>Check</th><th>Status</th><th class="num">Score</th>'
                      f"</tr></thead><tbody>{rows}</tbody></table>")
@@ -192,15 +227,49 @@ def _checks(tests: list[CheckResult], questions: list[tuple[str, str]] | None, s
     return "".join(parts)
 
 
-def _check_rows(check: CheckResult, show_hidden: bool) -> str:
+def _manual_rows(check: CheckResult, graded: Mapping[str, Any] | None, override: float | None) -> str:
+    """A manual part: pending, or the rubric items that applied, the adjustment and the TA's comment."""
+    name = _esc(check.name) + ' <span class="tag">written answer</span>'
+    if check.description:
+        name += f'<div class="desc">{_esc(check.description)}</div>'
+    if graded is None and override is None:
+        status = "skipped" if check.status == "skipped" else "pending"
+        label = "not graded" if status == "skipped" else "waiting for a TA"
+        row = (f'<tr><td>{name}</td><td><span class="badge {status}">{label}</span></td>'
+               f'<td class="num">– / {_num(check.max_score)}</td></tr>')
+        return row + (f'<tr class="more"><td colspan="3">{_pre(check.output)}</td></tr>' if check.output else "")
+    score = override if override is not None else float((graded or {}).get("score", 0.0))
+    row = (f'<tr><td>{name}</td><td><span class="badge graded">graded</span></td>'
+           f'<td class="num">{_num(score)} / {_num(check.max_score)}</td></tr>')
+    more = []
+    if graded is not None:
+        items = [i for i in graded.get("items") or [] if isinstance(i, Mapping)]
+        lines = "".join(f'<li><span class="pts">{_signed(float(i.get("points", 0)))}</span>'
+                        f"{_esc(i.get('description', ''))}</li>" for i in items)
+        adjustment = float(graded.get("adjustment") or 0.0)
+        if adjustment:
+            lines += f'<li><span class="pts">{_signed(adjustment)}</span>point adjustment</li>'
+        more.append(f'<ul class="rubric">{lines}</ul>' if lines else '<p class="desc">No rubric item applied.</p>')
+        if str(graded.get("comment") or "").strip():
+            more.append(f'<div class="comment">{_esc(graded["comment"])}</div>')
+    if override is not None:
+        more.append(f'<p class="desc">Score set by the course staff: {_num(override)}.</p>')
+    return row + f'<tr class="more"><td colspan="3">{"".join(more)}</td></tr>'
+
+
+def _check_rows(check: CheckResult, show_hidden: bool, override: float | None = None) -> str:
     reveal = show_hidden or not check.hidden
     name = _esc(check.name) + (' <span class="tag">hidden</span>' if check.hidden else "")
     if reveal and check.description:
         name += f'<div class="desc">{_esc(check.description)}</div>'
     status = check.status if check.status in CHECK_STATUSES else "other"
+    shown = check.score if override is None else override
     row = (f'<tr><td>{name}</td><td><span class="badge {status}">{_esc(check.status)}</span></td>'
-           f'<td class="num">{_num(check.score)} / {_num(check.max_score)}</td></tr>')
+           f'<td class="num">{_num(shown)} / {_num(check.max_score)}</td></tr>')
     more = []
+    if override is not None and abs(override - check.score) > 1e-9:
+        more.append(f'<p class="desc">Score set by the course staff: {_num(override)} (the check gave '
+                    f"{_num(check.score)}).</p>")
     if reveal:
         if check.output.strip():
             more.append(_pre(check.output))
@@ -316,3 +385,7 @@ def _json(value: Any) -> str:
 
 def _num(x: float) -> str:
     return f"{round(x, 2):g}"
+
+
+def _signed(x: float) -> str:
+    return ("+" if x > 0 else "−" if x < 0 else "") + _num(abs(x))

@@ -11,7 +11,9 @@ Sections: summary (submissions, mean, median, highest and lowest score),
 score histogram, pass rate per check (table and chart), failures by kind per
 check (wrong answer, error, timeout, not run), the slowest submissions,
 submissions that could not be graded, similar pairs with their shared code
-side by side, and late submissions. The same inputs give the same page, byte
+side by side, late submissions, and the written answers graded by TAs (per
+manual part: how many are graded, the mean score, and how often each rubric
+item was applied; regrade requests per check and part). The same inputs give the same page, byte
 for byte, except the one line ``<p class="generated">Generated at ...</p>``.
 """
 
@@ -40,7 +42,8 @@ from grader.results import CheckResult, SubmissionResult, write_bytes_atomic
 from grader.scoring import format_duration
 from grader.similarity import Pair, find_similar, template_code
 
-__all__ = ["FAILURE_KINDS", "failure_kind", "render_class_report", "similarity_settings", "write_class_report"]
+__all__ = ["FAILURE_KINDS", "failure_kind", "manual_summary", "render_class_report", "similarity_settings",
+           "write_class_report"]
 
 FAILURE_KINDS = ("wrong answer", "error", "timeout", "not run")
 _MAX_TEXT = 4_000
@@ -94,7 +97,8 @@ def failure_kind(check: CheckResult) -> str:
 def render_class_report(assignment: Assignment, rows: Sequence[SubmissionResult],
                         similar_pairs: Sequence[Pair] = (), *,
                         grades: Mapping[str, Mapping[str, Any]] | None = None,
-                        generated_at: str | None = None) -> str:
+                        generated_at: str | None = None, manual: Sequence[Mapping[str, Any]] = (),
+                        regrades: Mapping[str, Mapping[str, int]] | None = None) -> str:
     """Render the class report as a self-contained HTML document.
 
     Args:
@@ -105,6 +109,9 @@ def render_class_report(assignment: Assignment, rows: Sequence[SubmissionResult]
             when given, scores are final ones (overrides and late penalty
             applied) and the late section is shown.
         generated_at: the time shown on the "generated at" line; default now.
+        manual: per manual part, ``{"part", "points", "answers", "graded", "mean", "items"}`` with items
+            ``{"description", "points", "applied"}`` (from :func:`manual_summary`).
+        regrades: check or part name to the count of regrade requests per state.
     """
     results = sorted(rows, key=lambda r: (r.student.casefold(), r.student))
     grades = grades or {}
@@ -119,6 +126,7 @@ def render_class_report(assignment: Assignment, rows: Sequence[SubmissionResult]
         _slowest(results),
         _failed(results),
         _similarity(similar_pairs),
+        _manual(manual, regrades or {}),
     ]
     if grades:
         parts.append(_late(grades))
@@ -154,10 +162,37 @@ def write_class_report(book: Gradebook, assignment: Assignment, out_dir: Path,
         code = {s: c for s, c in submissions_code.items() if s in grades}
         given = template if template is not None else template_code(assignment.template_notebook)
         pairs = find_similar(code, given, **similarity_settings(assignment))
-    page = render_class_report(assignment, rows, pairs, grades=grades, generated_at=generated_at)
+    summary, regrades = manual_summary(book, assignment)
+    page = render_class_report(assignment, rows, pairs, grades=grades, generated_at=generated_at, manual=summary,
+                               regrades=regrades)
     path = Path(out_dir) / "report.html"
     write_bytes_atomic(path, page.encode("utf-8"))
     return path
+
+
+def manual_summary(book: Gradebook, assignment: Assignment) -> tuple[list[dict[str, Any]], dict[str, dict[str, int]]]:
+    """The manual parts' grading progress and rubric use, and the regrade requests per check or part."""
+    from grader.manual.store import ManualBook  # noqa: PLC0415
+
+    manual = ManualBook(book)
+    regrades: dict[str, dict[str, int]] = {}
+    for request in manual.requests(assignment=assignment.name):
+        counts = regrades.setdefault(request.target, {})
+        counts[request.state] = counts.get(request.state, 0) + 1
+    if not assignment.manual:
+        return [], regrades
+    manual.ensure(assignment)
+    out = []
+    for part in assignment.manual:
+        answers = manual.answers(assignment.name, part.name)
+        graded = [a for a in answers if a.status == "graded" and a.score is not None]
+        usage = manual.item_usage(assignment.name, part.name)
+        items = [{"description": i.description, "points": i.points, "applied": usage.get(i.id, 0)}
+                 for i in manual.rubric(assignment.name, part.name)]
+        out.append({"part": part.name, "points": part.points, "answers": len(answers), "graded": len(graded),
+                    "mean": statistics.fmean(a.score for a in graded if a.score is not None) if graded else None,
+                    "items": items})
+    return out, regrades
 
 
 def similarity_settings(assignment: Assignment) -> dict[str, Any]:
@@ -218,10 +253,12 @@ def _checks(assignment: Assignment, results: list[SubmissionResult]) -> str:
     if not results:
         return ""
     names = [c.name for c in assignment.checks]
-    names += list(dict.fromkeys(t.name for r in results for t in r.tests if t.name not in names))
+    names += list(dict.fromkeys(t.name for r in results for t in r.tests if t.name not in names and not t.manual))
     stats = {n: {"n": 0, "passed": 0, "points": 0.0, "max": 0.0, **dict.fromkeys(FAILURE_KINDS, 0)} for n in names}
     for r in results:
         for t in r.tests:
+            if t.manual:
+                continue  # written answers have their own section
             s = stats[t.name]
             s["n"] += 1
             s[failure_kind(t)] += 1
@@ -295,6 +332,39 @@ def _similarity(pairs: Sequence[Pair]) -> str:
     if len(pairs) > _MAX_PAIRS:
         parts.append(f'<p class="muted">{len(pairs) - _MAX_PAIRS} more pairs not shown.</p>')
     return "".join(parts)
+
+
+def _manual(parts: Sequence[Mapping[str, Any]], regrades: Mapping[str, Mapping[str, int]]) -> str:
+    html_parts = []
+    if parts:
+        html_parts.append("<h2>Written answers, graded by TAs</h2><p class=\"muted\">How often each rubric item was "
+                          "applied, among the answers graded so far (an answer changed since its grading counts as "
+                          "not graded).</p>")
+    for part in parts:
+        graded, answers = int(part["graded"]), int(part["answers"])
+        mean = "" if part["mean"] is None else f", mean {_num(float(part['mean']))} / {_num(float(part['points']))}"
+        rows = "".join(
+            f'<tr><td>{_esc(i["description"])}</td><td class="num">{_signed(float(i["points"]))}</td>'
+            f'<td class="num">{int(i["applied"])}</td>'
+            f'<td class="num">{(100 * int(i["applied"]) / graded) if graded else 0:.0f}%</td></tr>'
+            for i in part["items"])
+        html_parts.append(
+            f'<h3>{_esc(part["part"])} <span class="muted">({graded} of {answers} graded{mean})</span></h3>'
+            "<table><thead><tr><th>Rubric item</th><th class=\"num\">Points</th><th class=\"num\">Applied</th>"
+            f"<th class=\"num\">Share of graded</th></tr></thead><tbody>{rows or '<tr><td colspan=4>No items.</td></tr>'}"
+            "</tbody></table>")
+    if regrades:
+        rows = "".join(f'<tr><td>{_esc(name)}</td><td class="num">{c.get("open", 0)}</td>'
+                       f'<td class="num">{c.get("accepted", 0)}</td><td class="num">{c.get("declined", 0)}</td></tr>'
+                       for name, c in sorted(regrades.items()))
+        html_parts.append("<h2>Regrade requests</h2><table><thead><tr><th>Check or part</th><th class=\"num\">Open"
+                          "</th><th class=\"num\">Accepted</th><th class=\"num\">Declined</th></tr></thead>"
+                          f"<tbody>{rows}</tbody></table>")
+    return "".join(html_parts)
+
+
+def _signed(x: float) -> str:
+    return ("+" if x > 0 else "\u2212" if x < 0 else "") + _num(abs(x))
 
 
 def _late(grades: Mapping[str, Mapping[str, Any]]) -> str:

@@ -458,6 +458,35 @@ class ManualBook:
             raise GradebookError("the grading just saved cannot be read back")
         return saved
 
+    def parts(self, assignment: str) -> list[str]:
+        """The manual parts copied into the gradebook for this assignment."""
+        return self.book.read_transaction(lambda c: [r[0] for r in c.execute(
+            "SELECT part FROM manual_parts WHERE assignment = ? ORDER BY rowid", (assignment,))])
+
+    def feedback_all(self, assignment: str) -> dict[str, dict[str, dict[str, Any]]]:
+        """Student to part to the grading in force, as a student's feedback shows it.
+
+        Each grading: ``score``, ``max_points``, ``items`` (``{"description", "points"}`` of the items that
+        applied, in rubric order), ``adjustment``, ``comment``, ``grader``, ``graded_at``.
+        """
+        out: dict[str, dict[str, dict[str, Any]]] = {}
+        for part in self.parts(assignment):
+            rubric = self.rubric(assignment, part)
+            for row in self.answers(assignment, part):
+                if row.status != "graded" or row.grading is None:
+                    continue
+                applied = set(row.grading.item_ids)
+                out.setdefault(row.student, {})[part] = {
+                    "score": row.score, "max_points": row.max_points,
+                    "items": [{"description": i.description, "points": i.points} for i in rubric if i.id in applied],
+                    "adjustment": row.grading.adjustment, "comment": row.grading.comment,
+                    "grader": row.grading.grader, "graded_at": row.grading.graded_at}
+        return out
+
+    def feedback(self, assignment: str, student: str) -> dict[str, dict[str, Any]]:
+        """Part to the grading in force of one student (see :meth:`feedback_all`)."""
+        return self.feedback_all(assignment).get(student, {})
+
     def item_usage(self, assignment: str, part: str) -> dict[int, int]:
         """Rubric item id to how many of the gradings in force apply it."""
         counts: dict[int, int] = {}
