@@ -74,6 +74,9 @@ def cmd_grade(args: argparse.Namespace) -> int:
     with Progress(len(subs), label=assignment.name) as progress:
         summary = batch.run(subs, on_event=progress.event)
     console.print(_score_table(summary.results, f"{assignment.title}: {len(summary.results)} graded now"))
+    if assignment.manual:
+        console.print(f"{assignment.manual_points:g} of the {assignment.max_score:g} points are written answers graded "
+                      f"by TAs: see `rlgrade manual status {assignment.name} --db {batch.db_path}`.")
     if summary.skipped:
         console.print(f"{summary.skipped} submission(s) already graded earlier were skipped "
                       "(same file, same assignment version); pass --no-resume to grade them again.")
@@ -268,7 +271,8 @@ def cmd_override(args: argparse.Namespace) -> int:
 
     course = _course(args)
     assignment = course.load(args.assignment)
-    assignment.check(args.check)  # a clear error for an unknown check
+    if args.check not in {m.name for m in assignment.manual}:
+        assignment.check(args.check)  # a clear error for an unknown check
     db = Path(args.db)
     if not db.is_file():
         raise UsageError(f"no gradebook at {db}")
@@ -279,6 +283,66 @@ def cmd_override(args: argparse.Namespace) -> int:
             write_grades_csv(book, assignment, Path(args.out) / "grades.csv")
     console.print(f"Override recorded: {escape(args.student)} {escape(args.check)} = {args.score:g} "
                   f"by {escape(author)} ({escape(args.reason)}); it applies in every export.")
+    return 0
+
+
+def cmd_manual(args: argparse.Namespace) -> int:
+    """`rlgrade manual status|export|import|rubric`: manual parts graded by TAs, offline."""
+    import getpass  # noqa: PLC0415
+
+    from grader.gradebook import Gradebook  # noqa: PLC0415
+    from grader.manual.offline import export_csv, import_csv  # noqa: PLC0415
+    from grader.manual.store import ManualBook  # noqa: PLC0415
+
+    assignment = _course(args).load(args.assignment)
+    if not assignment.manual:
+        raise UsageError(f"{assignment.name} has no manual parts: add [[manual]] tables to its assignment.toml "
+                         "(see docs/manual_grading.md)")
+    db = Path(args.db)
+    if not db.is_file():
+        raise UsageError(f"no gradebook at {db}; pass --db PATH (the file `rlgrade grade` or `rlgrade serve` uses)")
+    with Gradebook(db) as book:
+        manual = ManualBook(book)
+        manual.ensure(assignment)
+        if args.manual_command == "export":
+            out = Path(args.out) if args.out else Path(f"{assignment.name}-manual.csv")
+            rows = export_csv(manual, assignment, out, parts=args.part or None)
+            console.print(f"Wrote {rows} answers to {out}. Tick rubric items with x, fill in adjustment and comment, "
+                          f"then: rlgrade manual import {assignment.name} {out} --db {db}")
+        elif args.manual_command == "import":
+            report = import_csv(manual, assignment, Path(args.file), grader=args.grader or getpass.getuser(),
+                                force=args.force)
+            console.print(f"Imported {report.saved} grading(s); {report.unchanged} unchanged; "
+                          f"{len(report.skipped)} skipped.")
+            for line in report.skipped:
+                console.print(f"  skipped: {escape(line)}")
+            if args.out:
+                from grader.exports import write_grades_csv  # noqa: PLC0415
+
+                write_grades_csv(book, assignment, Path(args.out) / "grades.csv")
+        elif args.manual_command == "rubric":
+            for part in assignment.manual:
+                console.print(f"[bold]{part.name}[/] ({part.points:g} points, scored {part.scoring}ly)")
+                for k, item in enumerate(manual.rubric(assignment.name, part.name), start=1):
+                    console.print(f"  {k}. [{item.id}] {item.points:+g}  {escape(item.description)}")
+                for change in manual.history(assignment.name, part.name):
+                    if change.author == "assignment.toml":
+                        continue
+                    console.print(f"  {change.created_at[:16]} {escape(change.author)} {change.action} item "
+                                  f"{change.item_id}: {change.old_points} -> {change.new_points} "
+                                  f"({change.affected} grading(s) re-scored)")
+        else:
+            table = Table(title=f"Manual parts of {assignment.name}")
+            for col in ("part", "points", "answers", "graded", "changed since graded", "waiting", "open regrades"):
+                table.add_column(col, justify="left" if col == "part" else "right")
+            requests = manual.requests(assignment=assignment.name, state="open")
+            for part in assignment.manual:
+                rows = manual.answers(assignment.name, part.name)
+                count = {k: sum(r.status == k for r in rows) for k in ("graded", "changed", "ungraded")}
+                table.add_row(part.name, f"{part.points:g}", str(len(rows)), str(count["graded"]),
+                              str(count["changed"]), str(count["changed"] + count["ungraded"]),
+                              str(sum(r.target == part.name for r in requests)))
+            console.print(table)
     return 0
 
 
@@ -336,6 +400,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--db", required=True, help="the gradebook file")
     p.add_argument("--out", help="also rewrite OUT/grades.csv")
     p.set_defaults(func=cmd_override)
+
+    p = sub.add_parser("manual", help="written answers graded by TAs: progress, CSV export/import, rubrics")
+    msub = p.add_subparsers(dest="manual_command", metavar="ACTION")
+    msub.required = True
+    for action, text in (("status", "how many answers of each manual part are graded"),
+                         ("export", "write a CSV to grade offline (rubric items as columns to tick)"),
+                         ("import", "save the gradings of a filled-in CSV (never overwrites newer ones)"),
+                         ("rubric", "print each part's rubric and its history")):
+        mp = msub.add_parser(action, help=text, parents=[common])
+        mp.add_argument("assignment")
+        if action == "import":
+            mp.add_argument("file", help="the CSV written by `rlgrade manual export`")
+            mp.add_argument("--grader", help="who graded (default: your user name)")
+            mp.add_argument("--force", action="store_true",
+                            help="let the file win over gradings saved since the export")
+            mp.add_argument("--out", help="also rewrite OUT/grades.csv")
+        if action == "export":
+            mp.add_argument("--out", help="the CSV file (default: ASSIGNMENT-manual.csv)")
+            mp.add_argument("--part", action="append", help="only this manual part (repeatable)")
+        mp.add_argument("--db", required=True, help="the gradebook file")
+    p.set_defaults(func=cmd_manual)
 
     p = sub.add_parser("demo", help="grade the bundled example submissions of every assignment")
     p.add_argument("assignments", nargs="*", metavar="ASSIGNMENT", help="default: all")

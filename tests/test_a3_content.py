@@ -243,7 +243,12 @@ def test_assignment_totals() -> None:
     assert ASSIGNMENT.max_score == 100.0
     assert ASSIGNMENT.preload == ("numpy", "torch", "gymnasium")
     points = {q.id: sum(c.points for c in checks) for q, checks in ASSIGNMENT.questions_with_checks()}
+    for part in ASSIGNMENT.manual:
+        points[part.question] += part.points
     assert list(points.values()) == [8, 7, 8, 4, 18, 15, 6, 12, 12, 10]
+    # 10c is written, graded by a TA: 3 of question 10's points, with a rubric that can give them all.
+    assert [(m.name, m.question, m.points) for m in ASSIGNMENT.manual] == [("q10_explain_baseline", "q10_bandit", 3)]
+    assert sum(i.points for i in ASSIGNMENT.manual[0].rubric if i.points > 0) == 3
     for name in LEARNING:
         spec = ASSIGNMENT.check(name)
         assert spec.visibility == "visible" and spec.timeout_s is not None and spec.timeout_s >= 200
@@ -413,18 +418,19 @@ def test_learning_checks_pass_on_the_solution(name: str) -> None:
 EXPECTED_BY_QUESTION = {
     "full_marks": {"q1_predict_probs": 8, "q2_sample_actions": 7, "q3_returns": 8, "q4_one_hot": 4, "q5_loss": 18,
                    "q6_reinforce_learning": 15, "q7_advantages": 6, "q8_baseline_losses": 12,
-                   "q9_baseline_learning": 12, "q10_bandit": 10},
+                   "q9_baseline_learning": 12, "q10_bandit": 7},
     "half_right": {"q1_predict_probs": 8, "q2_sample_actions": 7, "q3_returns": 8, "q4_one_hot": 4, "q5_loss": 18,
                    "q6_reinforce_learning": 15, "q7_advantages": 0, "q8_baseline_losses": 0,
                    "q9_baseline_learning": 0, "q10_bandit": 1},
     "sign_flip": {"q1_predict_probs": 8, "q2_sample_actions": 7, "q3_returns": 8, "q4_one_hot": 4, "q5_loss": 6,
                   "q6_reinforce_learning": 0, "q7_advantages": 6, "q8_baseline_losses": 4,
-                  "q9_baseline_learning": 0, "q10_bandit": 10},
+                  "q9_baseline_learning": 0, "q10_bandit": 7},
     "broken": {"q1_predict_probs": 8, "q2_sample_actions": 0, "q3_returns": 8, "q4_one_hot": 4, "q5_loss": 18,
                "q6_reinforce_learning": 0, "q7_advantages": 6, "q8_baseline_losses": 12,
-               "q9_baseline_learning": 0, "q10_bandit": 5},
+               "q9_baseline_learning": 0, "q10_bandit": 3},
 }
-EXPECTED_TOTAL = {"full_marks": 100, "half_right": 61, "sign_flip": 53, "broken": 61}
+# From the checks; the written answer 10c (3 points) waits for a TA in every example.
+EXPECTED_TOTAL = {"full_marks": 97, "half_right": 61, "sign_flip": 50, "broken": 59}
 
 
 def _points(name: str) -> dict[str, float]:

@@ -36,6 +36,13 @@ def md(text: str) -> nbformat.NotebookNode:
     return new_markdown_cell(text.strip("\n"))
 
 
+def written(text: str, part: str) -> nbformat.NotebookNode:
+    """A markdown answer cell graded by a TA: the ``[[manual]]`` part ``part`` of assignment.toml."""
+    cell = new_markdown_cell(text.strip("\n"))
+    cell.metadata["rlgrade"] = {"manual": part}
+    return cell
+
+
 def code(text: str, *tags: str) -> nbformat.NotebookNode:
     cell = new_code_cell(text.strip("\n"))
     if tags:
@@ -565,6 +572,34 @@ gradient) for every bandit and every $\theta$? Store the option numbers in the s
 5. $b_i = \mu_{a_i}$, the true mean reward of the arm that was pulled.
 """
 
+# ------------------------------------------------------------------ written part (graded by a TA)
+
+Q10C_TEXT = r"""
+**10c (written, 3 points, graded by a TA).** Run the experiment of the public check yourself (or reason from
+it): with $b = 0$, $b = 5$ and $b$ close to the mean reward, the mean of the $g_i$ is the same but their spread
+is not. In three to six sentences, in the cell below: explain *why* the mean does not change (what is
+$\mathbb{E}[b\, \nabla_\theta \log \pi_\theta(a)]$?), *why* the spread shrinks as $b$ approaches the mean
+reward, and what that means for learning with REINFORCE.
+"""
+
+Q10C = r"""
+<!-- BEGIN SOLUTION -->
+**The mean.** For a baseline $b$ that does not depend on the action drawn,
+$\mathbb{E}_{a \sim \pi}[b\, \nabla_\theta \log \pi_\theta(a)] = b \sum_a \nabla_\theta \pi_\theta(a) =
+b\, \nabla_\theta 1 = 0$, so subtracting $b$ leaves the expected estimate equal to the true gradient: the
+three means agree.
+
+**The spread.** Each sample is $(r_i - b)\,(\mathrm{onehot}(a_i) - \pi_\theta)$. With rewards around 12 and
+$b = 0$, every sample is scaled by about 12, whichever arm was pulled, so the samples are large and point
+in different directions; the signal (the differences between the arms' means) is small beside them. With
+$b$ near the mean reward, $r_i - b$ keeps only how much better or worse than average the pull was, so the
+samples are small and the variance drops.
+
+**For learning.** A lower-variance estimate of the same gradient means fewer episodes for the same
+accuracy: steadier and faster learning, which is why a learned baseline $V(s)$ (questions 7 to 9) helps.
+<!-- END SOLUTION -->
+"""
+
 Q10A = '''
 def bandit_gradient_samples(logits, actions, rewards, baseline):
     """REINFORCE estimates g_i = (r_i - b_i) * (onehot(a_i) - softmax(logits)), one row per pull.
@@ -623,6 +658,7 @@ def build() -> nbformat.NotebookNode:
         md(Q8_TEXT), code(Q8), code(TRAIN_BASELINE, INSTRUCTOR),
         md(Q9_TEXT), code(TRAIN_LOOP_BASELINE, SKIP),
         md(Q10_TEXT), code(Q10A), code(Q10B),
+        md(Q10C_TEXT), written(Q10C, "q10_explain_baseline"),
         md(OUTRO),
     ]
     nb = new_notebook(cells=cells, metadata={

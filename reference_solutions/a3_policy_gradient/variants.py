@@ -62,6 +62,10 @@ def fill(answers: Mapping[str, str | None], nb: nbformat.NotebookNode | None = N
     out = nbformat.from_dict(nb if nb is not None else nbformat.read(SOLUTION, as_version=4))
     unknown = set(answers)
     for cell in out.cells:
+        if cell.cell_type == "markdown":  # a written answer (graded by a TA): the model answer, markers removed
+            cell.source = "\n".join(line for line in cell.source.split("\n")
+                                    if line.strip() not in ("<!-- BEGIN SOLUTION -->", "<!-- END SOLUTION -->"))
+            continue
         if cell.cell_type != "code":
             continue
         name = answer_name(cell.source)
