@@ -188,10 +188,12 @@ def create_app(settings: PortalSettings, store: PortalStore, book: Gradebook, se
     app.jinja_env.globals.update(csrf_token=_csrf_token)
     app.context_processor(lambda: {"user": g.get("user"), "course_title": settings.title})
 
-    from grader.portal import staff_views, student_views  # noqa: PLC0415
+    from grader.portal import manual_views, regrade_views, staff_views, student_views  # noqa: PLC0415
 
     app.register_blueprint(student_views.bp)
     app.register_blueprint(staff_views.bp)
+    manual_views.install(app)  # grading written answers with rubrics
+    regrade_views.install(app)  # regrade requests
     app.add_url_rule("/signin", "signin", _signin, methods=["GET", "POST"])
     app.add_url_rule("/signout", "signout", _signout, methods=["POST"])
     app.add_url_rule("/healthz", "healthz", _healthz)

@@ -20,13 +20,16 @@ from __future__ import annotations
 
 import dataclasses
 import html
+import json
 from pathlib import Path
+from typing import Any
 
 from grader.config import Assignment
 from grader.feedback import render_feedback
 from grader.results import SubmissionResult, write_bytes_atomic
 
-__all__ = ["VARIANTS", "public_result", "read_page", "render_pages", "visible_points", "with_bar", "write_pages"]
+__all__ = ["VARIANTS", "public_result", "read_executed", "read_page", "render_pages", "visible_points", "with_bar",
+           "write_pages"]
 
 VARIANTS = ("public", "student", "staff")
 HIDDEN_NOTE = ("Only the public checks are shown. The hidden checks have run too: their results appear here "
@@ -45,8 +48,8 @@ def public_result(result: SubmissionResult) -> SubmissionResult:
 
 
 def visible_points(result: SubmissionResult) -> tuple[float, float]:
-    """``(score, max_score)`` over the public checks."""
-    public = [t for t in result.tests if not t.hidden]
+    """``(score, max_score)`` over the public checks (manual parts are not checks)."""
+    public = [t for t in result.tests if t.visibility == "visible"]
     return round(sum(t.score for t in public), 6), round(sum(t.max_score for t in public), 6)
 
 
@@ -62,9 +65,21 @@ def render_pages(result: SubmissionResult, assignment: Assignment) -> dict[str, 
 
 
 def write_pages(result: SubmissionResult, assignment: Assignment, folder: Path) -> None:
-    """Write ``folder/{public,student,staff}.html`` atomically."""
+    """Write ``folder/{public,student,staff}.html`` atomically (and, for assignments with manual parts, the
+    executed notebook as ``notebook.json``: their pages are rendered when viewed, with the TAs' gradings)."""
     for variant, page in render_pages(result, assignment).items():
         write_bytes_atomic(Path(folder) / f"{variant}.html", page.encode("utf-8"))
+    if assignment.manual and result.executed_notebook is not None:
+        write_bytes_atomic(Path(folder) / "notebook.json", json.dumps(result.executed_notebook).encode("utf-8"))
+
+
+def read_executed(folder: Path) -> dict[str, Any] | None:
+    """The executed notebook :func:`write_pages` kept, or ``None``."""
+    try:
+        data = json.loads((Path(folder) / "notebook.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None
 
 
 def read_page(folder: Path, variant: str) -> str | None:

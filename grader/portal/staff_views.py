@@ -16,6 +16,7 @@ from grader.config import Assignment
 from grader.errors import GraderError, NotebookError
 from grader.feedback import render_feedback
 from grader.portal.app import FEEDBACK_CSP, portal, staff_only
+from grader.portal.manual_views import live_feedback
 from grader.portal.pages import read_page, with_bar
 from grader.portal.student_views import STATE_LABELS, status_of
 from grader.portal.worker import feedback_folder
@@ -127,8 +128,9 @@ def grades_csv(name: str) -> Any:
     p = portal()
     assignment = _assignment_or_404(name)
     with tempfile.TemporaryDirectory(prefix="rlgrade-csv-") as tmp:
-        path = Path(tmp) / "grades.csv"
-        p.book.export_csv(name, path, checks=[c.name for c in assignment.checks])
+        from grader.exports import write_grades_csv  # noqa: PLC0415
+
+        path = write_grades_csv(p.book, assignment, Path(tmp) / "grades.csv")
         data = path.read_bytes()
     return send_file(io.BytesIO(data), mimetype="text/csv", as_attachment=True, download_name=f"{name}-grades.csv")
 
@@ -243,7 +245,8 @@ def submission(sid: int) -> Any:
     title = assignment.title if assignment else sub.assignment
     if sub.state != "graded" or assignment is None:
         return render_template("submission.html", sub=sub, title=title, status=status_of(sub))
-    page = read_page(feedback_folder(p.settings.files_dir, sub.id), "staff")
+    folder = feedback_folder(p.settings.files_dir, sub.id)
+    page = live_feedback(sub, assignment, staff=True, released=True, folder=folder) or read_page(folder, "staff")
     if page is None:
         result = p.book.result(sub.assignment, sub.student, sub.sha256)
         if result is None:

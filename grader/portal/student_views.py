@@ -17,6 +17,7 @@ from grader.errors import NotebookError
 from grader.feedback import render_feedback
 from grader.notebook import read_notebook_bytes, sanitize_student_id
 from grader.portal.app import FEEDBACK_CSP, portal, signed_in
+from grader.portal.manual_views import live_feedback
 from grader.portal.pages import public_result, read_page, with_bar
 from grader.portal.store import PortalSubmission, RateLimited, now_utc
 from grader.portal.worker import feedback_folder
@@ -140,7 +141,9 @@ def submission(sid: int) -> Any:
     if sub.state != "graded" or assignment is None:
         return render_template("submission.html", sub=sub, title=title, status=status_of(sub))
     released = p.store.released(sub.assignment) is not None
-    page = read_page(feedback_folder(p.settings.files_dir, sub.id), "student" if released else "public")
+    folder = feedback_folder(p.settings.files_dir, sub.id)
+    page = live_feedback(sub, assignment, staff=False, released=released, folder=folder) \
+        or read_page(folder, "student" if released else "public")
     if page is None:  # the files were lost: rebuild the page from the gradebook (without the executed notebook)
         result = p.book.result(sub.assignment, sub.student, sub.sha256)
         if result is None:
