@@ -488,12 +488,14 @@ class ManualBook:
         return self.feedback_all(assignment).get(student, {})
 
     def item_usage(self, assignment: str, part: str) -> dict[int, int]:
-        """Rubric item id to how many of the gradings in force apply it."""
+        """Rubric item id to how many of the gradings in force apply it (items not deleted)."""
+        live = {i.id for i in self.rubric(assignment, part)}
         counts: dict[int, int] = {}
         for row in self.answers(assignment, part):
             if row.status == "graded" and row.grading is not None:
                 for item_id in row.grading.item_ids:
-                    counts[item_id] = counts.get(item_id, 0) + 1
+                    if item_id in live:
+                        counts[item_id] = counts.get(item_id, 0) + 1
         return counts
 
     # -- regrade requests --------------------------------------------------------------

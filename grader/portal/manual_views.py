@@ -314,10 +314,18 @@ def _reference(assignment: Assignment, part: str) -> Markup | None:
         except NotebookError:
             return None
         _REFERENCE_CACHE.clear()
-        _REFERENCE_CACHE[key] = {name: "".join(render_cell(nb.cells[i]) for i in indices)
+        _REFERENCE_CACHE[key] = {name: "".join(render_cell(_without_markers(nb.cells[i])) for i in indices)
                                  for name, indices in marked_cells(nb).items()}
     html = _REFERENCE_CACHE[key].get(part)
     return Markup(html) if html else None  # noqa: S704 - rendered by grader.manual.render, which escapes
+
+
+_MARKERS = ("<!-- BEGIN SOLUTION -->", "<!-- END SOLUTION -->", "### BEGIN SOLUTION", "### END SOLUTION")
+
+
+def _without_markers(cell: Mapping[str, Any]) -> dict[str, Any]:
+    source = "".join(cell.get("source", "")) if isinstance(cell.get("source"), list) else str(cell.get("source", ""))
+    return {**cell, "source": "\n".join(line for line in source.split("\n") if line.strip() not in _MARKERS)}
 
 
 def live_feedback(sub: Any, assignment: Assignment, *, staff: bool, released: bool,
