@@ -537,7 +537,13 @@ def test_every_check_has_wrong_variants() -> None:
 
 def test_assignment_totals() -> None:
     assert ASSIGNMENT.max_score == 100.0
-    assert all(points == 10.0 for points in by_question({c.name: c.points for c in ASSIGNMENT.checks}).values())
+    points = by_question({c.name: c.points for c in ASSIGNMENT.checks})
+    for part in ASSIGNMENT.manual:
+        points[part.question] += part.points
+    assert all(p == 10.0 for p in points.values())
+    # 4b is written, graded by a TA: 4 of question 4's points, with a rubric that can give them all.
+    assert [(m.name, m.question, m.points) for m in ASSIGNMENT.manual] == [("q4_justification", "q4_markov_property", 4)]
+    assert sum(i.points for i in ASSIGNMENT.manual[0].rubric if i.points > 0) == 4
     for _question, checks in ASSIGNMENT.questions_with_checks():
         assert {c.visibility for c in checks} == {"visible", "hidden"}
     assert ASSIGNMENT.preload == ("numpy",)
@@ -621,24 +627,26 @@ def test_grading_is_deterministic() -> None:
 # ====================================================================== the example submissions
 
 EXPECTED_BY_QUESTION = {
-    "full_marks": dict.fromkeys(by_question({c.name: c.points for c in ASSIGNMENT.checks}), 10.0),
+    # From the checks: the written answer 4b (4 points) waits for a TA in every example.
+    "full_marks": {**dict.fromkeys(by_question({c.name: c.points for c in ASSIGNMENT.checks}), 10.0),
+                   "q4_markov_property": 6.0},
     "half_right": {
-        "q1_discounted_return": 10, "q2_returns_to_go": 10, "q3_infinite_return": 10, "q4_markov_property": 2,
+        "q1_discounted_return": 10, "q2_returns_to_go": 10, "q3_infinite_return": 10, "q4_markov_property": 1,
         "q5_policy_evaluation": 0, "q6_value_iteration": 0, "q7_tabular_cem": 10, "q8_gaussian_cem": 10,
         "q9_grad_log_softmax": 0, "q10_reinforce_bandit": 0,
     },
     "wrong_answers": {
-        "q1_discounted_return": 1, "q2_returns_to_go": 5, "q3_infinite_return": 1, "q4_markov_property": 5,
+        "q1_discounted_return": 1, "q2_returns_to_go": 5, "q3_infinite_return": 1, "q4_markov_property": 3,
         "q5_policy_evaluation": 1, "q6_value_iteration": 3, "q7_tabular_cem": 0, "q8_gaussian_cem": 0,
         "q9_grad_log_softmax": 0, "q10_reinforce_bandit": 0,
     },
     "broken": {
-        "q1_discounted_return": 10, "q2_returns_to_go": 0, "q3_infinite_return": 10, "q4_markov_property": 10,
+        "q1_discounted_return": 10, "q2_returns_to_go": 0, "q3_infinite_return": 10, "q4_markov_property": 6,
         "q5_policy_evaluation": 7, "q6_value_iteration": 10, "q7_tabular_cem": 10, "q8_gaussian_cem": 10,
         "q9_grad_log_softmax": 10, "q10_reinforce_bandit": 10,
     },
 }
-EXPECTED_TOTAL = {"full_marks": 100, "half_right": 52, "wrong_answers": 16, "broken": 87}
+EXPECTED_TOTAL = {"full_marks": 96, "half_right": 51, "wrong_answers": 14, "broken": 83}
 
 
 @pytest.mark.parametrize("name", sorted(EXPECTED_TOTAL))
@@ -668,7 +676,12 @@ def test_sandboxed_grader_agrees_with_the_in_process_checks() -> None:
         for name, path in paths.items():
             result = grader.grade_file(path, name)
             assert result.status == "graded", result.error
-            assert [t.status for t in result.tests if t.status not in ("passed", "failed")] == []
+            checks = [t for t in result.tests if not t.manual]
+            assert [t.status for t in checks if t.status not in ("passed", "failed")] == []
+            # The written answer 4b is recorded for a TA, with what the example wrote.
+            [written] = [t for t in result.tests if t.manual]
+            assert (written.name, written.status, written.max_score) == ("q4_justification", "pending", 4.0)
+            assert written.details["answer"]["blank"] == (name in ("broken", "template"))
             in_process = grade(NotebookProxy.from_notebook(read_nb(path)))
-            assert {t.name: t.score for t in result.tests} == pytest.approx(in_process), name
+            assert {t.name: t.score for t in checks} == pytest.approx(in_process), name
             assert result.score == EXPECTED_TOTAL.get(name, 0)

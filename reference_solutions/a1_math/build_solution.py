@@ -34,6 +34,13 @@ def code(text: str) -> nbformat.NotebookNode:
     return new_code_cell(text.strip("\n"))
 
 
+def written(text: str, part: str) -> nbformat.NotebookNode:
+    """A markdown answer cell graded by a TA: the ``[[manual]]`` part ``part`` of assignment.toml."""
+    cell = new_markdown_cell(text.strip("\n"))
+    cell.metadata["rlgrade"] = {"manual": part}
+    return cell
+
+
 INTRO = r"""
 # Assignment 1: the mathematics of reinforcement learning
 
@@ -277,6 +284,28 @@ Q4_VALUE = """
 #    point does not depend on the past).
 markov_states = {1, 3, 4, 6}
 ### END SOLUTION
+"""
+
+Q4_WHY_TEXT = r"""
+**4b (written, 4 points, graded by a TA).** Justify your choices in the cell below: for each of the six
+representations, one sentence saying why it is or is not Markov. For a representation that is not Markov,
+name what the past tells about the future that the representation leaves out.
+"""
+
+Q4_WHY = r"""
+<!-- BEGIN SOLUTION -->
+1. **Markov.** The history contains everything observed so far, so nothing older can add information
+   (it grows without bound, which makes it a poor state for learning, but it is Markov).
+2. **Not Markov.** In front of the door, whether stepping forward opens it depends on whether the key was
+   picked up earlier: the coordinates do not say, the past does.
+3. **Markov.** Position and key status determine the effect and the reward of every action.
+4. **Markov.** The screen shows the position and, through the floor and the inventory box, whether the key
+   was picked up.
+5. **Not Markov.** One frame shows where the ball is, not where it is going: the same frame can be followed
+   by different frames, and the previous frame (the ball's direction) tells which.
+6. **Markov.** Positions and velocity determine the next positions; the random serve after a point does not
+   depend on the past.
+<!-- END SOLUTION -->
 """
 
 Q5_TEXT = r"""
@@ -619,7 +648,7 @@ def build() -> nbformat.NotebookNode:
         md(Q1_TEXT), code(Q1_DATA), code(Q1_FUNCTION), code(Q1_VALUE),
         md(Q2_TEXT), code(Q2_FUNCTION),
         md(Q3_TEXT), code(Q3_FUNCTION), code(Q3_VALUE),
-        md(Q4_TEXT), code(Q4_VALUE),
+        md(Q4_TEXT), code(Q4_VALUE), md(Q4_WHY_TEXT), written(Q4_WHY, "q4_justification"),
         md(Q5_TEXT), code(Q5_DATA), code(Q5_FUNCTION), code(Q5_VALUE),
         md(Q6_TEXT), code(Q6_FUNCTION),
         md(Q7_TEXT), code(Q7_FUNCTION),
@@ -635,8 +664,14 @@ def build() -> nbformat.NotebookNode:
         "rlgrade": {"assignment": "a1_math"},
     })
     # Stable cell ids keep the committed file identical from one build to the next.
-    for i, cell in enumerate(nb.cells):
+    # The written part's two cells get their own ids, so that the other cells keep theirs.
+    written_cells = [c for c in nb.cells if "manual" in c.metadata.get("rlgrade", {})]
+    extra = {id(c) for c in written_cells} | {id(nb.cells[nb.cells.index(c) - 1]) for c in written_cells}
+    for i, cell in enumerate(c for c in nb.cells if id(c) not in extra):
         cell["id"] = f"a1-cell-{i:02d}"
+    for cell in written_cells:
+        before = nb.cells[nb.cells.index(cell) - 1]
+        before["id"], cell["id"] = "a1-cell-04b-text", "a1-cell-04b-answer"
     nbformat.validate(nb)
     return nb
 

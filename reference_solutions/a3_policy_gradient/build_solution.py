@@ -666,8 +666,14 @@ def build() -> nbformat.NotebookNode:
         "language_info": {"name": "python"},
         "rlgrade": {"assignment": NAME},
     })
-    for i, cell in enumerate(nb.cells):
+    # The written part's two cells get their own ids, so that the other cells keep theirs.
+    written_cells = [c for c in nb.cells if "manual" in c.metadata.get("rlgrade", {})]
+    extra = {id(c) for c in written_cells} | {id(nb.cells[nb.cells.index(c) - 1]) for c in written_cells}
+    for i, cell in enumerate(c for c in nb.cells if id(c) not in extra):
         cell["id"] = f"a3-cell-{i:02d}"
+    for cell in written_cells:
+        before = nb.cells[nb.cells.index(cell) - 1]
+        before["id"], cell["id"] = "a3-cell-10c-text", "a3-cell-10c-answer"
     nbformat.validate(nb)
     return nb
 

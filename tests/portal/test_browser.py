@@ -120,12 +120,12 @@ def test_student_uploads_sees_public_checks_then_released_score(portal: RunningP
     page = driver.page_source
     assert "public checks" in page and "q1_value_is_number" in page
     assert "q1_value_correct" not in page
-    assert "Score: 31 / 31" in page
+    assert "Score: 30 / 30" in page
     screenshot(driver, shots, "04-feedback-public-checks")
 
     driver.find_element(By.PARTIAL_LINK_TEXT, "All my attempts").click()
     wait.until(ec.presence_of_element_located((By.CSS_SELECTOR, "table.list")))
-    assert "31 / 31" in driver.page_source
+    assert "30 / 30" in driver.page_source
     screenshot(driver, shots, "05-assignment-attempts")
     # A file that is not a notebook: refused with a message that says what to do.
     not_a_notebook = shots / "homework.ipynb"
@@ -178,12 +178,13 @@ def test_student_uploads_sees_public_checks_then_released_score(portal: RunningP
     sign_in_by_link(driver, portal, "alice")
     driver.get(f"{portal.base}/assignments/a1_math")
     grade = wait.until(ec.presence_of_element_located((By.ID, "grade")))
-    assert "100 / 100" in grade.text
+    assert "96 / 100" in grade.text and "4 points of written answers still wait for a TA" in grade.text
     screenshot(driver, shots, "10-assignment-grade-released")
     driver.find_element(By.LINK_TEXT, "Feedback").click()
     wait.until(ec.presence_of_element_located((By.CSS_SELECTOR, 'nav[aria-label="portal"]')))
     page = driver.page_source
-    assert "Score: 100 / 100" in page and "q1_value_correct" in page and "q4_maze" in page
+    assert "Score: 96 / 96" in page and "q1_value_correct" in page and "q4_maze" in page
+    assert "waiting for a TA" in page and "q4_justification" in page
     screenshot(driver, shots, "11-feedback-released")
     with capsys.disabled():
         print(f"\n[portal] a1_math upload -> visible public feedback in Chromium: {elapsed:.2f} s"

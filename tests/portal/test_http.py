@@ -101,7 +101,7 @@ def test_upload_is_graded_and_public_feedback_shown(portal: RunningPortal, capsy
     # Public checks in full; nothing of the hidden ones (names, scores, seeds) before the release.
     assert "q1_value_is_number" in page.text and "q6_simple" in page.text
     assert "q1_value_correct" not in page.text and "q4_maze" not in page.text
-    assert "Score: 31 / 31" in page.text
+    assert "Score: 30 / 30" in page.text and "4 more points from written answers" in page.text
     assert "release the grades" in page.text
     assert page.headers["content-security-policy"].startswith("default-src 'none'")
     # The gradebook holds the full result, hidden checks included, with the server's submission time.
@@ -110,11 +110,11 @@ def test_upload_is_graded_and_public_feedback_shown(portal: RunningPortal, capsy
             "SELECT score, submitted_at FROM submissions WHERE student = 'alice' AND assignment = 'a1_math'"
         ).fetchone()
         uploaded = conn.execute("SELECT submitted_at FROM portal_submissions WHERE id = ?", (sid,)).fetchone()[0]
-    assert score == 100.0
+    assert score == 96.0  # the written answer 4b (4 points) waits for a TA
     assert submitted_at[:19] == uploaded[:19]
     # The history lists the attempt, with the public score only.
     history = browser.get("/assignments/a1_math").text
-    assert f">{sid}<" in history and "31 / 31" in history and "100 / 100" not in history
+    assert f">{sid}<" in history and "30 / 30" in history and "96 / 100" not in history
     # The uploaded file can be downloaded back, unchanged.
     assert browser.get(f"/submissions/{sid}/notebook").body == data
     with capsys.disabled():

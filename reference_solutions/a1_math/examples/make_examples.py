@@ -52,10 +52,19 @@ def fill(nb: nbformat.NotebookNode, answers: dict[str, str | None]) -> nbformat.
 
     ``answers[name]`` is the code that replaces that cell's solution region (``STUB`` leaves the
     question unanswered). Answers not listed keep the solution's code. Markers are removed everywhere.
+    A written answer (a markdown cell graded by a TA) is ``answers["written:PART"]``: its text, or ``None``
+    for the template's stub; not listed, it is the model answer.
     """
     out = nbformat.from_dict(nb)
     unknown = set(answers)
     for cell in out.cells:
+        part = (cell.metadata.get("rlgrade") or {}).get("manual")
+        if cell.cell_type == "markdown" and part:
+            key = f"written:{part}"
+            unknown.discard(key)
+            model = "\n".join(line for line in cell.source.split("\n") if "SOLUTION -->" not in line)
+            cell.source = model if key not in answers else textwrap.dedent(answers[key] or "YOUR ANSWER HERE").strip()
+            continue
         if cell.cell_type != "code":
             continue
         name = answer_name(cell.source)
@@ -71,6 +80,11 @@ def fill(nb: nbformat.NotebookNode, answers: dict[str, str | None]) -> nbformat.
 
 HALF_RIGHT: dict[str, str | None] = {
     "markov_states": "markov_states = {1, 3}",
+    "written:q4_justification": """
+        1 and 3 are Markov because they contain the key. 2 is not Markov: the coordinates do not tell whether
+        the key was picked up. 5 is not Markov because one frame does not show the ball's direction.
+        4 and 6 are too big to be good states.
+    """,
     "policy_evaluation": STUB,
     "V_pi": STUB,
     "value_iteration": STUB,
@@ -101,6 +115,10 @@ WRONG_ANSWERS: dict[str, str | None] = {
     "steps_to_99_percent": "steps_to_99_percent = int(np.log(0.01) / np.log(0.99))",
     # Only the "minimal" representations: misses the history and the image.
     "markov_states": "markov_states = {3, 6}",
+    "written:q4_justification": """
+        A Markov state must be as small as possible, so only 3 and 6 are Markov: the history (1) and the screen
+        image (4) contain far more than needed, and 2 and 5 contain too little.
+    """,
     # P_pi transposed: columns instead of rows index the current state.
     "policy_evaluation": """
         R_pi = np.sum(policy * R, axis=1)
@@ -143,6 +161,7 @@ WRONG_ANSWERS: dict[str, str | None] = {
 }
 
 BROKEN: dict[str, str | None] = {
+    "written:q4_justification": None,  # left as in the template
     # A missing colon: the whole cell fails to compile, so returns_to_go is never defined.
     "returns_to_go": """
         returns = np.zeros(len(rewards))
