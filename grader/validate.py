@@ -39,8 +39,23 @@ class ValidationReport:
 
 
 def _not_passed(result: SubmissionResult) -> str:
-    bad = [f"{t.name} ({t.status})" for t in result.tests if t.status != "passed"]
+    bad = [f"{t.name} ({t.status})" for t in result.tests if t.status != "passed" and not t.manual]
     return ", ".join(bad[:8]) + (" ..." if len(bad) > 8 else "")
+
+
+def _answer_cells_item(assignment: Assignment, sol: SubmissionResult, tpl: SubmissionResult) -> ValidationItem:
+    """Every manual part has its answer cell in the solution (written) and in the template (blank)."""
+    problems = []
+    for part in assignment.manual:
+        for label, result, blank in (("solution", sol, False), ("template", tpl, True)):
+            entry = next((t for t in result.tests if t.name == part.name), None)
+            answer = (entry.details.get("answer") or {}) if entry is not None else {}
+            if not answer.get("found"):
+                problems.append(f"{part.name}: no answer cell in the {label} (mark one with the metadata "
+                                f'{{"rlgrade": {{"manual": "{part.name}"}}}})')
+            elif bool(answer.get("blank")) != blank:
+                problems.append(f"{part.name}: the {label}'s answer cell is {'not ' if blank else ''}blank")
+    return ValidationItem("every manual part has its answer cell", not problems, "; ".join(problems))
 
 
 def validate_assignment(assignment: Assignment, *, require_isolation: bool = True) -> ValidationReport:
@@ -63,10 +78,14 @@ def validate_assignment(assignment: Assignment, *, require_isolation: bool = Tru
                 for name, path in (("solution", solution), ("template", template))}
     sol, tpl = runs["solution"][0], runs["template"][0]
     report.results = {"solution": sol, "template": tpl}
+    # Manual parts are graded by TAs: the solution's automatic checks must give all of their points.
+    auto = round(sol.max_score - sol.pending_points, 6)
     report.items.append(ValidationItem(
-        "solution gets full marks", sol.status == "graded" and sol.score == sol.max_score and sol.max_score > 0,
-        f"{sol.score:g}/{sol.max_score:g}" + (f"; not passed: {_not_passed(sol)}" if sol.score != sol.max_score
-                                              else "") + (f"; {sol.error}" if sol.error else "")))
+        "solution gets full marks", sol.status == "graded" and sol.score == auto and sol.max_score > 0,
+        f"{sol.score:g}/{auto:g}" + (f"; not passed: {_not_passed(sol)}" if sol.score != auto else "")
+        + (f" (+{sol.pending_points:g} for TAs)" if sol.pending_points else "") + (f"; {sol.error}" if sol.error else "")))
+    if assignment.manual:
+        report.items.append(_answer_cells_item(assignment, sol, tpl))
     grader_errors = [t.name for t in tpl.tests if t.status == "error"]
     report.items.append(ValidationItem(
         "template gets 0 without grader errors",
