@@ -8,7 +8,9 @@ hide part of its tests between ``### BEGIN HIDDEN TESTS`` and ``### END
 HIDDEN TESTS``.
 
 :func:`import_nbgrader` turns such a notebook into an rlgrade assignment with
-one check per "Autograder tests" cell. Each generated check calls
+one check per "Autograder tests" cell, and one manual part (graded by TAs with
+a rubric, :mod:`grader.manual`) per manually graded answer cell (``grade`` and
+``solution``, markdown or code). Each generated check calls
 :func:`run_test_cell`, which runs the cell *beside* the student's code (in the
 sandboxed student process, through ``ctx.student.run_code``) and scores what
 it produced with nbgrader's rules (:func:`score_test_outputs`, the same rules
@@ -37,7 +39,7 @@ import hashlib
 import json
 import re
 import shutil
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -308,6 +310,16 @@ class NbgraderImport:
     """Names of the generated checks, in notebook order."""
     notes: tuple[str, ...] = field(default_factory=tuple)
     """Things the author should know (cells not imported, ...)."""
+    manual: tuple[str, ...] = ()
+    """Names of the manual parts (manually graded answer cells), in notebook order."""
+
+
+@dataclass(frozen=True)
+class _ManualCell:
+    name: str
+    grade_id: str
+    points: float
+    title: str
 
 
 @dataclass(frozen=True)
@@ -366,9 +378,11 @@ def import_nbgrader(source: Path, name: str, course_root: Path, *, overwrite: bo
     notes: list[str] = []
     solution_nb = _solution_notebook(nb, name, notes)
     tests = _test_cells(solution_nb, source)
-    if not tests:
+    manual = _manual_cells(solution_nb, source, {t.check.lower() for t in tests}, notes)
+    if not tests and not manual:
         raise ConfigError(f"{source} has no nbgrader \"Autograder tests\" cells (code cells with metadata "
-                          "nbgrader.grade = true, solution = false and points); there is nothing to grade")
+                          "nbgrader.grade = true, solution = false and points) and no manually graded answer cells; "
+                          "there is nothing to grade")
     title = _notebook_title(solution_nb) or name
 
     written: list[Path] = []
@@ -381,7 +395,7 @@ def import_nbgrader(source: Path, name: str, course_root: Path, *, overwrite: bo
         template_path = public_dir / f"{name}.ipynb"
         write_template(solution_path, template_path)
         written.append(template_path)
-        _write_text(public_dir / "assignment.toml", _toml(name, title, source, tests), written)
+        _write_text(public_dir / "assignment.toml", _toml(name, title, source, tests, manual), written)
         visible = [t for t in tests if not t.hidden]
         hidden = [t for t in tests if t.hidden]
         _write_text(public_dir / "checks.py", _checks_module(name, source, visible, public=True), written)
@@ -395,9 +409,10 @@ def import_nbgrader(source: Path, name: str, course_root: Path, *, overwrite: bo
         for folder in created:
             shutil.rmtree(folder, ignore_errors=True)
         raise
-    if not any(t.hidden for t in tests):
+    if tests and not any(t.hidden for t in tests):
         notes.append("No test cell has hidden tests: every check is public.")
-    return NbgraderImport(public_dir, private_dir, tuple(written), tuple(t.check for t in tests), tuple(notes))
+    return NbgraderImport(public_dir, private_dir, tuple(written), tuple(t.check for t in tests), tuple(notes),
+                          tuple(m.name for m in manual))
 
 
 def _write_text(path: Path, text: str, written: list[Path]) -> None:
@@ -423,11 +438,10 @@ def _solution_notebook(nb: nbformat.NotebookNode, name: str, notes: list[str]) -
         where = f"cell {index} (grade_id {nbg.get('grade_id')!r})"
         if is_solution(cell):
             _wrap_solution(cell)
-        if is_grade(cell) and (is_solution(cell) or cell.get("cell_type") != "code"):
-            notes.append(f"{where} is manually graded in nbgrader (points: {nbg.get('points', 0)}); rlgrade grades "
-                         "automatically only, so it is not a check. Grade it by hand or write a native check.")
         if nbg.get("task") is True:
-            notes.append(f"{where} is a manually graded task; it is kept as text and not graded.")
+            notes.append(f"{where} is a manually graded task (an answer anywhere in the notebook); rlgrade grades "
+                         "answer cells, so it is kept as text and not graded: put an answer cell after it, marked "
+                         'with the metadata {"rlgrade": {"manual": NAME}}, and add a [[manual]] part NAME.')
         if is_locked(cell):
             # JupyterLab and Notebook honour these; the grader restores locked cells anyway.
             cell.metadata["editable"] = False
@@ -500,6 +514,38 @@ def _test_cells(nb: nbformat.NotebookNode, source_path: Path) -> list[_TestCell]
     return tests
 
 
+def _manual_cells(nb: nbformat.NotebookNode, source_path: Path, taken: set[str],
+                  notes: list[str]) -> list[_ManualCell]:
+    """nbgrader's manually graded answer cells (``grade`` and ``solution``), marked as rlgrade manual parts."""
+    cells: list[_ManualCell] = []
+    heading = ""
+    for index, cell in enumerate(nb.cells):
+        if cell.get("cell_type") == "markdown" and not is_solution(cell):
+            heading = _first_heading(_source(cell)) or heading
+        if not (is_grade(cell) and is_solution(cell)):
+            continue
+        meta = _meta(cell)
+        grade_id = str(meta.get("grade_id") or cell.get("id") or f"cell_{index}")
+        points = meta.get("points")
+        if isinstance(points, str):
+            try:
+                points = float(points)
+            except ValueError:
+                points = None
+        if isinstance(points, bool) or not isinstance(points, (int, float)) or points <= 0:
+            raise ConfigError(f"{source_path}: manually graded cell {index} (grade_id {grade_id!r}) needs nbgrader "
+                              f"points (a number > 0), got {points!r}")
+        name = _check_name(grade_id, taken)
+        rlgrade_meta = cell.metadata.get("rlgrade") if isinstance(cell.metadata.get("rlgrade"), dict) else {}
+        cell.metadata["rlgrade"] = {**rlgrade_meta, "manual": name}
+        title = f"{heading} ({grade_id})" if heading else grade_id
+        cells.append(_ManualCell(name, grade_id, float(points), title))
+        notes.append(f"cell {index} (grade_id {grade_id!r}) is manually graded in nbgrader: imported as the manual "
+                     f"part {name} ({float(points):g} points), graded by TAs with a rubric (one item, \"Correct and "
+                     "complete\", to refine in assignment.toml or the portal).")
+    return cells
+
+
 def _first_heading(text: str) -> str:
     for line in text.split("\n"):
         stripped = line.strip()
@@ -522,7 +568,7 @@ def _toml_str(text: str) -> str:
     return json.dumps(text, ensure_ascii=False)
 
 
-def _toml(name: str, title: str, source: Path, tests: Iterable[_TestCell]) -> str:
+def _toml(name: str, title: str, source: Path, tests: Sequence[_TestCell], manual: Sequence[_ManualCell] = ()) -> str:
     seed = int(hashlib.sha256(name.encode()).hexdigest()[:7], 16)
     lines = [
         f"# Imported from the nbgrader notebook {source.name} by `rlgrade import-nbgrader`.",
@@ -541,12 +587,23 @@ def _toml(name: str, title: str, source: Path, tests: Iterable[_TestCell]) -> st
     ]
     for t in tests:
         lines += ["", "[[questions]]", f"id = {_toml_str(t.check)}", f"title = {_toml_str(t.title)}"]
+    for m in manual:
+        lines += ["", "[[questions]]", f"id = {_toml_str(m.name)}", f"title = {_toml_str(m.title)}"]
     for t in tests:
         kind = "hidden" if t.hidden else "visible"
         lines += [
             "", "[[checks]]", f"name = {_toml_str(t.check)}", f"question = {_toml_str(t.check)}",
             f"points = {t.points:g}", f'visibility = "{kind}"', f"function = {_toml_str('check_' + t.check)}",
             f"description = {_toml_str(f'nbgrader test cell {t.grade_id}')}",
+        ]
+    if manual:
+        lines += ["", "# Manually graded answer cells: graded by TAs with a rubric (docs/manual_grading.md). Each answer",
+                  "# cell carries the metadata {\"rlgrade\": {\"manual\": NAME}} in the solution notebook and the template."]
+    for m in manual:
+        lines += [
+            "", "[[manual]]", f"name = {_toml_str(m.name)}", f"question = {_toml_str(m.name)}", f"points = {m.points:g}",
+            'scoring = "positive"', f"description = {_toml_str(f'nbgrader manually graded cell {m.grade_id}')}",
+            "", "[[manual.rubric]]", 'description = "Correct and complete"', f"points = {m.points:g}",
         ]
     return "\n".join(lines) + "\n"
 

@@ -171,6 +171,8 @@ def nbgrader_source() -> nbformat.NotebookNode:
         new_code_cell("sum_of_squares = sum(squares(3))", id="bare", metadata=nbg("bare_answer", solution=True)),
         new_markdown_cell("Explain your code.", id="essay", metadata=nbg("essay", grade=True, solution=True,
                                                                           points=1)),
+        new_code_cell("### BEGIN SOLUTION\nprint(squares(4))\n### END SOLUTION", id="plot",
+                      metadata=nbg("show_squares", grade=True, solution=True, points=2)),
     ]
     return nb
 
@@ -192,9 +194,16 @@ def test_import_writes_an_assignment_with_one_check_per_test_cell(imported):
     checks = {c["name"]: (c["points"], c["visibility"]) for c in raw["checks"]}
     assert checks == {"test_visible": (2, "visible"), "test_hidden": (3, "hidden"), "test_partial": (4, "visible")}
     assignment = Course(course).load("ps1")
-    assert assignment.max_score == 9
+    assert assignment.max_score == 12  # 9 from the test cells, 3 from the manually graded cells
     assert assignment.hidden_checks_file is not None and assignment.solution_notebook is not None
-    assert any("essay" in note and "manually graded" in note for note in result.notes)
+    # nbgrader's manually graded answer cells (markdown and code) are manual parts, graded by TAs.
+    assert result.manual == ("essay", "show_squares")
+    assert [(m.name, m.points, [(i.description, i.points) for i in m.rubric]) for m in assignment.manual] == [
+        ("essay", 1.0, [("Correct and complete", 1.0)]), ("show_squares", 2.0, [("Correct and complete", 2.0)])]
+    assert any("essay" in note and "manual part essay" in note for note in result.notes)
+    template = nbformat.read(str(assignment.template_notebook), as_version=4)
+    marked = {c.metadata.get("rlgrade", {}).get("manual"): c.source for c in template.cells if "rlgrade" in c.metadata}
+    assert marked == {"essay": "YOUR ANSWER HERE", "show_squares": "# YOUR CODE HERE\nraise NotImplementedError()"}
     ok, diff = template_is_current(assignment.solution_notebook, assignment.template_notebook)
     assert ok, diff
 
@@ -206,7 +215,7 @@ def test_template_has_visible_tests_only_and_no_solutions(imported):
     assert TEST_VISIBLE in text and "squares(1) == [1]" in text
     assert "squares(0) == []" not in text and "HIDDEN" not in text
     assert "i * i" not in text and "sum(squares(3))" not in text  # the marker-less answer cell is stubbed too
-    assert text.count("raise NotImplementedError()") == 2
+    assert text.count("raise NotImplementedError()") == 3  # squares, the bare answer, the manually graded code cell
     assert template.cells[3].metadata["editable"] is False  # test cells are locked, as in nbgrader
 
 
@@ -285,11 +294,14 @@ def test_grading_gives_nbgrader_scores(imported, tmp_path):
         for name, (body, expected) in ANSWERS.items():
             path = submission(assignment.template_notebook, body, tmp_path / f"{name}.ipynb")
             result = grader.grade_file(path, name)
-            got = tuple(t.score for t in result.tests)
-            assert got == expected, (name, [(t.name, t.score, t.output) for t in result.tests])
+            checks = [t for t in result.tests if not t.manual]
+            got = tuple(t.score for t in checks)
+            assert got == expected, (name, [(t.name, t.score, t.output) for t in checks])
             assert result.score == sum(expected)
-            assert all(TRUST_NOTE in t.output for t in result.tests)
+            assert all(TRUST_NOTE in t.output for t in checks)
             assert all(t.internal_error is None for t in result.tests)
+            assert [(t.name, t.status) for t in result.tests if t.manual] == [("essay", "pending"),
+                                                                              ("show_squares", "pending")]
 
 
 def test_output_above_the_points_is_a_grader_error_not_points(tmp_path):
