@@ -330,7 +330,7 @@ CHECK_KINDS = ("unit", "performance")
 QUESTION_KEYS = ("id", "title")
 MANUAL_KEYS = ("name", "question", "points", "scoring", "description", "rubric")
 RUBRIC_KEYS = ("description", "points")
-FILE_KEYS = ("public_checks", "hidden_checks", "reference", "solution", "data")
+FILE_KEYS = ("public_checks", "hidden_checks", "reference", "solution", "data", "rubrics")
 
 
 def load_assignment(public_dir: Path, private_dir: Path) -> Assignment:
@@ -405,9 +405,6 @@ def load_assignment(public_dir: Path, private_dir: Path) -> Assignment:
     names = [c.name for c in checks]
     if _duplicates(names):
         raise ConfigError(f"{where}: duplicate check names: {', '.join(_duplicates(names))}")
-    manual = _manual_parts(raw, where, qids, names)
-    if not checks and not manual:
-        raise ConfigError(f"{where}: an assignment needs at least one [[checks]] entry (or a [[manual]] part)")
     for c in checks:
         for dep in c.after:
             if dep not in names:
@@ -415,7 +412,7 @@ def load_assignment(public_dir: Path, private_dir: Path) -> Assignment:
 
     files = _table(raw.get("files", {}), f"{where}: [files]")
     _no_unknown(files, FILE_KEYS, f"{where}: [files]")
-    for key in ("public_checks", "hidden_checks", "reference", "solution"):
+    for key in ("public_checks", "hidden_checks", "reference", "solution", "rubrics"):
         if key in files and not isinstance(files[key], str):
             raise ConfigError(f"{where}: files.{key} must be a file name, got {files[key]!r}")
     public_checks = public_dir / files.get("public_checks", "checks.py")
@@ -432,6 +429,9 @@ def load_assignment(public_dir: Path, private_dir: Path) -> Assignment:
             raise ConfigError(f"{where}: data file {rel!r} must be an existing file inside {public_dir}")
     if not public_checks.is_file():
         raise ConfigError(f"{where}: public checks module {public_checks} is missing")
+    manual = _manual_parts(raw, where, qids, names, private_dir / files.get("rubrics", "rubrics.toml"))
+    if not checks and not manual:
+        raise ConfigError(f"{where}: an assignment needs at least one [[checks]] entry (or a [[manual]] part)")
     preload = _strings(raw.get("preload", ["numpy"]), f"{where}: preload")
 
     return Assignment(
@@ -445,8 +445,32 @@ def load_assignment(public_dir: Path, private_dir: Path) -> Assignment:
     )
 
 
-def _manual_parts(raw: dict[str, Any], where: str, qids: list[str], check_names: list[str]) -> tuple[ManualPart, ...]:
-    """The ``[[manual]]`` tables: parts graded by TAs, each with its initial ``[[manual.rubric]]``."""
+def _private_rubrics(path: Path) -> dict[str, list[dict[str, Any]]]:
+    """``reference_solutions/NAME/rubrics.toml``: rubric items kept from students, ``[[PART]]`` tables per part.
+
+    A rubric often names the answers (which options are Markov, say), and ``assignment.toml`` is public:
+    it is released to students and mounted in the sandbox. Items here are added after the public ones.
+    """
+    if not path.is_file():
+        return {}
+    where = str(path)
+    try:
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{where}: cannot read: {exc}") from None
+    return {name: _tables(raw, name, where) for name in raw}
+
+
+def _manual_parts(raw: dict[str, Any], where: str, qids: list[str], check_names: list[str],
+                  rubrics_file: Path) -> tuple[ManualPart, ...]:
+    """The ``[[manual]]`` tables: parts graded by TAs, each with its initial rubric (``[[manual.rubric]]``, then
+    the private ``rubrics.toml``'s items)."""
+    private = _private_rubrics(rubrics_file) if raw.get("manual") else {}
+    declared = [m.get("name") for m in _tables(raw, "manual", where)]
+    stray = sorted(set(private) - set(declared))
+    if stray:
+        raise ConfigError(f"{rubrics_file}: rubric(s) for {', '.join(stray)}, which assignment.toml does not declare "
+                          f"as [[manual]] parts (it has: {', '.join(map(str, declared)) or 'none'})")
     parts = []
     for i, m in enumerate(_tables(raw, "manual", where)):
         mw = f"{where}: manual[{i}]"
@@ -474,8 +498,10 @@ def _manual_parts(raw: dict[str, Any], where: str, qids: list[str], check_names:
         if not isinstance(description, str):
             raise ConfigError(f"{mw}: description must be a string, got {description!r}")
         items = []
-        for k, item in enumerate(_tables(m, "rubric", mw)):
-            iw = f"{mw}: rubric[{k}]"
+        sources = [(f"{mw}: rubric", t) for t in _tables(m, "rubric", mw)]
+        sources += [(f"{rubrics_file}: {name}", t) for t in private.get(name, [])]
+        for k, (origin, item) in enumerate(sources):
+            iw = f"{origin}[{k}]"
             _no_unknown(item, RUBRIC_KEYS, iw)
             text = _req(item, "description", str, iw).strip()
             if not text:

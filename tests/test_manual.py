@@ -99,6 +99,29 @@ def test_bad_manual_parts_are_config_errors(tmp_path: Path, text: str, message: 
         Course(tmp_path / "c").load("demo")
 
 
+def test_a_private_rubric_adds_items_students_never_see(tmp_path: Path) -> None:
+    build_manual_course(tmp_path / "c")
+    (tmp_path / "c" / "reference_solutions" / "demo" / "rubrics.toml").write_text(
+        '[[q3_explain]]\ndescription = "Names the answer of a hidden check"\npoints = 1\n')
+    part = Course(tmp_path / "c").load("demo").manual_part(PART)
+    assert [i.description for i in part.rubric][-1] == "Names the answer of a hidden check"
+    (tmp_path / "c" / "reference_solutions" / "demo" / "rubrics.toml").write_text(
+        '[[q9_typo]]\ndescription = "x"\npoints = 1\n')
+    with pytest.raises(ConfigError, match="q9_typo, which assignment.toml does not declare"):
+        Course(tmp_path / "c").load("demo")
+
+
+def test_the_course_keeps_rubrics_that_name_answers_private() -> None:
+    from grader.config import find_course
+
+    for name in ("a1_math", "a3_policy_gradient"):
+        assignment = find_course().load(name)
+        assert assignment.manual and all(p.rubric for p in assignment.manual)
+        public = (assignment.public_dir / "assignment.toml").read_text()
+        assert "[[manual.rubric]]" not in public
+        assert all(i.description not in public for p in assignment.manual for i in p.rubric)
+
+
 def test_rubric_items_are_validated(tmp_path: Path) -> None:
     build_manual_course(tmp_path / "c")
     toml = tmp_path / "c" / "assignments" / "demo" / "assignment.toml"
