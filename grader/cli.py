@@ -260,6 +260,11 @@ def cmd_export(args: argparse.Namespace) -> int:
             items = getattr(canvas, label, None)
             if items:
                 console.print(f"canvas.csv {label.replace('_', ' ')}: {escape(', '.join(map(str, items)))}")
+        waiting = getattr(canvas, "manual_pending", None)
+        if waiting:
+            console.print(f"canvas.csv leaves empty the students whose written answers wait for a TA "
+                          f"({len(waiting)}: {escape(', '.join(waiting[:10]))}{' ...' if len(waiting) > 10 else ''}); "
+                          f"see `rlgrade manual status {assignment.name} --db {db}`.")
     return 0
 
 
@@ -333,7 +338,7 @@ def cmd_manual(args: argparse.Namespace) -> int:
                                   f"({change.affected} grading(s) re-scored)")
         else:
             table = Table(title=f"Manual parts of {assignment.name}")
-            for col in ("part", "points", "answers", "graded", "changed since graded", "waiting", "open regrades"):
+            for col in ("part", "points", "answers", "graded", "changed", "waiting", "regrades"):
                 table.add_column(col, justify="left" if col == "part" else "right")
             requests = manual.requests(assignment=assignment.name, state="open")
             for part in assignment.manual:
