@@ -597,11 +597,13 @@ def _toml(name: str, title: str, source: Path, tests: Sequence[_TestCell], manua
             f"description = {_toml_str(f'nbgrader test cell {t.grade_id}')}",
         ]
     if manual:
-        lines += ["", "# Manually graded answer cells: graded by TAs with a rubric (docs/manual_grading.md). Each answer",
-                  "# cell carries the metadata {\"rlgrade\": {\"manual\": NAME}} in the solution notebook and the template."]
+        lines += ["", "# Manually graded answer cells: graded by TAs with a rubric (docs/manual_grading.md). Each",
+                  "# answer cell carries the metadata {\"rlgrade\": {\"manual\": NAME}} in the solution notebook",
+                  "# and the template."]
     for m in manual:
         lines += [
-            "", "[[manual]]", f"name = {_toml_str(m.name)}", f"question = {_toml_str(m.name)}", f"points = {m.points:g}",
+            "", "[[manual]]", f"name = {_toml_str(m.name)}", f"question = {_toml_str(m.name)}",
+            f"points = {m.points:g}",
             'scoring = "positive"', f"description = {_toml_str(f'nbgrader manually graded cell {m.grade_id}')}",
             "", "[[manual.rubric]]", 'description = "Correct and complete"', f"points = {m.points:g}",
         ]

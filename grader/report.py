@@ -351,7 +351,8 @@ def _manual(parts: Sequence[Mapping[str, Any]], regrades: Mapping[str, Mapping[s
         html_parts.append(
             f'<h3>{_esc(part["part"])} <span class="muted">({graded} of {answers} graded{mean})</span></h3>'
             "<table><thead><tr><th>Rubric item</th><th class=\"num\">Points</th><th class=\"num\">Applied</th>"
-            f"<th class=\"num\">Share of graded</th></tr></thead><tbody>{rows or '<tr><td colspan=4>No items.</td></tr>'}"
+            f"<th class=\"num\">Share of graded</th></tr></thead><tbody>"
+            f"{rows or '<tr><td colspan=4>No items.</td></tr>'}"
             "</tbody></table>")
     if regrades:
         rows = "".join(f'<tr><td>{_esc(name)}</td><td class="num">{c.get("open", 0)}</td>'

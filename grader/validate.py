@@ -83,7 +83,8 @@ def validate_assignment(assignment: Assignment, *, require_isolation: bool = Tru
     report.items.append(ValidationItem(
         "solution gets full marks", sol.status == "graded" and sol.score == auto and sol.max_score > 0,
         f"{sol.score:g}/{auto:g}" + (f"; not passed: {_not_passed(sol)}" if sol.score != auto else "")
-        + (f" (+{sol.pending_points:g} for TAs)" if sol.pending_points else "") + (f"; {sol.error}" if sol.error else "")))
+        + (f" (+{sol.pending_points:g} for TAs)" if sol.pending_points else "")
+        + (f"; {sol.error}" if sol.error else "")))
     if assignment.manual:
         report.items.append(_answer_cells_item(assignment, sol, tpl))
     grader_errors = [t.name for t in tpl.tests if t.status == "error"]

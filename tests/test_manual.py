@@ -175,7 +175,8 @@ def test_rendering_is_safe_for_hostile_answers() -> None:
     assert math_to_mathml(r"\frac{1}{1-\gamma}").startswith('<math xmlns="http://www.w3.org/1998/Math/MathML"')
     assert "math-source" in math_to_mathml(r"\frac{1}{")  # LaTeX it cannot parse is shown as code
     png = "iVBORw0KGgoAAAANSUhEUgAAAAEAAAABCAYAAAAfFcSJAAAADUlEQVR42mNk+M9QDwADhgGAWjR9awAAAABJRU5ErkJggg=="
-    cell = {"cell_type": "markdown", "source": "![photo](attachment:p.png)", "attachments": {"p.png": {"image/png": png}}}
+    cell = {"cell_type": "markdown", "source": "![photo](attachment:p.png)",
+            "attachments": {"p.png": {"image/png": png}}}
     assert 'src="data:image/png;base64,' in render_answer({"found": True, "cells": [cell]})
     fake = {"cell_type": "code", "source": "x", "outputs": [{"output_type": "display_data",
                                                               "data": {"image/png": "PHN2Zz4="}}]}
@@ -324,7 +325,8 @@ def test_offline_csv_round_trip_never_overwrites(book: Gradebook, demo, tmp_path
     writer.writerows(rows)
     path.write_text(out.getvalue())
     report = import_csv(manual, demo, path, grader="tara")
-    assert report.saved == 2 and len(report.skipped) == 1 and "tom saved a grading after the export" in report.skipped[0]
+    assert report.saved == 2 and len(report.skipped) == 1
+    assert "tom saved a grading after the export" in report.skipped[0]
     assert manual.grading("demo", PART, "ana").comment == "portal"
     assert manual.grading("demo", PART, "ben").comment == "=HYPERLINK(1)"
     assert import_csv(manual, demo, path, grader="tara").unchanged == 2  # ben and cat again: nothing to save

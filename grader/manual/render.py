@@ -90,7 +90,8 @@ def math_to_mathml(latex: str, *, display: bool = False) -> str:
     False
     """
     source = latex.strip()
-    fallback = f'<code class="math-source">{_esc(("$$" if display else "$") + source + ("$$" if display else "$"))}</code>'
+    fence = "$$" if display else "$"
+    fallback = f'<code class="math-source">{_esc(fence + source + fence)}</code>'
     if not source or len(source) > 5000:
         return fallback
     try:
@@ -115,7 +116,7 @@ def _markdown() -> MarkdownIt:
     except ImportError:
         return md
     dollarmath_plugin(md, allow_labels=False, allow_space=True, allow_digits=False, double_inline=True,
-                      renderer=lambda content, config: math_to_mathml(content, display=bool(config.get("display_mode"))))
+                      renderer=lambda text, config: math_to_mathml(text, display=bool(config.get("display_mode"))))
     return md
 
 

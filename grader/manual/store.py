@@ -529,7 +529,8 @@ class ManualBook:
             kind = "manual" if row[0] == "manual" else "check"
             new = conn.execute(
                 "INSERT INTO regrade_requests (assignment, student, target, target_kind, sha256, message, created_at, "
-                "state) VALUES (?, ?, ?, ?, ?, ?, ?, 'open')", (assignment, student, target, kind, cur[4], message, now))
+                "state) VALUES (?, ?, ?, ?, ?, ?, ?, 'open')",
+                (assignment, student, target, kind, cur[4], message, now))
             return int(new.lastrowid or 0)
 
         found = self.request(self.book.write_transaction(write))
@@ -645,7 +646,8 @@ class ManualBook:
 
     @staticmethod
     def _uses(conn: sqlite3.Connection, item_id: int) -> int:
-        return int(conn.execute("SELECT COUNT(*) FROM manual_grading_items WHERE item_id = ?", (item_id,)).fetchone()[0])
+        sql = "SELECT COUNT(*) FROM manual_grading_items WHERE item_id = ?"
+        return int(conn.execute(sql, (item_id,)).fetchone()[0])
 
     def _log_change(self, conn: sqlite3.Connection, old: RubricItem, action: str, description: str | None,
                     points: float | None, affected: int, author: str) -> None:
@@ -668,7 +670,8 @@ class ManualBook:
         if rows:
             for gid, item_id in conn.execute(
                 "SELECT gi.grading_id, gi.item_id FROM manual_grading_items gi JOIN manual_gradings g "
-                "ON g.id = gi.grading_id WHERE g.assignment = ? AND g.part = ? ORDER BY gi.item_id", (assignment, part)):
+                "ON g.id = gi.grading_id WHERE g.assignment = ? AND g.part = ? ORDER BY gi.item_id",
+                (assignment, part)):
                 items.setdefault(int(gid), []).append(int(item_id))
         return {r[2]: Grading(int(r[0]), r[1], r[2], r[3], r[4], tuple(items.get(int(r[0]), [])), float(r[5]), r[6],
                               r[7], r[8], int(r[9])) for r in rows}

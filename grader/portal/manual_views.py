@@ -100,7 +100,8 @@ def _panel(assignment: Assignment) -> dict[str, Any] | None:
     parts = []
     for part in assignment.manual:
         rows = book.answers(assignment.name, part.name)
-        parts.append({"part": part, "progress": {"total": len(rows), "graded": sum(r.status == "graded" for r in rows)}})
+        graded = sum(r.status == "graded" for r in rows)
+        parts.append({"part": part, "progress": {"total": len(rows), "graded": graded}})
     requests = book.requests(assignment=assignment.name, state="open")
     return {"parts": parts, "open_regrades": len(requests)}
 

@@ -165,7 +165,8 @@ def test_manual_scores_stay_hidden_until_release(portal: RunningPortal) -> None:
     assert "Gives an example" not in before
     assert 'id="grade"' not in alice.get("/assignments/demo").text
     # Regrade requests open with the release.
-    alice.post("/assignments/demo/regrade-requests", {"target": PART, "message": "early"}, csrf_from="/assignments/demo")
+    alice.post("/assignments/demo/regrade-requests", {"target": PART, "message": "early"},
+               csrf_from="/assignments/demo")
     assert "open when the course staff release" in alice.get("/assignments/demo").text
     assert tara.post("/staff/assignments/demo/release", {}, csrf_from="/staff/assignments/demo").status == 303
     after = alice.get(f"/submissions/{sid}").text
@@ -197,7 +198,8 @@ def test_a_regrade_request_answered_with_a_new_score_reaches_the_export(portal: 
     rows = {r["student"]: r for r in csv.DictReader(io.StringIO(exported.text))}
     assert rows["carol"][PART] == "2" and rows["carol"]["final_score"] == "6"
     # A declined request needs a reply, and the student sees it.
-    carol.post("/assignments/demo/regrade-requests", {"target": "answer", "message": "?"}, csrf_from="/assignments/demo")
+    carol.post("/assignments/demo/regrade-requests", {"target": "answer", "message": "?"},
+               csrf_from="/assignments/demo")
     rid2 = max(int(x) for x in re.findall(r'href="/staff/regrades/(\d+)"', tara.get("/staff/regrades").text))
     tara.post(f"/staff/regrades/{rid2}", {"action": "decline", "reply": ""}, csrf_from=f"/staff/regrades/{rid2}")
     assert "Write the student a reply" in tara.get(f"/staff/regrades/{rid2}").text
