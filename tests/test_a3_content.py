@@ -467,7 +467,11 @@ def test_sandboxed_grader_agrees_with_the_in_process_checks() -> None:
         for name in ("full_marks", "broken"):
             result = grader.grade_file(EXAMPLES / f"{name}.ipynb", name)
             assert result.status == "graded", result.error
-            assert {t.name: t.score for t in result.tests} == pytest.approx(_points(name)), name
+            assert {t.name: t.score for t in result.tests if not t.manual} == pytest.approx(_points(name)), name
+            # The written answer 10c waits for a TA, holding the model answer the example carries.
+            [written] = [t for t in result.tests if t.manual]
+            assert (written.name, written.status, written.max_score) == ("q10_explain_baseline", "pending", 3.0)
+            assert "lower-variance estimate" in written.details["answer"]["cells"][0]["source"]
             if name == "full_marks":
                 sandboxed = next(t for t in result.tests if t.name == "q6_reinforce_learns").details
                 local = graded(EXAMPLES / "full_marks.ipynb", "q6_reinforce_learns", name).details
