@@ -130,6 +130,11 @@ def load_checks(assignment: Assignment, *, hidden: bool = True) -> LoadedChecks:
     for spec in assignment.checks:
         if spec.hidden and not hidden:
             continue
+        if spec.training is not None:
+            from grader.checks.rl.declare import declared_check  # noqa: PLC0415
+
+            functions[spec.name] = declared_check(spec.training)
+            continue
         module = hidden_mod if spec.hidden else public
         where = assignment.hidden_checks_file if spec.hidden else assignment.public_checks_file
         if module is None:
@@ -438,7 +443,7 @@ class AssignmentGrader:
         titles = {q.id: q.title for q in self.assignment.questions}
         for cell in failed:
             if run.questions.get(cell.index) == spec.question:
-                return (f"A likely cause: cell [{cell.label}] of question {titles.get(spec.question, spec.question)} "
+                return (f"A likely cause: cell [{cell.label}] (in question \"{titles.get(spec.question, spec.question)}\") "
                         f"did not run to the end ({why(cell)}).")
         if any(name in defined_names(c.source) for c in run.cells):
             return None  # the name is defined in a cell that ran: the failure is elsewhere
