@@ -268,17 +268,23 @@ def cmd_check(args: argparse.Namespace) -> int:
         err_console.print(f"[red]This notebook could not be checked:[/] {escape(result.error or '')}")
         return 1
     # The messages in full, never in a table: long messages and names must not be cut.
-    problems = [t for t in result.tests if t.status != "passed"]
+    checks = [t for t in result.tests if not t.manual]
+    problems = [t for t in checks if t.status != "passed"]
     if problems:
         console.print("\nWhat to fix:")
         for t in problems:
             console.print(f"\n[bold]{escape(t.name)}[/] ({t.status}, {t.score:g}/{t.max_score:g})")
             for line in (t.output or "(no message)").splitlines():
                 console.print(f"    {escape(line)}")
-    passed = sum(t.status == "passed" for t in result.tests)
-    score = sum(t.score for t in result.tests)
-    most = sum(t.max_score for t in result.tests)
-    console.print(f"\n{passed} of {len(result.tests)} public checks pass ({score:g} of {most:g} points). "
+    written = [t for t in result.tests if t.manual]
+    if written:
+        console.print("\nWritten answers (graded by the course staff, not by these checks):")
+        for t in written:
+            console.print(f"  {escape(t.name)} ({t.max_score:g} points): {escape(t.output)}")
+    passed = sum(t.status == "passed" for t in checks)
+    score = sum(t.score for t in checks)
+    most = sum(t.max_score for t in checks)
+    console.print(f"\n{passed} of {len(checks)} public checks pass ({score:g} of {most:g} points). "
                   f"{HIDDEN_CHECKS_NOTE}")
     sandbox = result.sandbox or {}
     if sandbox.get("mode") != "namespaces":

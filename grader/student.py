@@ -149,7 +149,7 @@ def check_in_notebook(question: str | None = None, notebook: str | None = None, 
     if notebook is not None:
         result = check_notebook(Path(notebook), course or _course_default(), assignment=assignment,
                                 question=question)
-        return CheckReport(result.assignment, result.tests)
+        return CheckReport(result.assignment, [t for t in result.tests if not t.manual])
     try:
         from IPython import get_ipython  # noqa: PLC0415
 
