@@ -328,3 +328,32 @@ thresholds = [0.5, 0.9]
     assert figures["lowest_margin"] == pytest.approx(0.1)
     assert figures["lowest_margin_in_se"] is None  # every episode succeeded: no spread, no standard error
     assert "3/3 full marks" in item.details and "top threshold 0.9" in item.details
+
+
+# --------------------------------------------------------------------- the fast environments
+
+
+@pytest.mark.parametrize(("env_id", "kwargs"), [("Taxi-v4", {}), ("CliffWalking-v1", {}), ("CartPole-v1", {}),
+                                                ("FrozenLake-v1", {"is_slippery": True}),
+                                                ("FrozenLake-v1", {"is_slippery": False})])
+def test_fast_environments_give_the_episodes_of_the_real_ones(env_id: str, kwargs: dict[str, Any]) -> None:
+    from grader.checks.rl import fast_env_pool
+    from grader.envs import make_env
+
+    fast = fast_env_pool(env_id, 2, kwargs)[1]
+    real = make_env(env_id, 0, **kwargs)
+    rng = np.random.default_rng(1)
+    n_actions = int(real.action_space.n)
+    for episode in range(4):
+        seed = 1000 + episode
+        (a, _), (b, _) = fast.reset(seed=seed), real.reset(seed=seed)
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        for _ in range(600):
+            action = int(rng.integers(n_actions))
+            got, want = fast.step(action), real.step(action)
+            np.testing.assert_array_equal(np.asarray(got[0]), np.asarray(want[0]))
+            assert got[1:4] == (float(want[1]), bool(want[2]), bool(want[3]))
+            if want[2] or want[3]:
+                break
+    with pytest.raises(ValueError, match="with a seed"):
+        fast.reset(seed=None)  # type: ignore[arg-type]

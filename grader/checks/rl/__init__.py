@@ -33,13 +33,14 @@ from grader.checks.rl.evaluation import (
     greedy_from_probs,
     greedy_from_table,
 )
+from grader.checks.rl.fastenv import FastEnv, fast_env_pool
 from grader.checks.rl.pg import Reinforce
 from grader.checks.rl.tabular import TabularModel
 from grader.checks.rl.td import TabularTD
 
 __all__ = [
-    "PROTOCOLS", "Attempt", "EvalResult", "MlpCEM", "PolicyQuery", "Reinforce", "StepBudget", "StudentSide",
+    "PROTOCOLS", "Attempt", "EvalResult", "FastEnv", "MlpCEM", "PolicyQuery", "Reinforce", "StepBudget", "StudentSide",
     "TabularCEM", "TabularModel", "TabularTD", "WeightsCEM", "add_curve", "best_of_attempts", "declared_check",
-    "env_pool", "evaluate_policy", "greedy_from_probs", "greedy_from_table", "learning_curve_png",
+    "env_pool", "evaluate_policy", "fast_env_pool", "greedy_from_probs", "greedy_from_table", "learning_curve_png",
     "linear_actions", "lockstep_sessions", "protocol_from_table", "score_thresholds", "student_error", "train",
 ]

@@ -32,7 +32,8 @@ from grader.checks.rl.attempts import Attempt, score_thresholds
 from grader.checks.rl.budget import StepBudget
 from grader.checks.rl.calls import StudentSide
 from grader.checks.rl.curves import add_curve
-from grader.checks.rl.evaluation import EvalResult, env_pool, evaluate_policy, greedy_from_probs, greedy_from_table
+from grader.checks.rl.evaluation import EvalResult, evaluate_policy, greedy_from_probs, greedy_from_table
+from grader.checks.rl.fastenv import fast_env_pool
 from grader.checks.rl.tabular import TabularModel
 from grader.envs import episode_seeds
 from grader.seeding import derive_seed
@@ -119,8 +120,8 @@ class TabularCEM:
         ctx.student.seed(seed)
         deterministic = TabularModel.deterministic(self.env, self.env_kwargs)
         model = TabularModel.of(self.env, tuple(sorted(self.env_kwargs.items()))) if deterministic else None
-        envs = None if deterministic else env_pool(self.env, self.n_sessions, self.env_kwargs)
-        probe = envs[0] if envs else env_pool(self.env, 1, self.env_kwargs)[0]
+        envs = None if deterministic else fast_env_pool(self.env, self.n_sessions, self.env_kwargs)
+        probe = envs[0] if envs else fast_env_pool(self.env, 1, self.env_kwargs)[0]
         shape = (int(probe.observation_space.n), int(probe.action_space.n))
         max_steps = model.max_steps if model else int(probe.spec.max_episode_steps or 10**4)
         budget = StepBudget(ctx, self.max_env_steps or self.n_iterations * self.n_sessions * max_steps)
@@ -237,7 +238,7 @@ class WeightsCEM:
 
     def attempt(self, ctx: Any, side: StudentSide, seed: int, number: int = 1) -> Attempt:  # noqa: ARG002
         ctx.student.seed(seed)
-        envs = env_pool(self.env, self.population, self.env_kwargs)
+        envs = fast_env_pool(self.env, self.population, self.env_kwargs)
         dim = int(envs[0].observation_space.shape[0]) + 1
         step_limit = int(envs[0].spec.max_episode_steps or 10**4)
         rng = np.random.default_rng(derive_seed(seed, "population"))
@@ -382,7 +383,7 @@ class MlpCEM:
 
     def attempt(self, ctx: Any, side: StudentSide, seed: int, number: int = 1) -> Attempt:
         ctx.student.seed(seed)
-        envs = env_pool(self.env, self.n_sessions, self.env_kwargs)
+        envs = fast_env_pool(self.env, self.n_sessions, self.env_kwargs)
         obs_dim, n_actions = int(envs[0].observation_space.shape[0]), int(envs[0].action_space.n)
         step_limit = int(envs[0].spec.max_episode_steps or 10**4)
         rng = np.random.default_rng(derive_seed(seed, "actions"))

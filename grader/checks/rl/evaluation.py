@@ -97,9 +97,11 @@ def evaluate_policy(act: PolicyQuery, env_id: str, seed: int, n_episodes: int = 
         who: how to name the policy in error messages.
         max_steps: extra cap on steps per episode (on top of the env's own limit).
     """
+    from grader.checks.rl.fastenv import fast_env_pool  # noqa: PLC0415 - fastenv builds on this module's pools
+
     started = time.monotonic()
     seeds = episode_seeds(seed, n_episodes)
-    envs = env_pool(env_id, n_episodes, env_kwargs)
+    envs = fast_env_pool(env_id, n_episodes, env_kwargs)
     obs = [env.reset(seed=s)[0] for env, s in zip(envs, seeds, strict=True)]
     returns = np.zeros(n_episodes)
     lengths = np.zeros(n_episodes, dtype=np.int64)

@@ -30,7 +30,8 @@ from grader.checks.rl.attempts import Attempt, score_thresholds
 from grader.checks.rl.budget import StepBudget
 from grader.checks.rl.calls import StudentSide
 from grader.checks.rl.curves import add_curve
-from grader.checks.rl.evaluation import env_pool, evaluate_policy, greedy_from_probs
+from grader.checks.rl.evaluation import evaluate_policy, greedy_from_probs
+from grader.checks.rl.fastenv import fast_env_pool
 from grader.envs import validate_actions
 from grader.seeding import derive_seed
 from grader.wire import Ref
@@ -119,7 +120,7 @@ class Reinforce:
                             self.value_lr if self.baseline else None, where="While the grader set up training")
         if started.get("problem"):
             raise CheckFailed(str(started["problem"]))
-        envs = env_pool(self.env, self.sessions_per_update, self.env_kwargs)
+        envs = fast_env_pool(self.env, self.sessions_per_update, self.env_kwargs)
         step_limit = int(envs[0].spec.max_episode_steps or 10**4)
         budget = StepBudget(ctx, self.max_env_steps or self.max_episodes * step_limit)
         returns: list[float] = []

@@ -9,7 +9,6 @@ from typing import Any
 
 import numpy as np
 
-from grader.checks.rl.evaluation import env_pool
 from grader.envs import make_env
 
 __all__ = ["TabularModel"]
@@ -69,6 +68,8 @@ class TabularModel:
 
     def starts(self, seeds: Sequence[int]) -> np.ndarray:
         """Start states of seeded episodes: ``reset(seed=s)`` of the grader's env (one env serves all)."""
+        from grader.checks.rl.evaluation import env_pool  # noqa: PLC0415 - evaluation uses this module
+
         env = env_pool(self.env_id, 1)[0]
         return np.array([env.reset(seed=s)[0] for s in seeds], dtype=np.int64)
 

@@ -25,7 +25,8 @@ from grader.checks.rl.attempts import Attempt, score_thresholds
 from grader.checks.rl.budget import StepBudget
 from grader.checks.rl.calls import StudentSide
 from grader.checks.rl.curves import add_curve
-from grader.checks.rl.evaluation import env_pool, evaluate_policy, greedy_from_table
+from grader.checks.rl.evaluation import evaluate_policy, greedy_from_table
+from grader.checks.rl.fastenv import fast_env_pool
 from grader.seeding import derive_seed
 from grader.wire import Ref
 
@@ -80,7 +81,7 @@ class TabularTD:
     def attempt(self, ctx: Any, side: StudentSide, seed: int, number: int = 1) -> Attempt:
         """Train from ``seed``, evaluate, score."""
         ctx.student.seed(seed)
-        envs = env_pool(self.env, self.n_streams, self.env_kwargs)
+        envs = fast_env_pool(self.env, self.n_streams, self.env_kwargs)
         space, obs_space = envs[0].action_space, envs[0].observation_space
         n_actions, n_states = int(space.n), int(obs_space.n)
         budget = StepBudget(ctx, self.max_env_steps)
