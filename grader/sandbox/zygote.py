@@ -287,14 +287,6 @@ def _preload(modules: list[str]) -> dict[str, str]:
     if torch is not None:
         torch.set_num_threads(1)
         torch.set_num_interop_threads(1)
-        # torch builds its kernels, allocator and autograd engine on first use: do it once here, so that every
-        # forked sandbox starts warm instead of paying a second or two in its first check.
-        try:
-            layer = torch.nn.Linear(4, 2)
-            layer(torch.zeros(3, 4)).sum().backward()
-            torch.optim.Adam(layer.parameters(), lr=0.01).step()
-        except Exception:  # noqa: BLE001, S110 - a warm-up that fails only costs time later
-            pass
     from grader.worker import warm_up  # noqa: PLC0415
 
     warm_up()
