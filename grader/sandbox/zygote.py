@@ -287,6 +287,15 @@ def _preload(modules: list[str]) -> dict[str, str]:
     if torch is not None:
         torch.set_num_threads(1)
         torch.set_num_interop_threads(1)
+        # torch imports the machinery of its optimisers and autograd on first use, a second or more: do it once
+        # here, so that every sandbox forked from this process starts warm.
+        try:
+            layer = torch.nn.Linear(4, 2)
+            layer(torch.zeros(3, 4)).sum().backward()
+            torch.optim.Adam(layer.parameters(), lr=0.01).step()
+            loaded["torch warm-up"] = "done"
+        except Exception as exc:  # noqa: BLE001 - report, do not die
+            loaded["torch warm-up"] = f"failed: {type(exc).__name__}: {exc}"
     from grader.worker import warm_up  # noqa: PLC0415
 
     warm_up()
@@ -299,6 +308,9 @@ def zygote_main(cfg: dict[str, Any], control: socket.socket) -> None:
     info: dict[str, Any] = {"op": "ready", "isolation": cfg["isolation"], "uid": os.getuid()}
     if cfg["isolation"] == "namespaces":
         linux.mount("proc", "/proc", "proc", linux.MS_NOSUID | linux.MS_NODEV | linux.MS_NOEXEC)
+        # A small private /tmp for the imports' own needs (torch's optimisers look for one); every sandbox
+        # mounts a fresh one over it, so nothing written here is ever seen by a submission.
+        linux.mount("tmpfs", cfg["tmpdir"], "tmpfs", linux.MS_NOSUID | linux.MS_NODEV, "size=16m,mode=0700")
     info["preloaded"] = _preload(cfg["preload"])
     send_message(control, info)
     children: dict[int, str] = {}
