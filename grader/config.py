@@ -26,16 +26,32 @@ VISIBILITIES = ("visible", "hidden")
 
 @dataclass(frozen=True)
 class Limits:
-    """Resource limits of one submission's sandbox."""
+    """Resource limits of one submission's sandbox.
+
+    The three time budgets count CPU time, so that a busy machine does not make a
+    correct submission time out: the CPU time of every process of the sandbox
+    (read by the grader from ``/proc``) plus that of the grader's own thread
+    while it works for the submission (grader-side training and evaluation).
+    Each also has a wall-clock safety cap of ``wall_cap_factor`` times its
+    seconds, for code that waits instead of computing: the first time a cap
+    runs out the submission is graded again from the start (the machine may
+    have been too busy: an *infrastructure timeout*, noted in the result), the
+    second time it is the student's timeout. The portable sandbox of macOS and
+    Windows laptops cannot read CPU time: there the budgets are wall-clock
+    seconds, with no separate cap (see :mod:`grader.budgets`).
+    """
 
     cell_timeout_s: float = 120.0
-    """Wall-clock seconds one notebook cell may run."""
+    """CPU seconds one notebook cell may use."""
     submission_timeout_s: float = 900.0
-    """Wall-clock seconds for the whole submission: cells and checks."""
+    """CPU seconds for the whole submission: every cell and every check together."""
     check_timeout_s: float = 120.0
-    """Default wall-clock budget of one check (a check may set its own)."""
+    """Default CPU-time budget of one check: the student's code it calls plus the grader's own work for it
+    (a check may set its own ``timeout_s``)."""
+    wall_cap_factor: float = 4.0
+    """Every budget's wall-clock safety cap, as a multiple of its CPU seconds (at least 1)."""
     cpu_time_s: int = 1200
-    """CPU seconds the student process may use in total."""
+    """CPU seconds each process of the submission may use (``RLIMIT_CPU``: the kernel's backstop)."""
     memory_mb: int = 2048
     """Memory the submission may use on top of the preloaded runtime."""
     max_processes: int = 32
@@ -50,6 +66,15 @@ class Limits:
     @property
     def memory_bytes(self) -> int:
         return self.memory_mb * 1024 * 1024
+
+    @property
+    def grading_wall_s(self) -> float:
+        """The longest one grading can last by the wall clock: two gradings, each up to the submission's cap.
+
+        Watchdogs (the batch's worker pool, the portal) wait this long, plus a
+        margin for starting sandboxes, before they call a grading hung.
+        """
+        return 2 * self.submission_timeout_s * self.wall_cap_factor
 
 
 @dataclass(frozen=True)
@@ -305,6 +330,9 @@ def _limits(table: dict[str, Any], where: str) -> Limits:
         if isinstance(default, int) and value != int(value):
             raise ConfigError(f"{where}: limits.{key} must be a whole number, got {value!r}")
         values[key] = type(default)(value)
+    if values.get("wall_cap_factor", 1.0) < 1.0:
+        raise ConfigError(f"{where}: limits.wall_cap_factor must be at least 1 (the wall-clock cap of a budget is "
+                          f"never shorter than its CPU time), got {values['wall_cap_factor']!r}")
     return Limits(**values)
 
 

@@ -14,6 +14,13 @@ The order of work for one submission:
    and the notebook is replayed without it in a fresh sandbox);
 3. run each check in the grader process against the sandboxed names, with its
    own seed and time budget; a dead sandbox is replaced before the next check.
+
+Time budgets (:mod:`grader.budgets`) count CPU time: a cell's, a check's and
+the submission's, so that a busy machine cannot make a correct submission time
+out. Each has a wall-clock safety cap; when one runs out during the first
+grading (an *infrastructure timeout*: the machine may have been too busy, or
+the code waited) the submission is graded again from the start, and the result
+says so; in that second grading a cap that runs out is the student's timeout.
 """
 
 from __future__ import annotations
@@ -35,6 +42,7 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
+from grader.budgets import Budget, CpuMeter, Expiry
 from grader.checks.context import CheckContext
 from grader.checks.outcomes import Partial
 from grader.checks.outcomes import CheckFailed, CheckTimeout
@@ -164,17 +172,24 @@ def _now() -> str:
 
 
 class _Run:
-    """State of grading one submission: its sandbox, replay bookkeeping and deadline."""
+    """State of grading one submission once: its sandbox, replay bookkeeping and budgets."""
 
     def __init__(self, grader: AssignmentGrader, cells: list[CodeCell], files: dict[str, bytes],
-                 plan: SeedPlan, deadline: float, questions: dict[int, str] | None = None) -> None:
+                 plan: SeedPlan, questions: dict[int, str] | None = None, *, final: bool) -> None:
         self.grader = grader
         self.cells = cells
         self.questions = questions or {}
         """The question of each cell (by cell index), for messages."""
         self.files = files
         self.plan = plan
-        self.deadline = deadline
+        self.final = final
+        """The second grading: a wall-clock cap that runs out is the student's timeout, not a reason to regrade."""
+        limits = grader.assignment.limits
+        self.meter = CpuMeter(wall_only=not getattr(grader.host, "measures_cpu", False))
+        self.budget = Budget(self.meter, limits.submission_timeout_s, what="the submission",
+                             cap_factor=limits.wall_cap_factor)
+        self.cap_where = ""
+        """Where the first wall-clock cap ran out (``cell [3]``, ``check q1``), for the result's note."""
         self.box: Sandbox | None = None
         self.proxy: SandboxStudent | None = None
         self.fatal: set[int] = set()
@@ -183,11 +198,27 @@ class _Run:
         self.raw_output: list[str] = []
         self.death_notes: list[str] = []
 
+    @property
+    def regrade(self) -> bool:
+        """A wall-clock cap ran out during the first grading: stop it, and grade again from the start."""
+        return not self.final and self.meter.cap_hit is not None
+
+    def note_cap(self, where: str) -> None:
+        """Called after each cell and check: remember where the first cap ran out."""
+        if self.meter.cap_hit is not None and not self.cap_where:
+            self.cap_where = where
+
+    def budget_for(self, seconds: float, what: str) -> Budget:
+        """A budget of ``seconds`` CPU seconds inside the submission's (a cell's, a check's)."""
+        return Budget(self.meter, seconds, what=what, cap_factor=self.grader.assignment.limits.wall_cap_factor,
+                      parent=self.budget)
+
     def _spawn(self) -> SandboxStudent:
         self._retire()
         limits = self.grader.assignment.limits
         self.box = self.grader.host.spawn(limits, self.files, label=self.plan.student)
-        self.proxy = SandboxStudent(self.box, self.deadline)
+        self.meter.attach(None if self.meter.wall_only else self.box.cpu_time)
+        self.proxy = SandboxStudent(self.box, self.budget)
         self.proxy.seed(self.plan.notebook())
         return self.proxy
 
@@ -214,15 +245,18 @@ class _Run:
                 continue
             if cell.index in self.fatal:
                 continue
-            timeout = min(limits.cell_timeout_s, self.deadline - time.monotonic())
-            if timeout <= 0:
+            if self.regrade:
+                return
+            expiry = self.budget.expired()
+            if expiry is not None:
                 if record:
                     self.outcomes[cell.index] = CellOutcome(CellRun(
-                        cell.index, "not-run", 0.0, "the submission's time budget ran out before this cell"))
+                        cell.index, "not-run", 0.0, f"Not run: {_out_of_time(expiry)}."))
                 continue
             if self.box is None:
                 return
-            outcome = run_cell(self.box, cell, timeout)
+            outcome = run_cell(self.box, cell, self.budget_for(limits.cell_timeout_s, "the cell"))
+            self.note_cap(f"cell [{cell.label}]")
             if record:
                 self.outcomes[cell.index] = outcome
             if outcome.fatal:
@@ -233,7 +267,7 @@ class _Run:
 
     def _restart(self) -> bool:
         """Replace a dead sandbox: a fresh one with every non-fatal cell replayed."""
-        if self.restarts >= MAX_RESTARTS or time.monotonic() >= self.deadline:
+        if self.restarts >= MAX_RESTARTS or self.budget.expired() is not None or self.regrade:
             self._retire()
             return False
         self.restarts += 1
@@ -313,7 +347,9 @@ class AssignmentGrader:
         """Grade a notebook file; never raises for anything the file contains.
 
         ``on_event(kind, data)`` hears of the progress: ``("executed", {"cells": n})`` once the
-        notebook has run, then ``("check", CheckResult)`` after each check.
+        notebook has run, then ``("check", CheckResult)`` after each check. If a wall-clock
+        safety cap runs out in the first grading, ``("regrade", {"reason": note})`` comes next
+        and the events of the second grading follow.
         """
         path = Path(path)
         student = student or student_id_from_path(path)
@@ -337,26 +373,14 @@ class AssignmentGrader:
             nb, lock_notes = restore_locked_cells(nb, self.template)
             notes = notes + lock_notes
         plan = SeedPlan(self.assignment.seed, self.assignment.name, student)
-        limits = self.assignment.limits
-        run = _Run(self, code_cells(nb), {**self.files, SUBMISSION_FILE: data}, plan,
-                   started + limits.submission_timeout_s, cell_questions(nb, self.assignment.questions))
-        try:
-            try:
-                run.execute()
-            except (SandboxError, CheckTimeout) as exc:
-                if isinstance(exc, SandboxError) and not isinstance(exc, (SandboxDied, SandboxTimeout, ProtocolError)):
-                    raise
-                run.death_notes.append(str(exc))
+        files = {**self.files, SUBMISSION_FILE: data}
+        run, tests = self._grade_once(nb, files, plan, final=False, on_event=on_event)
+        if run.regrade:
+            # A wall-clock cap ran out before its CPU time did: the machine may have been too busy.
+            notes = [*notes, _infrastructure_timeout_note(run)]
             if on_event is not None:
-                on_event("executed", {"cells": len(run.outcomes)})
-            tests = []
-            for spec in self.assignment.checks:
-                if spec.name in self.checks.functions:
-                    tests.append(self._run_check(run, spec))
-                    if on_event is not None:
-                        on_event("check", tests[-1])
-        finally:
-            run.close()
+                on_event("regrade", {"reason": notes[-1]})
+            run, tests = self._grade_once(nb, files, plan, final=True, on_event=on_event)
         result = SubmissionResult(
             assignment=self.assignment.name, assignment_version=self.assignment.version, student=student,
             submission_path=path_label, sha256=sha, status="graded", tests=tests, seeds=plan.as_dict(),
@@ -366,6 +390,35 @@ class AssignmentGrader:
             executed_notebook=_executed(nb, run), raw_output="".join(run.raw_output)[-65536:],
         )
         return result
+
+    def _grade_once(self, nb: Any, files: dict[str, bytes], plan: SeedPlan, *, final: bool,
+                    on_event: OnEvent | None) -> tuple[_Run, list[CheckResult]]:
+        """Run the notebook and its checks in a fresh sandbox; the first grading stops where a cap runs out."""
+        run = _Run(self, code_cells(nb), files, plan, cell_questions(nb, self.assignment.questions), final=final)
+        tests: list[CheckResult] = []
+        try:
+            try:
+                run.execute()
+            except (SandboxError, CheckTimeout) as exc:
+                if isinstance(exc, SandboxError) and not isinstance(exc, (SandboxDied, SandboxTimeout, ProtocolError)):
+                    raise
+                run.death_notes.append(str(exc))
+            run.note_cap("the notebook's start")
+            if run.regrade:
+                return run, tests
+            if on_event is not None:
+                on_event("executed", {"cells": len(run.outcomes)})
+            for spec in self.assignment.checks:
+                if spec.name in self.checks.functions:
+                    tests.append(self._run_check(run, spec))
+                    run.note_cap(f"check {spec.name}")
+                    if run.regrade:
+                        return run, tests
+                    if on_event is not None:
+                        on_event("check", tests[-1])
+        finally:
+            run.close()
+        return run, tests
 
     # ---------------------------------------------------------------- internals
 
@@ -382,18 +435,18 @@ class AssignmentGrader:
     def _run_check(self, run: _Run, spec: CheckSpec) -> CheckResult:
         limits = self.assignment.limits
         seed = run.plan.check(spec.name)
-        if time.monotonic() >= run.deadline:
-            return _check_result(spec, seed, "timeout", 0.0, "not run: the submission used up its total time "
-                                 f"budget ({limits.submission_timeout_s:.0f} s)", None, time.monotonic())
+        expiry = run.budget.expired()
+        if expiry is not None:
+            return _check_result(spec, seed, "timeout", 0.0, f"not run: {_out_of_time(expiry)}", None,
+                                 time.monotonic())
         proxy = run.student()
         if proxy is None:
             why = run.death_notes[-1] if run.death_notes else "the notebook's process could not be started"
             return _check_result(spec, seed, "error", 0.0, f"not run: {why}", None, time.monotonic())
-        budget = spec.timeout_s or limits.check_timeout_s
-        deadline = min(time.monotonic() + budget, run.deadline)
-        proxy.deadline = deadline
+        budget = run.budget_for(spec.timeout_s or limits.check_timeout_s, "the check")
+        proxy.budget = budget
         ctx = CheckContext(spec=spec, student=proxy, seed=seed, assignment=self.assignment.name,
-                           deadline=deadline, reference_module=self.checks.reference if spec.hidden else None,
+                           budget=budget, reference_module=self.checks.reference if spec.hidden else None,
                            data_dir=self.assignment.public_dir)
         result = run_check(spec, self.checks.functions[spec.name], ctx)
         if result.status == "error" and not (run.box and run.box.alive):
@@ -459,8 +512,7 @@ def run_check(spec: CheckSpec, func: Any, ctx: CheckContext) -> CheckResult:
         ctx.student.seed(ctx.seed)
         outcome = func(ctx)
     except CheckTimeout as exc:
-        return result("timeout", 0.0, f"The check did not finish within its time budget of {budget:.0f} s: "
-                                      f"{exc}. Look for an endless loop or a very slow computation.")
+        return result("timeout", 0.0, _check_timeout_message(ctx, exc, budget))
     except CheckFailed as exc:
         return result("failed", exc.fraction, exc.message)
     except ProtocolError:
@@ -487,6 +539,48 @@ def run_check(spec: CheckSpec, func: Any, ctx: CheckContext) -> CheckResult:
                       internal=f"check returned the fraction {fraction!r}")
     fraction = max(0.0, min(1.0, fraction))
     return result("passed" if fraction >= 1.0 else "failed", fraction, message)
+
+
+def _check_timeout_message(ctx: CheckContext, exc: CheckTimeout, seconds: float) -> str:
+    """What a student reads about a check that timed out: configured budgets only, never measured times."""
+    hint = "Look for an endless loop or a very slow computation."
+    if ctx.budget is None:
+        return f"The check did not finish within its time budget of {seconds:.0f} s: {exc}. {hint}"
+    expiry = ctx.budget.expired(fresh=True)
+    if expiry is None:  # a budget of work (environment steps, episodes), not of time
+        return f"The check did not finish within its budget: {exc}. {hint}"
+    budget = expiry.budget
+    if expiry.cap:
+        return (f"The check was stopped by {budget.what}'s wall-clock safety cap ({budget.cap_s:g} s) before "
+                f"{budget.what} had used its {budget.describe()}: {exc}. The code was waiting (time.sleep, input(), "
+                "a lock) rather than computing. When this happens the notebook is graded a second time, in case "
+                "the machine was only busy; this was the second time.")
+    if budget is ctx.budget:
+        kind = "CPU-time budget" if budget.in_cpu_time else "time budget"
+        return f"The check did not finish within its {kind} of {budget.seconds:g} s: {exc}. {hint}"
+    return f"The check was stopped: {_out_of_time(expiry)}: {exc}. {hint}"
+
+
+def _out_of_time(expiry: Expiry) -> str:
+    """``the submission used up its ...``: the submission's budget, as configured."""
+    budget = expiry.budget
+    if expiry.cap:
+        return (f"{budget.what} ran past its wall-clock safety cap ({budget.cap_s:g} s) before it had used its "
+                f"{budget.describe()} (the code was waiting rather than computing)")
+    return f"{budget.what} used up its total budget of {budget.describe()} (all cells and checks together)"
+
+
+def _infrastructure_timeout_note(run: _Run) -> str:
+    """The result's note when the first grading was stopped by a wall-clock cap (not the student's timeout)."""
+    expiry = run.meter.cap_hit
+    where = f" during {run.cap_where}" if run.cap_where else ""
+    cap = "a wall-clock safety cap"
+    if expiry is not None:
+        budget = expiry.budget
+        cap = (f"{budget.what}'s wall-clock safety cap ({budget.cap_s:g} s){where} before it had used its "
+               f"{budget.describe()}")
+    return (f"Infrastructure timeout: the first grading ran past {cap}; the machine may have been too busy, so the "
+            "notebook was graded again from the start. This is the second grading.")
 
 
 def _load_template(assignment: Assignment) -> Any:

@@ -2,9 +2,9 @@
 
 :class:`SandboxStudent` implements :class:`grader.checks.StudentProxy` over a
 :class:`grader.sandbox.host.Sandbox`: every call is one framed request, every
-answer is plain data, every wait is bounded by the current deadline.
-:func:`run_cells` executes the submission's code cells and records what
-happened to each.
+answer is plain data, every wait is bounded by the current budget (CPU time
+with a wall-clock safety cap, :mod:`grader.budgets`). :func:`run_cell`
+executes one of the submission's code cells and records what happened to it.
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+from grader.budgets import Budget, Expiry
 from grader.checks.context import CodeRun, RemoteObject, StudentProxy
 from grader.checks.outcomes import CheckFailed, CheckTimeout, MissingName, StudentCodeError
 from grader.errors import ProtocolError, SandboxError
@@ -25,21 +26,20 @@ class SandboxStudent(StudentProxy):
     """The checks' view of one sandboxed notebook.
 
     Attributes:
-        deadline: ``time.monotonic()`` by which the current request must end;
-            the grading loop moves it for each check.
+        budget: what the current requests may use (the grading loop gives each
+            check its own, inside the submission's).
     """
 
-    def __init__(self, box: Sandbox, deadline: float) -> None:
+    def __init__(self, box: Sandbox, budget: Budget) -> None:
         self.box = box
-        self.deadline = deadline
+        self.budget = budget
         self._handles = 0
 
     def _request(self, message: dict[str, Any], what: str) -> dict[str, Any]:
-        remaining = self.deadline - time.monotonic()
-        if remaining <= 0:
+        if self.budget.poll() is not None:
             raise CheckTimeout(f"time ran out before {what}")
         try:
-            reply = self.box.request(message, timeout=remaining)
+            reply = self.box.request(message, budget=self.budget)
         except SandboxTimeout:
             # No measured time in the message: two gradings of one file must read the same.
             raise CheckTimeout(f"{what} did not finish in time") from None
@@ -115,14 +115,14 @@ def _error_text(error: dict[str, Any] | None) -> str:
     return f"{error.get('ename', 'Error')}: {evalue}" if evalue else str(error.get("ename", "Error"))
 
 
-def run_cell(box: Sandbox, cell: CodeCell, timeout: float) -> CellOutcome:
-    """Execute one cell; the cell's errors, timeout or a dead process become its outcome."""
+def run_cell(box: Sandbox, cell: CodeCell, budget: Budget) -> CellOutcome:
+    """Execute one cell within ``budget``; the cell's errors, timeout or a dead process become its outcome."""
     start = time.monotonic()
     try:
-        reply = box.request({"op": "run_cell", "code": cell.source, "label": cell.label}, timeout=timeout)
-    except SandboxTimeout:
+        reply = box.request({"op": "run_cell", "code": cell.source, "label": cell.label}, budget=budget)
+    except SandboxTimeout as exc:
         return CellOutcome(CellRun(cell.index, "timeout", time.monotonic() - start,
-                                   f"Cell [{cell.label}] did not finish within {timeout:.0f} s and was stopped."),
+                                   cell_timeout_message(cell.label, exc.expiry or Expiry(budget, cap=False), budget)),
                            fatal=not box.alive)
     except ProtocolError:
         box.kill("the notebook wrote into the grader's channel")
@@ -139,3 +139,17 @@ def run_cell(box: Sandbox, cell: CodeCell, timeout: float) -> CellOutcome:
     return CellOutcome(CellRun(cell.index, status, time.monotonic() - start, _error_text(error)),
                        [o for o in outputs if isinstance(o, dict)],
                        reply.get("execution_count") if isinstance(reply.get("execution_count"), int) else None)
+
+
+def cell_timeout_message(label: str, expiry: Expiry, cell_budget: Budget) -> str:
+    """What a student reads about a cell stopped by ``expiry``: budgets as configured, never measured times."""
+    budget = expiry.budget
+    if expiry.cap:
+        return (f"Cell [{label}] was stopped by {budget.what}'s wall-clock safety cap ({budget.cap_s:g} s) before "
+                f"{budget.what} had used its {budget.describe()}: the code was waiting (time.sleep, input(), a lock, "
+                "a network call) rather than computing. When this happens the notebook is graded a second time, in "
+                "case the machine was only busy; this was the second time. Remove the wait.")
+    if budget is cell_budget:
+        return f"Cell [{label}] did not finish within {budget.describe()} and was stopped."
+    return (f"Cell [{label}] was stopped: {budget.what} used up its total budget of {budget.describe()} "
+            "(all cells and checks together).")

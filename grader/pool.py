@@ -2,9 +2,11 @@
 
 Each worker process owns one :class:`~grader.grading.AssignmentGrader` (and so
 one warm sandbox host) and grades one submission at a time. The parent gives
-each task a deadline (the assignment's submission budget plus a margin): a
-worker that hangs past it, or dies, is killed and replaced, and its submission
-gets an ``error`` result instead of stopping the batch. Results travel between
+each task a wall-clock deadline: the longest a grading can last
+(``Limits.grading_wall_s``: two gradings, each up to the submission's
+wall-clock safety cap) plus a margin. A worker that hangs past it, or dies,
+is killed and replaced, and its submission gets an ``error`` result instead
+of stopping the batch. Results travel between
 the parent and its own workers (both trusted grader processes); nothing here
 touches student data except through the grader.
 """
@@ -97,7 +99,7 @@ class WorkerPool:
         self.forbidden = forbidden
         self.require_isolation = require_isolation
         margin = WATCHDOG_MARGIN_S if watchdog_margin_s is None else watchdog_margin_s
-        self.task_timeout = assignment.limits.submission_timeout_s + margin
+        self.task_timeout = assignment.limits.grading_wall_s + margin
         self._ctx = multiprocessing.get_context("spawn")
         self._slots: list[_Slot] = []
 

@@ -14,6 +14,7 @@ outcome by returning (full marks), returning a fraction in ``[0, 1]`` or a
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from types import ModuleType
@@ -21,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from grader.budgets import Budget
 from grader.checks import numeric
 from grader.checks.outcomes import CheckTimeout
 from grader.config import CheckSpec
@@ -123,13 +125,17 @@ class CheckContext:
     student: StudentProxy
     seed: int
     assignment: str
-    deadline: float
-    """``time.monotonic()`` value by which the check must finish."""
+    deadline: float = math.inf
+    """``time.monotonic()`` value by which the check must finish, for a check run without a ``budget``
+    (in process: calibration, ``validate``, a student's ``check()``)."""
     reference_module: ModuleType | None = None
     data_dir: Any = None
     messages: list[str] = field(default_factory=list)
     details: dict[str, Any] = field(default_factory=dict)
     artifacts: list[Any] = field(default_factory=list)
+    budget: Budget | None = None
+    """The check's budget when it is graded: CPU time of the sandbox and of the grading thread, with a
+    wall-clock safety cap, inside the submission's budget (:mod:`grader.budgets`). ``None``: ``deadline``."""
     rng: np.random.Generator = field(init=False)
 
     def __post_init__(self) -> None:
@@ -148,13 +154,23 @@ class CheckContext:
         return self.reference_module
 
     def remaining(self) -> float:
-        """Seconds left in this check's budget."""
+        """Seconds left in this check's budget (CPU seconds, or less if its wall-clock safety cap is nearer)."""
+        if self.budget is not None:
+            return self.budget.remaining()
         return self.deadline - time.monotonic()
 
     def check_time(self) -> None:
-        """Raise :class:`CheckTimeout` if the budget is used up (call it in long grader-side loops)."""
-        if self.remaining() <= 0:
-            raise CheckTimeout(f"the check did not finish within {self.spec.timeout_s or 'its'} s budget")
+        """Raise :class:`CheckTimeout` if the budget is used up.
+
+        Cheap (it reads the clocks only every few calls, and CPU time every few
+        tens of milliseconds): call it in every step of long grader-side loops.
+        """
+        if self.budget is not None:
+            if self.budget.poll() is None:
+                return
+        elif self.deadline - time.monotonic() > 0:
+            return
+        raise CheckTimeout("it ran out in the grader's own training or evaluation loop, between calls to your code")
 
     def log(self, message: str) -> None:
         """Add a line to the check's output (hidden checks' output is not shown to students)."""

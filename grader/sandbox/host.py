@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from grader import wire
+from grader.budgets import WAIT_SLICE_S, Budget, CpuMeter, Expiry
 from grader.config import Limits
 from grader.errors import ProtocolError, SandboxError
 from grader.sandbox.control import recv_message, send_message
@@ -36,11 +37,20 @@ SYSTEM_DIRS = ("/usr", "/bin", "/sbin", "/lib", "/lib32", "/lib64", "/libx32", "
 SANDBOX_UID = 65534  # "nobody": used only when the grader runs as root
 RAW_OUTPUT_KEEP = 64 * 1024
 INTERRUPT_GRACE_S = 3.0
+"""CPU seconds (wall-clock seconds with the cap factor) an interrupted request has to answer before a kill."""
+_CLK_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
 SANDBOX_ENV_KEEP = ("LANG", "LC_ALL", "TZ")
 
 
 class SandboxTimeout(SandboxError):
-    """A request did not finish within its time limit (the sandbox was interrupted or killed)."""
+    """A request did not finish within its budget (the sandbox was interrupted or killed).
+
+    ``expiry`` says which budget ran out (``None`` for the grader's own plain waits).
+    """
+
+    def __init__(self, message: str, expiry: Expiry | None = None) -> None:
+        super().__init__(message)
+        self.expiry = expiry
 
 
 class SandboxDied(SandboxError):
@@ -243,6 +253,9 @@ class SandboxHost:
     sandbox still running.
     """
 
+    measures_cpu = True
+    """Its sandboxes' CPU time can be read (``Sandbox.cpu_time``): budgets are in CPU time."""
+
     def __init__(self, policy: SandboxPolicy) -> None:
         self.policy = policy
         probe = probe_isolation()
@@ -437,6 +450,10 @@ class Sandbox:
         self._out_thread = threading.Thread(target=self._drain_output, args=(out_fd,), daemon=True)
         self._out_thread.start()
         self._watch_thread: threading.Thread | None = None
+        self._cpu_pids: tuple[int, ...] = ()
+        self._cpu_fds: dict[int, int] = {}
+        self._cpu_lock = threading.Lock()
+        self._cpu_last = 0.0
 
     # ------------------------------------------------------------ lifecycle
 
@@ -445,6 +462,7 @@ class Sandbox:
         if hello.get("id") != "hello":
             self.kill()
             raise ProtocolError("the student process did not greet the grader")
+        self._cpu_pids = tuple(p for p in (self.init_pid, self.pid) if p)
         self._watch_thread = threading.Thread(target=self._watch_memory, daemon=True)
         self._watch_thread.start()
         if files:
@@ -478,6 +496,7 @@ class Sandbox:
         except OSError:
             pass
         self._exited.wait(5)
+        self._close_cpu_fds()
         if self.workdir:
             shutil.rmtree(self.workdir, ignore_errors=True)
 
@@ -521,12 +540,16 @@ class Sandbox:
         return text
 
     def _tree_rss(self) -> int:
-        """Resident memory of every process of this sandbox (found by PID namespace)."""
+        """Resident memory of every process of this sandbox (found by PID namespace).
+
+        The processes found are also the ones :meth:`cpu_time` reads from then on.
+        """
         try:
             target = os.readlink(f"/proc/{self.pid}/ns/pid")
         except OSError:
             return 0
         total = 0
+        found = []
         for entry in os.scandir("/proc"):
             if not entry.name.isdigit():
                 continue
@@ -535,9 +558,52 @@ class Sandbox:
                     continue
                 with open(f"/proc/{entry.name}/statm") as f:
                     total += int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+                found.append(int(entry.name))
             except (OSError, ValueError, IndexError):
                 continue
+        if found:
+            self._cpu_pids = tuple(found)
         return total
+
+    def cpu_time(self) -> float:
+        """CPU seconds used so far by every process of this sandbox, read by the grader from ``/proc``.
+
+        Each process counts its own time and that of the children it reaped
+        (``utime + stime + cutime + cstime``); orphans are reaped by the
+        namespace's init, which is counted too, so the CPU time of processes
+        that ended is kept. The processes are the worker, its init and, with
+        full isolation, every process the memory watchdog finds in the
+        sandbox's PID namespace (a child is counted from the watchdog's next
+        round, 0.25 s, with all the CPU time it used before). Once the sandbox
+        has ended the last value is kept. Nothing the student side says is used.
+        """
+        total, seen = 0, False
+        with self._cpu_lock:
+            for pid in self._cpu_pids:
+                fd = self._cpu_fds.get(pid)
+                try:
+                    if fd is None:
+                        # One descriptor per process, kept: it stays bound to that process even if
+                        # the pid is reused, and a re-read costs far less than an open.
+                        fd = self._cpu_fds[pid] = os.open(f"/proc/{pid}/stat", os.O_RDONLY)
+                    fields = os.pread(fd, 1024, 0).rsplit(b")", 1)[1].split()
+                    total += sum(int(x) for x in fields[11:15])
+                    seen = True
+                except (OSError, ValueError, IndexError):
+                    continue
+            if seen:
+                self._cpu_last = total / _CLK_TCK
+            return self._cpu_last
+
+    def _close_cpu_fds(self) -> None:
+        with self._cpu_lock:
+            fds, self._cpu_fds = self._cpu_fds, {}
+            self._cpu_pids = ()
+        for fd in fds.values():
+            try:
+                os.close(fd)
+            except OSError:
+                pass
 
     def _watch_memory(self) -> None:
         limit = self.limits.memory_bytes
@@ -552,12 +618,21 @@ class Sandbox:
 
     # ------------------------------------------------------------ requests
 
-    def request(self, message: dict[str, Any], timeout: float) -> dict[str, Any]:
-        """Send one request and wait for its reply (plain data), within ``timeout`` seconds.
+    def request(self, message: dict[str, Any], timeout: float | None = None, *,
+                budget: Budget | None = None) -> dict[str, Any]:
+        """Send one request and wait for its reply (plain data), within ``budget`` or ``timeout`` seconds.
 
-        On timeout the student code is interrupted (``KeyboardInterrupt``); if it
-        does not answer within a grace period the sandbox is killed.
+        ``budget`` (:mod:`grader.budgets`) counts CPU time and has a wall-clock
+        safety cap; a bare ``timeout`` is a wall-clock wait (the grader's own
+        requests). When the budget runs out the student code is interrupted
+        (``KeyboardInterrupt``); if it does not answer within a grace period of
+        :data:`INTERRUPT_GRACE_S` (CPU seconds, with the same cap) the sandbox is
+        killed. The :class:`SandboxTimeout` raised says which budget ran out.
         """
+        if budget is None:
+            if timeout is None:
+                raise TypeError("request() needs a timeout or a budget")
+            budget = Budget.wall(timeout)
         if not self.alive:
             raise SandboxDied(self._death_message(), self.exit_code)
         self._seq += 1
@@ -568,19 +643,39 @@ class Sandbox:
         except (OSError, wire.WireError) as exc:
             self._wait_briefly_for_exit()
             raise SandboxDied(self._death_message(f"could not send a request: {exc}"), self.exit_code) from None
-        deadline = time.monotonic() + timeout
         try:
-            return self._await(rid, deadline)
-        except SandboxTimeout:
+            return self._await_within(rid, budget)
+        except SandboxTimeout as exc:
             # Interrupt the student code (KeyboardInterrupt); if it answers within a
             # grace period the process stays usable, otherwise it is killed.
             self._interrupt()
             try:
-                self._await(rid, time.monotonic() + INTERRUPT_GRACE_S)
+                self._await_within(rid, self._grace(budget))
             except SandboxError:
                 self.kill("timeout")
-                raise SandboxTimeout(f"no answer within {timeout:g} s; the process was stopped") from None
-            raise SandboxTimeout(f"no answer within {timeout:g} s; the code was interrupted") from None
+                raise SandboxTimeout(f"no answer within {budget.describe()}; the process was stopped",
+                                     exc.expiry) from None
+            raise SandboxTimeout(f"no answer within {budget.describe()}; the code was interrupted",
+                                 exc.expiry) from None
+
+    def _await_within(self, rid: str, budget: Budget) -> dict[str, Any]:
+        """Wait for reply ``rid`` in short slices, looking at ``budget`` (its CPU time, its cap) between them."""
+        wait = WAIT_SLICE_S  # most replies come at once: the first slice needs no look at the budget
+        while True:
+            try:
+                return self._await(rid, time.monotonic() + wait)
+            except SandboxTimeout:
+                expiry = budget.expired(fresh=True)
+                if expiry is not None:
+                    raise SandboxTimeout("timeout", expiry) from None
+                wait = budget.wait_slice()
+
+    def _grace(self, budget: Budget) -> Budget:
+        # A meter of its own: the grace period's cap is not the student's budget running out.
+        meter = CpuMeter(wall_only=not budget.in_cpu_time)
+        if budget.in_cpu_time:
+            meter.attach(self.cpu_time)
+        return Budget(meter, INTERRUPT_GRACE_S, what="the interrupted request", cap_factor=budget.cap_factor)
 
     def _await(self, rid: str, deadline: float) -> dict[str, Any]:
         while True:

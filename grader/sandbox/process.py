@@ -5,8 +5,10 @@ are switched off. There, ``rlgrade check`` still runs the notebook in a
 separate Python process (:mod:`grader.worker`, started with ``--stdio``) and
 talks to it with the same plain-data frames (:mod:`grader.wire`), over the
 child's standard input and output instead of a socket. This is the *weak*
-mode of ``docs/security.md``: a separate process with time limits (and CPU,
-file-size and core-dump limits where the system has ``resource``), but no
+mode of ``docs/security.md``: a separate process with wall-clock time limits
+(the Linux sandbox counts CPU time instead, read from ``/proc``, which is not
+there on these systems) and CPU, file-size and core-dump limits where the
+system has ``resource``, but no
 private filesystem, no network isolation and the student's own rights. It is
 for a student checking their own work; ``rlgrade grade`` refuses it unless
 told ``--allow-weak-sandbox``.
@@ -168,6 +170,9 @@ class ProcessHost:
     modules itself (there is no zygote to fork from), so starting one costs
     about a second more than on Linux.
     """
+
+    measures_cpu = False
+    """There is no portable way to read another process's CPU time: budgets here are wall-clock seconds."""
 
     def __init__(self, policy: SandboxPolicy, reason: str = "") -> None:
         if policy.require_isolation:
