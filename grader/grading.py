@@ -48,7 +48,7 @@ from grader.checks.outcomes import Partial
 from grader.checks.outcomes import CheckFailed, CheckTimeout
 from grader.config import Assignment, CheckSpec, Course, find_course
 from grader.errors import ConfigError, NotebookError, ProtocolError, SandboxError
-from grader.kernel import CellOutcome, SandboxStudent, run_cell
+from grader.kernel import WAITING, CellOutcome, SandboxStudent, run_cell
 from grader.notebook import CodeCell, cell_questions, code_cells, read_notebook_bytes, student_id_from_path
 from grader.results import CellRun, CheckResult, SubmissionResult
 from grader.transforms.lock_cells import restore_locked_cells
@@ -251,7 +251,7 @@ class _Run:
             if expiry is not None:
                 if record:
                     self.outcomes[cell.index] = CellOutcome(CellRun(
-                        cell.index, "not-run", 0.0, f"Not run: {_out_of_time(expiry)}."))
+                        cell.index, "not-run", 0.0, f"Not run: {_out_of_time(expiry).rstrip('.')}."))
                 continue
             if self.box is None:
                 return
@@ -552,9 +552,7 @@ def _check_timeout_message(ctx: CheckContext, exc: CheckTimeout, seconds: float)
     budget = expiry.budget
     if expiry.cap:
         return (f"The check was stopped by {budget.what}'s wall-clock safety cap ({budget.cap_s:g} s) before "
-                f"{budget.what} had used its {budget.describe()}: {exc}. The code was waiting (time.sleep, input(), "
-                "a lock) rather than computing. When this happens the notebook is graded a second time, in case "
-                "the machine was only busy; this was the second time.")
+                f"{budget.what} had used its {budget.describe()}: {exc}. The cause: {WAITING}")
     if budget is ctx.budget:
         kind = "CPU-time budget" if budget.in_cpu_time else "time budget"
         return f"The check did not finish within its {kind} of {budget.seconds:g} s: {exc}. {hint}"
@@ -566,7 +564,7 @@ def _out_of_time(expiry: Expiry) -> str:
     budget = expiry.budget
     if expiry.cap:
         return (f"{budget.what} ran past its wall-clock safety cap ({budget.cap_s:g} s) before it had used its "
-                f"{budget.describe()} (the code was waiting rather than computing)")
+                f"{budget.describe()}; the cause: {WAITING}")
     return f"{budget.what} used up its total budget of {budget.describe()} (all cells and checks together)"
 
 

@@ -141,14 +141,18 @@ def run_cell(box: Sandbox, cell: CodeCell, budget: Budget) -> CellOutcome:
                        reply.get("execution_count") if isinstance(reply.get("execution_count"), int) else None)
 
 
+WAITING = ("the code was waiting (time.sleep, input(), a lock, a network call) rather than computing, or the "
+           "machine was too busy to run it. When this happens the notebook is graded a second time from the start; "
+           "this was the second time. Remove any wait from the code.")
+"""Why a wall-clock safety cap runs out, as the student reads it after the second grading."""
+
+
 def cell_timeout_message(label: str, expiry: Expiry, cell_budget: Budget) -> str:
     """What a student reads about a cell stopped by ``expiry``: budgets as configured, never measured times."""
     budget = expiry.budget
     if expiry.cap:
         return (f"Cell [{label}] was stopped by {budget.what}'s wall-clock safety cap ({budget.cap_s:g} s) before "
-                f"{budget.what} had used its {budget.describe()}: the code was waiting (time.sleep, input(), a lock, "
-                "a network call) rather than computing. When this happens the notebook is graded a second time, in "
-                "case the machine was only busy; this was the second time. Remove the wait.")
+                f"{budget.what} had used its {budget.describe()}: {WAITING}")
     if budget is cell_budget:
         return f"Cell [{label}] did not finish within {budget.describe()} and was stopped."
     return (f"Cell [{label}] was stopped: {budget.what} used up its total budget of {budget.describe()} "

@@ -122,6 +122,8 @@ MISTAKES = {
     "nan limit": ("check_timeout_s = 10", "check_timeout_s = nan", ["limits.check_timeout_s"]),
     "infinite limit": ("memory_mb = 512", "memory_mb = inf", ["limits.memory_mb must be a finite number"]),
     "fractional int limit": ("memory_mb = 512", "memory_mb = 0.5", ["limits.memory_mb must be a whole number"]),
+    "wall cap under the CPU time": ("memory_mb = 512", "memory_mb = 512\nwall_cap_factor = 0.5",
+                                    ["limits.wall_cap_factor must be at least 1", "0.5"]),
     "limits not a table": ("[limits]\ncell_timeout_s = 10\nsubmission_timeout_s = 120\ncheck_timeout_s = 10\n"
                            "memory_mb = 512\n", "limits = 5\n", ["[limits] must be a table"]),
     "negative points": ("points = 2", "points = -2", ["checks[1] (add_random)", "points must be >= 0"]),

@@ -103,7 +103,10 @@ def test_hung_worker_is_replaced_and_the_batch_goes_on(tmp_path: Path) -> None:
     course_dir = build_course(tmp_path / "course")
     (course_dir / "reference_solutions" / "demo" / "hidden_checks.py").write_text(HANGING_CHECK)
     toml = course_dir / "assignments" / "demo" / "assignment.toml"
-    toml.write_text(toml.read_text().replace("submission_timeout_s = 120", "submission_timeout_s = 5"))
+    # The watchdog waits for the longest a grading can last (two gradings, each up to the submission's
+    # wall-clock cap of 5 s x 2), plus its margin.
+    toml.write_text(toml.read_text().replace("submission_timeout_s = 120",
+                                             "submission_timeout_s = 5\nwall_cap_factor = 2"))
     assignment = Course(course_dir).load("demo")
     make_notebook(["def add(a, b):\n    return a + b", "ANSWER = 7"], tmp_path / "subs" / "hangs.ipynb")
     make_notebook(["def add(a, b):\n    return a + b", "ANSWER = 42"], tmp_path / "subs" / "fine.ipynb")

@@ -13,7 +13,7 @@ What can go wrong, and what happens:
 - a worker dies (out of memory, a grader bug that kills the process): the
   supervisor puts what it was grading back in the queue and starts a new one;
   a submission that took down its worker three times is marked ``failed``;
-- a grading hangs past the assignment's ``submission_timeout_s`` plus a margin:
+- a grading hangs past the longest it can last (``Limits.grading_wall_s``) plus a margin:
   the supervisor kills the worker (its sandboxes die with it) and marks the
   submission ``failed``; staff can regrade it;
 - the server is killed: workers die with it (parent-death signal), and the
@@ -41,7 +41,7 @@ from datetime import timedelta
 from pathlib import Path
 from typing import Any
 
-from grader.config import Assignment, Course
+from grader.config import Assignment, Course, Limits
 from grader.errors import GraderError
 from grader.portal.store import Job, PortalStore, iso, now_utc, parse_iso
 
@@ -50,7 +50,7 @@ __all__ = ["GradingService", "WorkerSettings", "feedback_folder", "grade_job"]
 MAX_ATTEMPTS = 3
 """A submission whose worker died this many times while grading it is marked failed."""
 WATCHDOG_MARGIN_S = 60.0
-"""Seconds past an assignment's ``submission_timeout_s`` before a grading counts as hung."""
+"""Seconds past the longest an assignment's grading can last (``Limits.grading_wall_s``) before it counts as hung."""
 _INFRA_MESSAGE = ("The grader could not finish this submission. It is not your fault: the course staff can see "
                   "what happened and grade it again.")
 
@@ -362,9 +362,9 @@ class GradingService:
             if sub.claimed_by != slot.worker or sub.claimed_at is None:
                 continue
             try:
-                budget = self._course.load(sub.assignment).limits.submission_timeout_s
+                budget = self._course.load(sub.assignment).limits.grading_wall_s
             except GraderError:
-                budget = 900.0
+                budget = Limits().grading_wall_s
             limit = timedelta(seconds=budget + self.watchdog_margin_s)
             if now_utc() - parse_iso(sub.claimed_at) > limit:
                 store.fail_running(slot.worker, f"grading took more than {limit.total_seconds():.0f} s; the worker "
