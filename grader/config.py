@@ -39,6 +39,10 @@ class Limits:
     second time it is the student's timeout. The portable sandbox of macOS and
     Windows laptops cannot read CPU time: there the budgets are wall-clock
     seconds, with no separate cap (see :mod:`grader.budgets`).
+
+    The CPU time of the same work still varies by tens of percent from run to
+    run (frequency scaling, caches, virtual machines): give a budget several
+    times what the reference solution uses.
     """
 
     cell_timeout_s: float = 120.0

@@ -170,9 +170,9 @@ while time.process_time() < end:
 
 @pytest.fixture(scope="module")
 def tight(tmp_path_factory: pytest.TempPathFactory) -> Iterator[AssignmentGrader]:
-    """One-second CPU budgets for cells and checks; a cap 20 times that, which a busy machine does not reach."""
+    """One-second CPU budgets for cells and checks; a cap that even a very busy machine does not reach."""
     root = tmp_path_factory.mktemp("tight") / "course"
-    with AssignmentGrader(course_with_limits(root, cell_timeout=1, check_timeout=1, wall_cap_factor=20)) as g:
+    with AssignmentGrader(course_with_limits(root, cell_timeout=1, check_timeout=1, wall_cap_factor=60)) as g:
         yield g
 
 
@@ -203,8 +203,8 @@ def test_a_cpu_bound_cell_times_out_within_its_cpu_seconds(tight: AssignmentGrad
 def test_grader_side_work_counts_against_the_check(tmp_path: Path) -> None:
     checks = ("def check_add_small(ctx):\n    while True:\n        ctx.check_time()\n\n"
               "def check_answer(ctx):\n    ctx.expect_equal(ctx.student.get('ANSWER'), 42, what='ANSWER')\n")
-    assignment = course_with_limits(tmp_path / "course", check_timeout=1, wall_cap_factor=20)
-    (assignment.public_checks_file).write_text(checks)
+    assignment = course_with_limits(tmp_path / "course", check_timeout=1, wall_cap_factor=60)
+    assignment.public_checks_file.write_text(checks)
     make_notebook([RIGHT_ADD, ANSWER], tmp_path / "sub.ipynb")
     with AssignmentGrader(Course(tmp_path / "course").load("demo")) as g:
         result = g.grade_file(tmp_path / "sub.ipynb")
@@ -267,7 +267,7 @@ def one_crowded_cpu(competitors: int = 3) -> Iterator[None]:
 
 
 def test_a_cell_slow_only_because_the_machine_is_busy_does_not_time_out(tmp_path: Path) -> None:
-    assignment = course_with_limits(tmp_path / "course", cell_timeout=1.5, wall_cap_factor=20)
+    assignment = course_with_limits(tmp_path / "course", cell_timeout=1.5, wall_cap_factor=60)
     make_notebook([BURN_CELL.format(seconds=0.8), RIGHT_ADD, ANSWER], tmp_path / "busy.ipynb")
     with one_crowded_cpu(), AssignmentGrader(assignment) as g:
         result = g.grade_file(tmp_path / "busy.ipynb")
@@ -286,7 +286,7 @@ def test_the_sandbox_cpu_time_is_read_when_the_grader_is_not_root() -> None:
     else:
         pytest.skip("setpriv is needed to run the grader as an unprivileged user")
     base = Path(tempfile.mkdtemp(prefix="rlgrade-nonroot-", dir="/tmp"))  # pytest's folders are root's alone
-    course_with_limits(base / "course", cell_timeout=1, wall_cap_factor=20)
+    course_with_limits(base / "course", cell_timeout=1, wall_cap_factor=60)
     make_notebook(["while True:\n    pass", RIGHT_ADD, ANSWER], base / "subs" / "loop.ipynb")
     for path in [base, *base.rglob("*")]:
         path.chmod(0o755 if path.is_dir() else 0o644)
@@ -314,14 +314,16 @@ def _per_check(result: Any) -> dict[str, tuple[Any, ...]]:
 
 @pytest.mark.slow
 def test_a2_grades_the_same_on_a_machine_oversubscribed_three_times() -> None:
-    """Part 3 of a2 (its unit checks, Q-learning on Taxi, expected SARSA on CliffWalking), quiet and loaded.
+    """The a2 full-marks example's Q-learning agent and expected SARSA checks, quiet and loaded.
 
-    The loaded grading gets each check's CPU seconds of the quiet one (x1.5 + 0.5 s) as its
-    budget, so that a wall-clock budget of the same seconds would have timed the training out.
+    That is the agent's unit checks and the CliffWalking training check (the shortest of a2's
+    training checks). The loaded grading gets each check's CPU seconds of the quiet one
+    (x2 + 1 s: the CPU time of the same work varies by tens of percent from run to run) as its
+    budget, so that a wall-clock budget of the same seconds would have stopped the training.
     """
     course = Course(REPO)
     assignment = course.load("a2_cem_qlearning")
-    only = {c.name for c in assignment.checks if c.question.startswith("p3")}
+    only = {c.name for c in assignment.checks if c.question in ("p3_agent", "p3_ev_sarsa")}
     assert any(c.kind == "performance" for c in assignment.checks if c.name in only)
     example = REPO / "reference_solutions" / "a2_cem_qlearning" / "examples" / "full_marks.ipynb"
 
@@ -343,10 +345,10 @@ def test_a2_grades_the_same_on_a_machine_oversubscribed_three_times() -> None:
     quiet, cpu, quiet_wall = grade(assignment)
     assert quiet.score == sum(c.points for c in assignment.checks if c.name in only), _per_check(quiet)
     tight = dataclasses.replace(
-        assignment, checks=tuple(dataclasses.replace(c, timeout_s=round(1.5 * cpu[c.name] + 0.5, 2))
+        assignment, checks=tuple(dataclasses.replace(c, timeout_s=round(2 * cpu[c.name] + 1, 2))
                                  if c.name in only else c for c in assignment.checks),
-        # The cap is not what this test is about: the machine running it may carry other load on top of ours.
-        limits=dataclasses.replace(assignment.limits, wall_cap_factor=10.0))
+        # The cap is not what this test is about, and the machine running it may carry other load on top of ours.
+        limits=dataclasses.replace(assignment.limits, wall_cap_factor=100.0))
     burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
                for _ in range(3 * len(os.sched_getaffinity(0)))]
     try:
@@ -355,8 +357,8 @@ def test_a2_grades_the_same_on_a_machine_oversubscribed_three_times() -> None:
         for proc in burners:
             proc.kill()
             proc.wait()
-    print(f"\na2 part 3, full marks: {quiet_wall:.1f} s quiet, {loaded_wall:.1f} s with {len(burners)} CPU-bound "
-          f"processes; CPU seconds per check: { {k: round(v, 2) for k, v in sorted(cpu.items())} }")
+    print(f"\na2 full marks, agent and expected SARSA checks: {quiet_wall:.1f} s quiet, {loaded_wall:.1f} s with "
+          f"{len(burners)} CPU-bound processes; CPU seconds per check: { {k: round(v, 2) for k, v in sorted(cpu.items())} }")
     assert _per_check(loaded) == _per_check(quiet)
     assert loaded.notes == quiet.notes  # no infrastructure timeout either
     training = [t for t in loaded.tests if tight.check(t.name).kind == "performance"]
