@@ -454,6 +454,7 @@ class Sandbox:
         self._cpu_fds: dict[int, int] = {}
         self._cpu_lock = threading.Lock()
         self._cpu_last = 0.0
+        self._cpu_closed = False
 
     # ------------------------------------------------------------ lifecycle
 
@@ -480,6 +481,7 @@ class Sandbox:
         """End the student process and everything it started."""
         if reason and not self.kill_reason:
             self.kill_reason = reason
+        self.cpu_time()  # the last reading, while its processes are still there to be read
         for pid in (self.init_pid, self.pid):
             if pid:
                 try:
@@ -579,6 +581,8 @@ class Sandbox:
         """
         total, seen = 0, False
         with self._cpu_lock:
+            if self._cpu_closed:
+                return self._cpu_last  # its pids may belong to other processes by now
             for pid in self._cpu_pids:
                 fd = self._cpu_fds.get(pid)
                 try:
@@ -598,7 +602,7 @@ class Sandbox:
     def _close_cpu_fds(self) -> None:
         with self._cpu_lock:
             fds, self._cpu_fds = self._cpu_fds, {}
-            self._cpu_pids = ()
+            self._cpu_closed = True
         for fd in fds.values():
             try:
                 os.close(fd)
