@@ -138,6 +138,11 @@ def load_checks(assignment: Assignment, *, hidden: bool = True) -> LoadedChecks:
     for spec in assignment.checks:
         if spec.hidden and not hidden:
             continue
+        if spec.training is not None:
+            from grader.checks.rl.declare import declared_check  # noqa: PLC0415
+
+            functions[spec.name] = declared_check(spec.training)
+            continue
         module = hidden_mod if spec.hidden else public
         where = assignment.hidden_checks_file if spec.hidden else assignment.public_checks_file
         if module is None:
@@ -471,12 +476,14 @@ class AssignmentGrader:
 
         for cell in failed:
             if name in defined_names(cell.source):
-                return f"A likely cause: cell [{cell.label}], which defines `{name}`, did not run to the end ({why(cell)})."
+                return (f"A likely cause: cell [{cell.label}], which defines `{name}`, did not run to the end "
+                        f"({why(cell)}).")
         titles = {q.id: q.title for q in self.assignment.questions}
         for cell in failed:
             if run.questions.get(cell.index) == spec.question:
-                return (f"A likely cause: cell [{cell.label}] (in question \"{titles.get(spec.question, spec.question)}\") "
-                        f"did not run to the end ({why(cell)}).")
+                title = titles.get(spec.question, spec.question)
+                return (f"A likely cause: cell [{cell.label}] (in question \"{title}\") did not run to the end "
+                        f"({why(cell)}).")
         if any(name in defined_names(c.source) for c in run.cells):
             return None  # the name is defined in a cell that ran: the failure is elsewhere
         cell = failed[0]
