@@ -7,6 +7,11 @@ worker processes. The notebook's bytes travel with the task, so workers need
 no access to the submissions; they do need the course directory at the same
 path (hidden checks and references are loaded from it on the worker) and the
 same rlgrade installation. See ``docs/distributed.md``.
+
+A worker may run several tasks at once, one per thread: each thread's grader
+counts only its own CPU time (``time.thread_time``) and its own sandbox's in
+the submission's budgets (:mod:`grader.budgets`), so the other threads'
+work does not make a submission time out.
 """
 
 from __future__ import annotations

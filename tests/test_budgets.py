@@ -305,6 +305,47 @@ def test_the_sandbox_cpu_time_is_read_when_the_grader_is_not_root() -> None:
     assert proc.stdout.strip() == "Cell [1] did not finish within 1 s of CPU time and was stopped."
 
 
+GRADER_BURN = """
+import builtins, threading, time
+
+# Shared by the worker's threads (each loads this module anew): the two checks burn at the same time.
+TOGETHER = builtins.__dict__.setdefault("_rlgrade_test_together", threading.Barrier(2, timeout=60))
+
+def check_add_small(ctx):
+    TOGETHER.wait()
+    end = time.thread_time() + 0.6  # the grader's own work for this check
+    while time.thread_time() < end:
+        ctx.check_time()
+
+def check_answer(ctx):
+    ctx.expect_equal(ctx.student.get("ANSWER"), 42, what="ANSWER")
+"""
+
+
+@pytest.mark.slow
+def test_threads_of_a_dask_worker_do_not_count_each_others_cpu_time(tmp_path: Path) -> None:
+    """Two checks on two threads of one worker, each using 0.6 of its 1 CPU second: both pass.
+
+    Were the process's CPU time counted, each would see both threads' work (about 1.2 s) and time out.
+    """
+    distributed = pytest.importorskip("distributed")
+    from grader.distributed import run_on_dask
+
+    assignment = course_with_limits(tmp_path / "course", check_timeout=1, wall_cap_factor=60)
+    assignment.public_checks_file.write_text(GRADER_BURN)
+    tasks = []
+    for i in range(4):
+        path = tmp_path / "subs" / f"s{i}.ipynb"
+        make_notebook([RIGHT_ADD, ANSWER, f"# copy {i}"], path)
+        tasks.append((i, str(path), f"s{i}", f"{i:064d}"))
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=True, dashboard_address=None,
+                                  silence_logs=40) as cluster, distributed.Client(cluster) as client:
+        results = dict(run_on_dask(client, assignment, tasks))
+    for result in results.values():
+        statuses = {t.name: t.status for t in result.tests}
+        assert statuses == {"add_small": "passed", "add_random": "passed", "answer": "passed"}, result.tests
+
+
 # --------------------------------------------------------------------- a2 on a busy machine
 
 
@@ -357,8 +398,9 @@ def test_a2_grades_the_same_on_a_machine_oversubscribed_three_times() -> None:
         for proc in burners:
             proc.kill()
             proc.wait()
+    per_check = {k: round(v, 2) for k, v in sorted(cpu.items())}
     print(f"\na2 full marks, agent and expected SARSA checks: {quiet_wall:.1f} s quiet, {loaded_wall:.1f} s with "
-          f"{len(burners)} CPU-bound processes; CPU seconds per check: { {k: round(v, 2) for k, v in sorted(cpu.items())} }")
+          f"{len(burners)} CPU-bound processes; CPU seconds per check: {per_check}")
     assert _per_check(loaded) == _per_check(quiet)
     assert loaded.notes == quiet.notes  # no infrastructure timeout either
     training = [t for t in loaded.tests if tight.check(t.name).kind == "performance"]
