@@ -22,7 +22,7 @@ from grader.errors import ConfigError
 
 __all__ = ["PRIVATE_FILE_KEYS", "public_toml", "strip_comments"]
 
-PRIVATE_FILE_KEYS = ("hidden_checks", "reference", "solution")
+PRIVATE_FILE_KEYS = ("hidden_checks", "reference", "solution", "rubrics")
 """Keys of ``[files]`` that name files of the private folder."""
 
 
