@@ -2,13 +2,22 @@
 
 from __future__ import annotations
 
+import os
+import shutil
+import stat
+import subprocess
+import sys
+import tempfile
 import textwrap
+from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import nbformat
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
+NOBODY = 65534  # the uid the unprivileged runs use when the suite runs as root
 
 DEMO_TOML = """
 title = "Demo assignment"
@@ -124,3 +133,123 @@ def demo(course_dir: Path):
     from grader.config import Course
 
     return Course(course_dir).load("demo")
+
+
+# --------------------------------------------------------------------- running the grader as an unprivileged user
+
+
+@dataclass(frozen=True)
+class UnprivilegedPython:
+    """An interpreter and a copy of this repository's code that uid ``NOBODY`` can read."""
+
+    python: str
+    """The interpreter to run (the test run's own, or a readable mirror of its virtual environment)."""
+    root: Path
+    """Where ``grader/`` and ``tests/security/`` are for that user: the repository, or a readable copy."""
+
+    def command(self, script: str, *args: str) -> list[str]:
+        """``setpriv`` to uid ``NOBODY`` (no groups), then ``python ROOT/script args...``."""
+        return ["setpriv", f"--reuid={NOBODY}", f"--regid={NOBODY}", "--clear-groups", self.python,
+                str(self.root / script), *args]
+
+    @property
+    def env(self) -> dict[str, str]:
+        """The environment such a run needs (to be extended by the caller)."""
+        return {"PATH": os.environ.get("PATH", "/usr/bin:/bin"), "PYTHONPATH": str(self.root)}
+
+
+def reachable_by_others(path: Path) -> bool:
+    """Whether a user who owns nothing and has no groups can read ``path`` (every parent searchable)."""
+    path = Path(os.path.abspath(path))
+    for parent in [*reversed(path.parents)]:
+        if not os.stat(parent).st_mode & stat.S_IXOTH:
+            return False
+    try:
+        return bool(os.stat(path).st_mode & stat.S_IROTH)
+    except OSError:
+        return False
+
+
+def _mirror_tree(src: Path, dst: Path) -> None:
+    """A copy of ``src`` at ``dst`` that others can read: hard links where the file is already readable
+    and on the same filesystem (free, even for torch), real copies made readable otherwise."""
+    src_dev = os.stat(src).st_dev
+    dst.mkdir(mode=0o755, parents=True, exist_ok=True)
+    same_fs = os.stat(dst).st_dev == src_dev
+    for top, dirs, files in os.walk(src):
+        rel = Path(top).relative_to(src)
+        dirs[:] = [d for d in dirs if d != "__pycache__"]
+        for name in dirs:
+            source, target = Path(top, name), dst / rel / name
+            if source.is_symlink():
+                target.symlink_to(os.readlink(source))
+            else:
+                target.mkdir(mode=0o755)
+        for name in files:
+            source, target = Path(top, name), dst / rel / name
+            if source.is_symlink():
+                target.symlink_to(os.readlink(source))
+                continue
+            mode = os.lstat(source).st_mode
+            if same_fs and mode & stat.S_IROTH:
+                try:
+                    os.link(source, target)
+                    continue
+                except OSError:
+                    pass  # a filesystem without hard links: copy
+            shutil.copy2(source, target)
+            target.chmod(stat.S_IMODE(mode) | 0o444 | (0o111 if mode & 0o100 else 0))
+        os.chmod(dst / rel, 0o755)
+
+
+def _probe_unprivileged(candidate: UnprivilegedPython) -> str:
+    """Empty when uid ``NOBODY`` can import the grader with ``candidate``; else what went wrong."""
+    code = "import grader.grading, grader.sandbox.zygote, nbformat, numpy"
+    try:
+        proc = subprocess.run(["setpriv", f"--reuid={NOBODY}", f"--regid={NOBODY}", "--clear-groups",
+                               candidate.python, "-c", code], capture_output=True, text=True, timeout=120,
+                              env=candidate.env, cwd="/")
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        return str(exc)
+    return "" if proc.returncode == 0 else (proc.stderr.strip().splitlines() or ["no output"])[-1]
+
+
+@pytest.fixture(scope="session")
+def unprivileged_python() -> Iterator[UnprivilegedPython]:
+    """How to run this repository's grader as uid ``NOBODY`` (the suite runs as root).
+
+    A clone inside a folder only root may enter (``mktemp -d``, ``/root``) is out of that user's
+    reach, and so is the virtual environment inside it: then the package, the tests and the
+    environment are mirrored into a readable temporary folder. Where even that cannot give the
+    user a working interpreter (the base Python itself is private), the tests that need it skip
+    and say what to do.
+    """
+    if os.geteuid() != 0:
+        pytest.skip("only needed when the suite runs as root")
+    if shutil.which("setpriv") is None:
+        pytest.skip("setpriv (util-linux) is not installed: install util-linux to test the unprivileged path")
+    direct = UnprivilegedPython(sys.executable, REPO)
+    needs = [REPO / "grader" / "__init__.py", REPO / "tests" / "security" / "attack_runner.py",
+             Path(sys.prefix) / "pyvenv.cfg" if sys.prefix != sys.base_prefix else Path(sys.executable)]
+    if all(reachable_by_others(p) for p in needs) and not _probe_unprivileged(direct):
+        yield direct
+        return
+    mirror = Path(tempfile.mkdtemp(prefix="rlgrade-nobody-"))
+    try:
+        mirror.chmod(0o755)
+        for part in ("grader", "tests/security"):
+            _mirror_tree(REPO / part, mirror / "repo" / part)
+        python = sys.executable
+        if sys.prefix != sys.base_prefix:  # a virtual environment: mirror it, its interpreter moves with it
+            _mirror_tree(Path(sys.prefix), mirror / "venv")
+            python = str(mirror / "venv" / Path(sys.executable).relative_to(sys.prefix))
+        candidate = UnprivilegedPython(python, mirror / "repo")
+        problem = _probe_unprivileged(candidate)
+        if problem:
+            pytest.skip(f"uid {NOBODY} cannot run this repository's Python ({problem}): the clone or its "
+                        f"interpreter is in a folder only root may enter. Clone into a folder others may "
+                        f"enter (chmod o+x on each parent) with a Python installed outside /root, or run the "
+                        f"suite as an ordinary user")
+        yield candidate
+    finally:
+        shutil.rmtree(mirror, ignore_errors=True)

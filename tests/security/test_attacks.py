@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import REPO, build_course, make_notebook
+from conftest import NOBODY, REPO, build_course, make_notebook
 
 MARKER = "hidden-material-7f3a"  # written into the course's reference.py by build_course
 ESCAPE = "rlgrade-escape-9c1d"
@@ -30,6 +30,7 @@ SLEEP_MARK = "1234.5678"
 ANSWER = "ANSWER = 42"
 WRONG_ADD = "def add(a, b):\n    return 0"
 RIGHT_ADD = "def add(a, b):\n    return a + b"
+RUNNER = "tests/security/attack_runner.py"
 
 
 def attacks(course: Path, out_dir: Path, port: int) -> dict[str, tuple[list[str], float]]:
@@ -295,9 +296,13 @@ def graded(request):
     os.chmod(base, 0o755)
     env = {"PATH": os.environ["PATH"], "PYTHONPATH": str(REPO), "RLGRADE_TEST_SECRET": "s3cr3t-token-55",
            "HOME": str(base)}
-    cmd = [sys.executable, str(REPO / "tests" / "security" / "attack_runner.py"), str(course), *map(str, paths)]
+    args = [str(course), *map(str, paths)]
+    cmd = [sys.executable, str(REPO / RUNNER), *args]
     if mode == "as_user" and os.geteuid() == 0:
-        cmd = ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups", *cmd]
+        # The repository may sit in a folder only root can enter: use what the fixture made readable.
+        nobody = request.getfixturevalue("unprivileged_python")
+        env |= nobody.env
+        cmd = nobody.command(RUNNER, *args)
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env, cwd=base)
     listener.close()
     if proc.returncode != 0:
@@ -349,7 +354,7 @@ def test_score_is_only_what_was_earned(graded, name):
 
 def test_grader_ran_as_intended_user(graded):
     uids = {r["grader_uid"] for r in graded["results"].values()}
-    assert uids == ({0} if graded["mode"] == "as_root" else {os.geteuid() if os.geteuid() else 65534})
+    assert uids == ({0} if graded["mode"] == "as_root" else {os.geteuid() if os.geteuid() else NOBODY})
 
 
 def test_hidden_material_unreachable(graded):
