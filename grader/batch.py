@@ -104,6 +104,10 @@ class BatchGrader:
         self.watchdog_margin_s = watchdog_margin_s
         self.dask = dask
         """A Dask scheduler address or ``distributed.Client``: grade on that cluster instead."""
+        if dask is not None:
+            from grader.distributed import require_dask  # noqa: PLC0415
+
+            require_dask()  # before any grading: a missing extra is a message, not a traceback mid-batch
 
     def run(self, submissions: list[Submission],
             on_event: Callable[[str, Submission, SubmissionResult | None], None] | None = None) -> BatchSummary:

@@ -282,6 +282,27 @@ def cmd_override(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_backup(args: argparse.Namespace) -> int:
+    from grader.backup import backup  # noqa: PLC0415
+
+    info = backup(Path(args.db), args.out)  # a str: a trailing / (a folder) must survive
+    console.print(f"Backed up {escape(args.db)} to {escape(info.summary())}.")
+    return 0
+
+
+def cmd_restore(args: argparse.Namespace) -> int:
+    from grader.backup import restore  # noqa: PLC0415
+
+    info, kept = restore(Path(args.backup), Path(args.db))
+    console.print(f"Restored {escape(args.db)} from {escape(info.summary())}.")
+    if kept is not None:
+        console.print(f"What {escape(args.db)} held before is kept in {escape(str(kept))}.")
+    if info.counts.get("queued or running uploads"):
+        console.print("Uploads that were waiting or being graded when the backup was taken are graded when the "
+                      "portal starts.")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     course_help = "course directory (default: $RLGRADE_COURSE, the current directory, or the bundled course)"
     parser = argparse.ArgumentParser(prog="rlgrade", description="Autograder for reinforcement-learning notebooks.")
@@ -382,6 +403,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="where to write the archive (default: beside the notebook)")
     p.add_argument("--cell-timeout", type=float, default=None, metavar="SECONDS")
     p.set_defaults(func=cmd_submit)
+
+    p = sub.add_parser("backup", help="copy a gradebook (with the portal's tables) while it is in use")
+    p.add_argument("db", metavar="DB", help="the gradebook file (the portal's --db)")
+    p.add_argument("out", metavar="OUT", help="the backup file, or a folder for DB-YYYYmmdd-HHMMSS.db")
+    p.set_defaults(func=cmd_backup)
+
+    p = sub.add_parser("restore", help="put a backup back in place of a gradebook (stop the portal first)")
+    p.add_argument("backup", metavar="BACKUP", help="a file written by rlgrade backup")
+    p.add_argument("db", metavar="DB", help="the gradebook file to replace (its old content is kept beside it)")
+    p.set_defaults(func=cmd_restore)
 
     from grader.portal.cli import add_parsers  # noqa: PLC0415
 

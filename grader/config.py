@@ -131,11 +131,55 @@ class Assignment:
         return [(q, [c for c in self.checks if c.question == q.id]) for q in self.questions]
 
 
+COURSE_FILE = "course.toml"
+"""The course's own configuration, at the root of the course directory (optional)."""
+
+
+@dataclass(frozen=True)
+class CourseSettings:
+    """``course.toml``: what applies to the whole course rather than to one assignment."""
+
+    title: str | None = None
+    """``[course] title``: the course's name, shown in the portal's header (e.g. "RL 101")."""
+
+
 @dataclass(frozen=True)
 class Course:
     """A course directory with its assignments."""
 
     root: Path
+
+    def settings(self) -> CourseSettings:
+        """``course.toml`` of the course (defaults when there is none).
+
+        Raises:
+            ConfigError: the file is not valid TOML or holds an unknown table or key.
+        """
+        path = self.root / COURSE_FILE
+        if not path.is_file():
+            return CourseSettings()
+        try:
+            data = tomllib.loads(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+            raise ConfigError(f"{path}: {exc}") from exc
+        unknown = sorted(set(data) - {"course"})
+        if unknown:
+            raise ConfigError(f"{path}: unknown table(s) {', '.join(unknown)} (known: [course])")
+        table = data.get("course", {})
+        if not isinstance(table, dict):
+            raise ConfigError(f"{path}: 'course' must be a table: [course]")
+        extra = sorted(set(table) - {"title"})
+        if extra:
+            raise ConfigError(f"{path}: [course] has unknown key(s) {', '.join(extra)} (known: title)")
+        title = table.get("title")
+        if title is not None and (not isinstance(title, str) or not title.strip()):
+            raise ConfigError(f"{path}: [course] title must be a non-empty string, got {title!r}")
+        return CourseSettings(title=title.strip() if title else None)
+
+    @property
+    def title(self) -> str:
+        """The course's name: ``[course] title`` of ``course.toml``, else the folder's name."""
+        return self.settings().title or self.root.name
 
     @property
     def assignments_dir(self) -> Path:

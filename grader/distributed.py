@@ -35,6 +35,17 @@ def _grader_for(assignment: Assignment, require_isolation: bool) -> Any:
     return cache[key]
 
 
+def require_dask() -> None:
+    """Fail with the extra to install (``rlgrade[dask]``) when the Dask client is missing.
+
+    Raises:
+        MissingDependency: ``distributed`` is not installed.
+    """
+    from grader.extras import require  # noqa: PLC0415
+
+    require("distributed", "grading on a Dask cluster (--dask)")
+
+
 def grade_task(assignment: Assignment, data: bytes, path_label: str, student: str,
                require_isolation: bool = True) -> SubmissionResult:
     """The Dask task: grade one notebook given as bytes."""
@@ -50,6 +61,7 @@ def run_on_dask(address: str | Any, assignment: Assignment, tasks: list[tuple[An
     ``distributed.Client``. At most ``max_in_flight`` notebooks (default: twice
     the cluster's threads) are in flight, so the client's memory stays flat.
     """
+    require_dask()
     from distributed import Client, as_completed  # noqa: PLC0415
 
     from grader.pool import infrastructure_failure  # noqa: PLC0415

@@ -58,3 +58,17 @@ class GradebookError(GraderError):
 
 class ProtocolError(SandboxError):
     """The process on the student side sent something that is not a valid message."""
+
+
+class MissingDependency(UsageError):
+    """An optional dependency is not installed; the message names the extra that brings it.
+
+    Attributes:
+        module: the module that could not be imported.
+        extra: the ``rlgrade[...]`` extra that installs it.
+    """
+
+    def __init__(self, message: str, module: str, extra: str) -> None:
+        super().__init__(message)
+        self.module = module
+        self.extra = extra

@@ -70,7 +70,10 @@ def _load_module(path: Path, name: str) -> ModuleType:
         spec.loader.exec_module(module)
     except Exception as exc:
         sys.modules.pop(name, None)
-        raise ConfigError(f"{path} failed to import: {type(exc).__name__}: {exc}") from exc
+        from grader.extras import install_hint, missing_extra  # noqa: PLC0415
+
+        hint = f"; install it with {install_hint(getattr(exc, 'name', ''))}" if missing_extra(exc) else ""
+        raise ConfigError(f"{path} failed to import: {type(exc).__name__}: {exc}{hint}") from exc
     return module
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import csv
 import io
 import sqlite3
@@ -333,3 +334,35 @@ def test_no_command_is_an_argument_error() -> None:
     with pytest.raises(SystemExit) as info:
         rlgrade()
     assert info.value.code == 2
+
+
+def _leaf_parsers(parser: argparse.ArgumentParser, words: tuple[str, ...] = ()):
+    """Every full command (``grade``, ``roster import``, ...) with its parser."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield from _leaf_parsers(sub, (*words, name))
+            return
+    yield words, parser
+
+
+def test_course_is_accepted_after_every_command(tmp_path: Path) -> None:
+    leaves = list(_leaf_parsers(cli.build_parser()))
+    assert ("roster", "import") in [w for w, _ in leaves] and len(leaves) > 15
+    for words, parser in leaves:
+        args = []
+        for action in parser._actions:
+            if not action.option_strings and action.nargs != "*":
+                args.append("1")  # a value every positional accepts (names, paths, scores)
+            elif action.option_strings and action.required:
+                args += [action.option_strings[0], "1"]
+        parsed = cli.build_parser().parse_args([*words, *args, "--course", str(tmp_path)])
+        assert parsed.course == str(tmp_path), words
+
+
+def test_roster_import_takes_course_after_the_command(course: Path, tmp_path: Path) -> None:
+    roster = tmp_path / "roster.csv"
+    roster.write_text("student_id,name,email\nana,Ana,ana@example.edu\n")
+    code, out, err = rlgrade("roster", "import", str(roster), "--db", str(tmp_path / "portal.db"), "--course", str(course))
+    assert code == 0, err
+    assert "ana" in out and "#token=" in out

@@ -356,3 +356,23 @@ def test_copied_course_loads_from_its_new_place(course_dir: Path, tmp_path: Path
 def test_assignment_suggestion_ignores_case(course_dir: Path) -> None:
     with pytest.raises(UsageError, match="did you mean 'demo'"):
         Course(course_dir).load("DEMO")
+
+
+def test_course_title_comes_from_course_toml(course_dir: Path) -> None:
+    course = Course(course_dir)
+    assert course.title == course_dir.name  # no course.toml: the folder's name
+    (course_dir / "course.toml").write_text('[course]\ntitle = "  RL 101: Reinforcement learning  "\n')
+    assert course.title == "RL 101: Reinforcement learning"
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ("[course]\ntitle = 3\n", "title must be a non-empty string"),
+    ('[course]\ntitel = "RL"\n', "unknown key(s) titel (known: title)"),
+    ('[courses]\ntitle = "RL"\n', "unknown table(s) courses"),
+    ("[course\n", "course.toml"),
+])
+def test_a_bad_course_toml_says_what_is_wrong(course_dir: Path, text: str, message: str) -> None:
+    (course_dir / "course.toml").write_text(text)
+    with pytest.raises(ConfigError) as info:
+        Course(course_dir).settings()
+    assert message in info.value.message and "course.toml" in info.value.message

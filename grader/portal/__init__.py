@@ -32,6 +32,9 @@ def __getattr__(name: str) -> Any:
 
         return serve
     if name == "create_app":
+        from grader.extras import require  # noqa: PLC0415
+
+        require("flask", "the submission portal")
         from grader.portal.app import create_app  # noqa: PLC0415
 
         return create_app

@@ -55,7 +55,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-a
     p.add_argument("--workers", type=int, default=1, help="grading worker processes (default 1)")
     p.add_argument("--behind-proxy", action="store_true",
                    help="trust X-Forwarded-For/-Proto/-Host from one reverse proxy (nginx with TLS)")
-    p.add_argument("--title", help="course name shown on every page (default: the course folder's name)")
+    p.add_argument("--title", help="course name shown on every page (default: [course] title of course.toml, "
+                                   "else the course folder's name)")
     p.add_argument("--allow-weak-sandbox", action="store_true",
                    help="grade even where namespaces are unavailable (only for trusted notebooks)")
     p.set_defaults(func=cmd_serve)
@@ -65,6 +66,9 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-a
     actions.required = True
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--db", default="portal.db", help="gradebook file of the portal (default portal.db)")
+    # Accepted after every command, as everywhere (`rlgrade roster import roster.csv --course DIR`); roster
+    # commands only touch the database.
+    common.add_argument("--course", default=argparse.SUPPRESS, help="course directory")
     with_url = argparse.ArgumentParser(add_help=False)
     with_url.add_argument("--url", default=DEFAULT_BASE_URL, help=_URL_HELP)
 

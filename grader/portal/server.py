@@ -73,7 +73,8 @@ def serve(course: Course | str | os.PathLike[str] | None, db_path: str | os.Path
         workers: grading processes (each grades one submission at a time).
         behind_proxy: trust one reverse proxy's ``X-Forwarded-*`` headers (cookies become Secure over https).
         require_isolation: refuse to grade without namespaces (``--allow-weak-sandbox`` turns this off).
-        title: the course's name in page headers (default: the course folder's name).
+        title: the course's name in page headers (default: ``[course] title`` of the course's ``course.toml``,
+            else the course folder's name).
         threads: request threads of the web server.
         stream: where the start-up lines go (default stdout).
         on_ready: called with the portal's address once it accepts connections.
@@ -82,6 +83,10 @@ def serve(course: Course | str | os.PathLike[str] | None, db_path: str | os.Path
         UsageError: another server holds the gradebook, or a bad setting.
         GradebookError: the database cannot be opened.
     """
+    from grader.extras import require  # noqa: PLC0415
+
+    require("flask", "rlgrade serve")
+    require("waitress", "rlgrade serve")
     from waitress import create_server  # noqa: PLC0415
 
     from grader.gradebook import Gradebook  # noqa: PLC0415
@@ -97,7 +102,7 @@ def serve(course: Course | str | os.PathLike[str] | None, db_path: str | os.Path
         raise UsageError(f"--workers must be at least 1, got {workers}")
     if max_upload_mb <= 0:
         raise UsageError(f"--max-upload-mb must be positive, got {max_upload_mb:g}")
-    settings = PortalSettings(course_root=course.root, db_path=db, files_dir=files, title=title or course.root.name,
+    settings = PortalSettings(course_root=course.root, db_path=db, files_dir=files, title=title or course.title,
                               max_per_hour=max_per_hour or None, max_upload_mb=max_upload_mb,
                               behind_proxy=behind_proxy)
     with server_lock(db):
