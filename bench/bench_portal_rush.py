@@ -259,6 +259,7 @@ class Rush:
             self._call(client, "GET", page)
             while time.monotonic() < deadline:
                 time.sleep(self.args.poll_s)
+                self._target(client)
                 try:
                     status, _, body = client.get(page + "/status.json")
                 except OSError as exc:
@@ -277,6 +278,13 @@ class Rush:
         finally:
             client.close()
 
+    def _target(self, client: Client) -> None:
+        """Point the client at the current server (a restarted one listens on another port)."""
+        host, port = self.base.removeprefix("http://").rsplit(":", 1)
+        if (client.host, client.port) != (host, int(port)):
+            client.close()
+            client.conn, client.host, client.port = None, host, int(port)
+
     def _error(self, what: str, client: Client) -> None:
         client.close()
         client.conn = None
@@ -290,11 +298,7 @@ class Rush:
               data: bytes | None = None, expect: int = 200) -> tuple[int, dict[str, str]]:
         """One request, retried while the server is deliberately down (a browser's user presses reload)."""
         while True:
-            client.base = self.base  # the restarted server listens on another port
-            host, port = self.base.removeprefix("http://").rsplit(":", 1)
-            if (client.host, client.port) != (host, int(port)):
-                client.close()
-                client.conn, client.host, client.port = None, host, int(port)
+            self._target(client)
             try:
                 if method == "GET":
                     status, headers, _ = client.get(path)
@@ -390,6 +394,8 @@ def run_rush(args: argparse.Namespace, course: Path, tmp: Path, books: dict[str,
         twice = conn.execute("SELECT COUNT(*) FROM (SELECT submission_id FROM portal_gradings GROUP BY submission_id "
                              "HAVING COUNT(*) > 1)").fetchone()[0]
         book_rows = conn.execute("SELECT COUNT(*) FROM submissions WHERE assignment = ?", (ASSIGNMENT,)).fetchone()[0]
+        students_graded = conn.execute("SELECT COUNT(DISTINCT student) FROM portal_submissions WHERE state = 'graded'"
+                                       ).fetchone()[0]
     queue_depth = log.read_text(errors="replace").count("Task queue depth")
     st = rush.stats
     drain = seen / max(last_graded_at - st.first_upload, 1e-9)
@@ -404,11 +410,14 @@ def run_rush(args: argparse.Namespace, course: Path, tmp: Path, books: dict[str,
     print(f"  drain rate {drain:.2f} submissions/s ({seen} graded in {last_graded_at - st.first_upload:.1f} s)")
     if args.kill:
         print(f"  after the restart: first grading finished {restart_to_first:.1f} s after the server answered")
-    print(f"  submissions {subs[0]} (graded {subs[1]}, failed {subs[2]}), graded twice {twice}, gradebook rows "
-          f"{book_rows}, unfinished students {len(st.unfinished)}: "
-          + ("nothing lost or graded twice" if subs[0] == n and subs[1] + subs[2] == n and not twice
-             and book_rows == n else "SOMETHING WAS LOST OR GRADED TWICE"))
-    return {"drain": drain, "ok": float(subs[0] == n and not twice)}
+    # An upload cut off by the kill is sent again by its student (the reply was lost): a second, identical
+    # submission, not a duplicate grading.
+    ok = students_graded == n and book_rows == n and not twice and subs[1] + subs[2] == subs[0]
+    print(f"  uploads {subs[0]} ({subs[0] - n} sent again after the kill), graded {subs[1]}, failed {subs[2]}; "
+          f"students with a grade {students_graded} of {n}, gradebook rows {book_rows}, submissions graded twice "
+          f"{twice}, unfinished students {len(st.unfinished)}: "
+          + ("nothing lost or graded twice" if ok else "SOMETHING WAS LOST OR GRADED TWICE"))
+    return {"drain": drain, "ok": float(ok)}
 
 
 def run_batch(course: Path, subs_dir: Path, out: Path, n: int) -> float:

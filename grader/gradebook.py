@@ -33,7 +33,7 @@ import math
 import sqlite3
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -116,9 +116,16 @@ _CURRENT_SQL = f"""
         SELECT {_SUBMISSION_COLUMNS},
                ROW_NUMBER() OVER (PARTITION BY student ORDER BY {_NEWEST_FIRST}) AS rank,
                COUNT(*) OVER (PARTITION BY student) AS n_attempts
-        FROM submissions WHERE assignment = ?
+        FROM submissions WHERE assignment = ?{{students}}
     ) WHERE rank = 1
 """  # noqa: S608 - only constant column lists are interpolated
+
+
+def _current_sql(students: list[str] | None) -> str:
+    """The current attempts of an assignment, of every student or of ``students`` only (one ? each)."""
+    if students is None:
+        return _CURRENT_SQL.format(students="")
+    return _CURRENT_SQL.format(students=f" AND student IN ({', '.join('?' for _ in students)})")
 
 # SQLite primary result codes (``sqlite3.Error.sqlite_errorcode & 0xFF``).
 _SQLITE_CORRUPT = 11
@@ -391,7 +398,7 @@ class Gradebook:
     def current(self, assignment: str) -> list[SubmissionRow]:
         """Each student's attempt that counts (latest submitted), sorted by student."""
         return self._read(
-            lambda c: [_row(r[:-1]) for r in c.execute(_CURRENT_SQL + " ORDER BY student", (assignment,))]
+            lambda c: [_row(r[:-1]) for r in c.execute(_current_sql(None) + " ORDER BY student", (assignment,))]
         )
 
     def history(self, assignment: str, student: str) -> list[SubmissionRow]:
@@ -431,7 +438,7 @@ class Gradebook:
             params += (student,)
         return self._read(lambda c: [Override(*r) for r in c.execute(sql + " ORDER BY student, id", params)])
 
-    def effective_scores(self, assignment: str) -> list[dict[str, Any]]:
+    def effective_scores(self, assignment: str, students: Iterable[str] | None = None) -> list[dict[str, Any]]:
         """Each student's grade: the current attempt with overrides applied, sorted by student.
 
         Each dict has ``student``, ``score``, ``max_score``, ``status``,
@@ -439,24 +446,63 @@ class Gradebook:
         ``overridden`` (whether an override is in force on a check) and also
         ``assignment_version``, ``late_days``, ``penalty``, and ``checks``
         (check name to score after overrides, in the result's order).
+
+        Args:
+            assignment: which assignment.
+            students: only these students (a page of a gradebook, one student's own grade); the
+                work then grows with their number, not with the class's.
         """
+        wanted = None if students is None else sorted(set(students))
+        if wanted is not None and not wanted:
+            return []
+        params = (assignment, *(wanted or ()))
+
         def read(conn: sqlite3.Connection) -> list[dict[str, Any]]:
-            rows = conn.execute(_CURRENT_SQL + " ORDER BY student", (assignment,)).fetchall()
+            current = _current_sql(wanted)
+            rows = conn.execute(current + " ORDER BY student", params).fetchall()
             checks: dict[int, list[tuple[str, float, float]]] = {}
             for sid, name, score, max_score in conn.execute(
-                f"WITH cur AS ({_CURRENT_SQL}) SELECT c.submission_id, c.name, c.score, c.max_score "  # noqa: S608
-                "FROM check_results c JOIN cur ON cur.id = c.submission_id ORDER BY c.submission_id, c.position",
-                (assignment,),
+                f"WITH cur AS ({current}) SELECT c.submission_id, c.name, c.score, c.max_score "  # noqa: S608
+                "FROM cur JOIN check_results c ON c.submission_id = cur.id ORDER BY c.submission_id, c.position",
+                params,
             ):
                 checks.setdefault(sid, []).append((name, score, max_score))
             latest: dict[tuple[str, str], float] = {}
+            who = "" if wanted is None else f" AND student IN ({', '.join('?' for _ in wanted)})"
             for student, check_name, score in conn.execute(
-                "SELECT student, check_name, score FROM overrides WHERE assignment = ? ORDER BY id", (assignment,)
+                f"SELECT student, check_name, score FROM overrides WHERE assignment = ?{who} ORDER BY id", params  # noqa: S608
             ):
                 latest[(student, check_name)] = score
             return [_effective(_row(r[:-1]), int(r[-1]), checks.get(r[0], []), latest) for r in rows]
 
         return self._read(read)
+
+    def check_score_counts(self, assignment: str) -> dict[str, dict[float, int]]:
+        """How many current attempts got each score on each check, overrides applied (for pass rates).
+
+        One query, whatever the size of the class: check name -> {score after overrides: attempts}.
+        """
+        sql = (f"WITH cur AS ({_current_sql(None)}), "  # noqa: S608 - constants only
+               "ov AS (SELECT student, check_name, score FROM overrides WHERE id IN ("
+               "    SELECT MAX(id) FROM overrides WHERE assignment = ? GROUP BY student, check_name)) "
+               "SELECT c.name, CASE WHEN ov.score IS NULL THEN c.score "
+               "                    ELSE MIN(MAX(ov.score, 0.0), c.max_score) END AS effective, COUNT(*) "
+               "FROM cur JOIN check_results c ON c.submission_id = cur.id "
+               "LEFT JOIN ov ON ov.student = cur.student AND ov.check_name = c.name "
+               "GROUP BY c.name, effective")
+
+        def read(conn: sqlite3.Connection) -> dict[str, dict[float, int]]:
+            counts: dict[str, dict[float, int]] = {}
+            for name, score, n in conn.execute(sql, (assignment, assignment)):
+                counts.setdefault(name, {})[float(score)] = int(n)
+            return counts
+
+        return self._read(read)
+
+    def count_students(self, assignment: str) -> int:
+        """How many students have a result for the assignment."""
+        return self._read(lambda c: int(c.execute(
+            "SELECT COUNT(DISTINCT student) FROM submissions WHERE assignment = ?", (assignment,)).fetchone()[0]))
 
     def export_csv(self, assignment: str, path: Path, checks: list[str] | None = None) -> None:
         """Write the grades (``effective_scores``) as CSV, atomically, one row per student.

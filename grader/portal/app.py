@@ -47,6 +47,9 @@ __all__ = ["PortalSettings", "create_app", "portal"]
 
 _F = TypeVar("_F", bound=Callable[..., Any])
 
+POLLED_ENDPOINTS = frozenset({"student.submission_status"})
+"""Endpoints the pages' script asks every few hundred milliseconds: kept as cheap as possible."""
+
 _CSP = ("default-src 'self'; script-src 'self'; style-src 'self'; img-src 'self' data:; object-src 'none'; "
         "base-uri 'none'; form-action 'self'; frame-ancestors 'none'")
 # The feedback documents carry this policy in a <meta> tag already; the header repeats it.
@@ -147,6 +150,13 @@ class _SessionInterface(SecureCookieSessionInterface):
 
     def get_cookie_secure(self, app: Flask) -> bool:
         return bool(app.config["SESSION_COOKIE_SECURE"]) or bool(request and request.is_secure)
+
+    def should_set_cookie(self, app: Flask, session: Any) -> bool:
+        # A page polled every half second (a submission's status) does not need to re-sign and resend the
+        # cookie each time: the pages around it keep the session fresh.
+        if request and request.endpoint in POLLED_ENDPOINTS:
+            return bool(session.modified)
+        return super().should_set_cookie(app, session)
 
 
 def create_app(settings: PortalSettings, store: PortalStore, book: Gradebook, service: Any = None) -> Flask:

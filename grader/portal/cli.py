@@ -52,7 +52,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-a
     p.add_argument("--max-per-hour", type=int, default=6, metavar="N",
                    help="uploads per student per hour (default 6; 0: no limit)")
     p.add_argument("--max-upload-mb", type=float, default=20.0, metavar="MB", help="largest notebook (default 20)")
-    p.add_argument("--workers", type=int, default=1, help="grading worker processes (default 1)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="grading worker processes (default: one per core, fewer if memory is short)")
     p.add_argument("--behind-proxy", action="store_true",
                    help="trust X-Forwarded-For/-Proto/-Host from one reverse proxy (nginx with TLS)")
     p.add_argument("--title", help="course name shown on every page (default: [course] title of course.toml, "

@@ -37,25 +37,32 @@ def dashboard() -> Any:
     rows = []
     for name in p.assignments.names():
         assignment, problem = p.assignments.load(name)
-        graded = len(p.book.students(name)) if assignment else 0
+        graded = p.book.count_students(name) if assignment else 0
         rows.append({"name": name, "assignment": assignment, "problem": problem, "graded": graded,
                      "schedule": p.schedule(assignment) if assignment else None,
                      "release": p.store.released(name)})
     service = p.service.status if p.service is not None else None
     return render_template("staff/dashboard.html", rows=rows, counts=p.store.counts(), service=service,
-                           students=len(p.store.users("student")))
+                           students=p.store.count_users("student"))
+
+
+QUEUE_SHOWN = 100
+"""Rows of the queue page's waiting list (the oldest; the count of the others is shown)."""
+PAGE_SIZE = 100
+"""Students per page of an assignment's gradebook and of the roster."""
 
 
 @bp.get("/queue")
 @staff_only
 def queue() -> Any:
     store = portal().store
+    counts = store.counts()
     return render_template(
-        "staff/queue.html", counts=store.counts(), labels=STATE_LABELS,
-        waiting=store.submissions(states=("queued",), newest_first=False),
+        "staff/queue.html", counts=counts, labels=STATE_LABELS, shown=QUEUE_SHOWN,
+        waiting=store.submissions(states=("queued",), newest_first=False, limit=QUEUE_SHOWN),
         running=store.submissions(states=("running",), newest_first=False),
         finished=store.submissions(states=("graded",), limit=50),
-        failed=store.submissions(states=("failed",), limit=200))
+        failed=store.submissions(states=("failed",), limit=QUEUE_SHOWN))
 
 
 @bp.get("/queue.json")
@@ -67,29 +74,52 @@ def queue_json() -> Any:
 @bp.get("/assignments/<name>")
 @staff_only
 def assignment(name: str) -> Any:
+    """An assignment's gradebook, a page of students at a time (``?page=``, ``?q=`` to search).
+
+    The work per request is a handful of queries whatever the size of the class: the ids to list,
+    then the grades, people and latest uploads of one page only, and the pass rates as counts.
+    """
     p = portal()
     assignment = _assignment_or_404(name)
-    grades = {row["student"]: row for row in p.book.effective_scores(name)}
-    people = {u.id: u for u in p.store.users("student")}
-    latest = p.store.latest_per_student(name)
+    search = request.args.get("q", "").strip()[:100]
+    ids = sorted(set(p.store.user_ids("student", search=search or None)) |
+                 {s for s in p.book.students(name) if not search or search.casefold() in s.casefold()})
+    pages = _pages(len(ids))
+    page_ids = ids[(pages["page"] - 1) * PAGE_SIZE: pages["page"] * PAGE_SIZE]
+    grades = {row["student"]: row for row in p.book.effective_scores(name, students=page_ids)}
+    people = p.store.users_by_id(page_ids)
+    latest = p.store.latest_per_student(name, students=page_ids)
     table = []
-    for sid in sorted(set(people) | set(grades)):
+    for sid in page_ids:
         grade = grades.get(sid)
         final = None
         if grade is not None:
             final = round(max(float(grade["score"]) - float(grade.get("penalty") or 0.0), 0.0), 6)
         table.append({"id": sid, "user": people.get(sid), "grade": grade, "final": final, "latest": latest.get(sid)})
+    counts = p.book.check_score_counts(name)
     rates = []
-    current = list(grades.values())
     for check in assignment.checks:
-        scored = [row["checks"][check.name] for row in current if check.name in row["checks"]]
-        passed = sum(1 for s in scored if s >= check.points - 1e-9)
-        rates.append({"check": check, "n": len(scored), "passed": passed,
-                      "rate": passed / len(scored) if scored else None})
+        scored = counts.get(check.name, {})
+        n = sum(scored.values())
+        passed = sum(k for score, k in scored.items() if score >= check.points - 1e-9)
+        rates.append({"check": check, "n": n, "passed": passed, "rate": passed / n if n else None})
     report = _report_path(name)
     return render_template("staff/assignment.html", assignment=assignment, table=table, rates=rates,
                            schedule=p.schedule(assignment), release=p.store.released(name), labels=STATE_LABELS,
-                           report_available=_report_module() is not None, report_exists=report.is_file())
+                           report_available=_report_available(), report_exists=report.is_file(),
+                           pages=pages, search=search)
+
+
+def _pages(total: int) -> dict[str, int]:
+    """The page asked for (``?page=``, clamped) and what the page links need."""
+    last = max((total + PAGE_SIZE - 1) // PAGE_SIZE, 1)
+    try:
+        page = int(request.args.get("page", "1"))
+    except ValueError:
+        page = 1
+    page = min(max(page, 1), last)
+    return {"page": page, "last": last, "total": total, "first_row": min((page - 1) * PAGE_SIZE + 1, total),
+            "last_row": min(page * PAGE_SIZE, total)}
 
 
 @bp.post("/assignments/<name>/release")
@@ -144,6 +174,13 @@ def _report_module() -> Any:
     return report if hasattr(report, "write_class_report") else None
 
 
+def _report_available() -> bool:
+    # find_spec, not import: the report pulls in matplotlib, which a page that only shows a button does not need.
+    import importlib.util  # noqa: PLC0415
+
+    return importlib.util.find_spec("grader.report") is not None
+
+
 def _report_path(name: str) -> Path:
     return Path(portal().settings.files_dir) / "reports" / name / "report.html"
 
@@ -190,18 +227,16 @@ def _solution_code(assignment: Assignment) -> dict[str, str]:
             template, _ = read_notebook(assignment.template_notebook)
         except NotebookError:
             template = None
+    counted = {(row.student, row.sha256) for row in p.book.current(assignment.name)}
     code = {}
-    for grade in p.book.effective_scores(assignment.name):
-        subs = [s for s in p.store.submissions(student=grade["student"], assignment=assignment.name)
-                if s.sha256 == grade["sha256"]]
-        data = p.store.notebook(subs[0].id) if subs else None
-        if data is None:
+    for student, sha, data in p.store.uploads_of(assignment.name):  # one query, one notebook in memory at a time
+        if (student, sha) not in counted or student in code:
             continue
         try:
             nb, _ = read_notebook_bytes(data)
         except NotebookError:
             continue
-        code[grade["student"]] = solution_code(nb, template)
+        code[student] = solution_code(nb, template)
     return code
 
 
@@ -211,7 +246,11 @@ def _solution_code(assignment: Assignment) -> dict[str, str]:
 @bp.get("/roster")
 @staff_only
 def roster() -> Any:
-    return render_template("staff/roster.html", people=portal().store.users())
+    store = portal().store
+    search = request.args.get("q", "").strip()[:100] or None
+    pages = _pages(store.count_users(search=search))
+    people = store.users(search=search, limit=PAGE_SIZE, offset=(pages["page"] - 1) * PAGE_SIZE)
+    return render_template("staff/roster.html", people=people, pages=pages, search=search or "")
 
 
 @bp.get("/students/<sid>")
@@ -223,9 +262,9 @@ def student(sid: str) -> Any:
     subs = p.store.submissions(student=sid, assignment=only)
     grades = {}
     for name in ([only] if only else p.assignments.names()):
-        row = next((r for r in p.book.effective_scores(name) if r["student"] == sid), None)
-        if row is not None:
-            grades[name] = row
+        rows = p.book.effective_scores(name, students=[sid])
+        if rows:
+            grades[name] = rows[0]
     if person is None and not subs and not grades:
         abort(404)
     return render_template("staff/student.html", sid=sid, person=person, subs=subs, grades=grades, only=only,

@@ -385,14 +385,37 @@ class PortalStore:
         return self._read(lambda c: _user(c.execute(
             f"SELECT {_USER_COLUMNS} FROM portal_users WHERE id = ?", (user_id,)).fetchone()))  # noqa: S608
 
-    def users(self, role: str | None = None) -> list[User]:
-        """Everyone (or everyone with ``role``), sorted by id."""
-        sql = f"SELECT {_USER_COLUMNS} FROM portal_users"  # noqa: S608 - constants only
-        params: tuple[str, ...] = ()
-        if role is not None:
-            sql += " WHERE role = ?"
-            params = (role,)
-        return self._read(lambda c: [u for r in c.execute(sql + " ORDER BY id", params) if (u := _user(r))])
+    def users(self, role: str | None = None, *, search: str | None = None, limit: int | None = None,
+              offset: int = 0) -> list[User]:
+        """Everyone (or everyone with ``role``), sorted by id; ``search`` keeps ids, names or e-mails containing it.
+
+        ``limit`` and ``offset`` give one page of a long roster.
+        """
+        where, params = _user_filter(role, search)
+        sql = f"SELECT {_USER_COLUMNS} FROM portal_users{where} ORDER BY id"  # noqa: S608 - constants only
+        if limit is not None:
+            sql += f" LIMIT {int(limit)} OFFSET {int(offset)}"
+        return self._read(lambda c: [u for r in c.execute(sql, params) if (u := _user(r))])
+
+    def count_users(self, role: str | None = None, *, search: str | None = None) -> int:
+        """How many :meth:`users` there are with the same filters."""
+        where, params = _user_filter(role, search)
+        return self._read(lambda c: int(c.execute(
+            f"SELECT COUNT(*) FROM portal_users{where}", params).fetchone()[0]))  # noqa: S608 - constants only
+
+    def user_ids(self, role: str | None = None, *, search: str | None = None) -> list[str]:
+        """The ids of :meth:`users`, sorted (cheap even for a large class)."""
+        where, params = _user_filter(role, search)
+        return self._read(lambda c: [r[0] for r in c.execute(
+            f"SELECT id FROM portal_users{where} ORDER BY id", params)])  # noqa: S608 - constants only
+
+    def users_by_id(self, ids: list[str]) -> dict[str, User]:
+        """The users among ``ids`` (one query; unknown ids are left out)."""
+        if not ids:
+            return {}
+        sql = (f"SELECT {_USER_COLUMNS} FROM portal_users "  # noqa: S608 - constants and placeholders only
+               f"WHERE id IN ({', '.join('?' for _ in ids)})")
+        return self._read(lambda c: {u.id: u for r in c.execute(sql, ids) if (u := _user(r))})
 
     def touch_login(self, user_id: str) -> None:
         now = iso(self.clock())
@@ -571,11 +594,27 @@ class PortalStore:
             sql += f" LIMIT {int(limit)}"
         return self._read(lambda c: [s for r in c.execute(sql, params) if (s := _submission(r))])
 
-    def latest_per_student(self, assignment: str) -> dict[str, PortalSubmission]:
-        """Each student's newest upload for an assignment."""
+    def latest_per_student(self, assignment: str, students: list[str] | None = None) -> dict[str, PortalSubmission]:
+        """Each student's newest upload for an assignment (of ``students`` only, if given)."""
+        if students is not None and not students:
+            return {}
+        who = "" if students is None else f" AND student IN ({', '.join('?' for _ in students)})"
         sql = (f"SELECT {_SUBMISSION_COLUMNS} FROM portal_submissions WHERE id IN ("  # noqa: S608
-               "SELECT MAX(id) FROM portal_submissions WHERE assignment = ? GROUP BY student)")
-        return self._read(lambda c: {s.student: s for r in c.execute(sql, (assignment,)) if (s := _submission(r))})
+               f"SELECT MAX(id) FROM portal_submissions WHERE assignment = ?{who} GROUP BY student)")
+        params = (assignment, *(students or ()))
+        return self._read(lambda c: {s.student: s for r in c.execute(sql, params) if (s := _submission(r))})
+
+    def uploads_of(self, assignment: str) -> Iterator[tuple[str, str, bytes]]:
+        """``(student, sha256, notebook)`` of every upload of an assignment, oldest first, one row at a time."""
+        conn = self._conn()
+        cursor = conn.execute(
+            "SELECT s.student, s.sha256, u.data FROM portal_submissions s JOIN portal_uploads u "
+            "ON u.submission_id = s.id WHERE s.assignment = ? ORDER BY s.id", (assignment,))
+        try:
+            for student, sha, data in cursor:
+                yield student, sha, bytes(data)
+        finally:
+            cursor.close()
 
     def queue_position(self, submission_id: int) -> int:
         """How many queued submissions are ahead of this one."""
@@ -720,6 +759,18 @@ def _recent_uploads(conn: sqlite3.Connection, student: str, now: datetime) -> li
     return [r[0] for r in conn.execute(
         "SELECT submitted_at FROM portal_submissions WHERE student = ? AND submitted_at > ? ORDER BY submitted_at",
         (student, iso(now - _HOUR)))]
+
+
+def _user_filter(role: str | None, search: str | None) -> tuple[str, tuple[str, ...]]:
+    where, params = [], []
+    if role is not None:
+        where.append("role = ?")
+        params.append(role)
+    if search:
+        pattern = "%" + search.replace("\\", "\\\\").replace("%", "\\%").replace("_", "\\_") + "%"
+        where.append("(id LIKE ? ESCAPE '\\' OR name LIKE ? ESCAPE '\\' OR email LIKE ? ESCAPE '\\')")
+        params += [pattern] * 3
+    return (" WHERE " + " AND ".join(where) if where else ""), tuple(params)
 
 
 def _user(row: Any) -> User | None:

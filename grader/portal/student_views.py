@@ -60,7 +60,7 @@ def _assignment_page(assignment: Assignment, *, error: str | None = None, status
     history = p.store.submissions(student=g.user.id, assignment=assignment.name)
     grade = final = None
     if release is not None:
-        grade = next((r for r in p.book.effective_scores(assignment.name) if r["student"] == g.user.id), None)
+        grade = next(iter(p.book.effective_scores(assignment.name, students=[g.user.id])), None)
         if grade is not None:
             final = round(max(float(grade["score"]) - float(grade["penalty"] or 0.0), 0.0), 6)
     left, freed = p.store.uploads_left(g.user.id, p.settings.max_per_hour)
@@ -122,12 +122,20 @@ def own_submission(sid: int) -> PortalSubmission:
 
 
 def status_of(sub: PortalSubmission) -> dict[str, Any]:
+    """What the status script needs: the state, a label, and when to ask again (``poll_ms``).
+
+    Far back in a queue, nothing the student waits for changes within the next seconds: the script
+    asks less often (up to every 5 s), so a rush of hundreds of waiting students does not take the
+    CPU the graders need. Next in line or being graded, it asks every half second.
+    """
     p = portal()
     label = STATE_LABELS[sub.state]
     position = p.store.queue_position(sub.id) if sub.state == "queued" else 0
     if sub.state == "queued":
         label += f" ({position} ahead of yours)" if position else " (next in line)"
-    return {"id": sub.id, "state": sub.state, "done": sub.done, "label": label, "position": position}
+    poll_ms = int(min(max(position * 100, 500), 5000))
+    return {"id": sub.id, "state": sub.state, "done": sub.done, "label": label, "position": position,
+            "poll_ms": poll_ms}
 
 
 @bp.get("/submissions/<int:sid>")

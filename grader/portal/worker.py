@@ -26,6 +26,7 @@ What can go wrong, and what happens:
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import multiprocessing.connection as mpc
 import os
@@ -45,12 +46,20 @@ from grader.config import Assignment, Course
 from grader.errors import GraderError
 from grader.portal.store import Job, PortalStore, iso, now_utc, parse_iso
 
-__all__ = ["GradingService", "WorkerSettings", "feedback_folder", "grade_job"]
+__all__ = ["GradingService", "WorkerSettings", "choose_workers", "feedback_folder", "grade_job"]
 
 MAX_ATTEMPTS = 3
 """A submission whose worker died this many times while grading it is marked failed."""
 WATCHDOG_MARGIN_S = 60.0
 """Seconds past an assignment's ``submission_timeout_s`` before a grading counts as hung."""
+NICE = 10
+"""Grading yields the CPU to the web server: at nice 10 a busy worker gets about a tenth of a core the web
+side wants, so pages stay fast during a rush while the workers use everything left over."""
+WORKER_MEMORY_MB = 700
+"""Memory of one grading worker with its warm sandbox hosts, on top of the submission it grades (measured
+with the bundled course: about 0.6 GiB with a1, a2 and a3 warm, torch preloaded in two of them)."""
+MEMORY_RESERVE_MB = 1024
+"""Memory left to the web server and the system when the number of workers is chosen."""
 _INFRA_MESSAGE = ("The grader could not finish this submission. It is not your fault: the course staff can see "
                   "what happened and grade it again.")
 
@@ -74,6 +83,46 @@ class WorkerSettings:
     """More paths student code must never see (the gradebook's folder and ``files_dir`` always are)."""
     log: bool = False
     """Print one line per grading on stderr (``rlgrade serve`` turns this on; tests leave it off)."""
+    nice: int = NICE
+    """Scheduling niceness added to each worker (and so to its sandboxes): the web pages win the CPU."""
+
+
+def choose_workers(course: Course, *, cores: int | None = None, available_mb: int | None = None) -> tuple[int, str]:
+    """How many grading workers this machine can run: ``(count, why)``, the reason for a person.
+
+    One per core the server may use (the workers are niced, so the web side stays responsive: see
+    :data:`NICE`), fewer when memory would not hold that many workers each grading a submission at the
+    largest memory limit of the course's assignments.
+    """
+    if cores is None:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    if available_mb is None:
+        available_mb = _available_memory_mb()
+    limits = []
+    for name in course.assignment_names():
+        try:
+            limits.append(course.load(name).limits.memory_mb)
+        except GraderError:
+            continue  # a broken assignment is reported where it is used
+    per_worker = WORKER_MEMORY_MB + max(limits, default=2048)
+    by_memory = max(1, (available_mb - MEMORY_RESERVE_MB) // per_worker) if available_mb else cores
+    count = max(1, min(cores, by_memory))
+    why = f"{cores} core{'s' if cores != 1 else ''}"
+    if by_memory < cores:
+        why += f", memory for {by_memory} (each needs about {per_worker / 1024:.1f} GiB)"
+    return count, why
+
+
+def _available_memory_mb() -> int:
+    """MemAvailable of /proc/meminfo in MiB; 0 when unknown (then memory does not limit the count)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) // 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return 0
 
 
 def feedback_folder(files_dir: Path, submission_id: int) -> Path:
@@ -110,6 +159,23 @@ class _Graders:
             _, (_, old) = self._warm.popitem(last=False)
             old.close()
         return grader
+
+    def warm(self, name: str) -> None:
+        """Start the sandbox host of an assignment now (while idle), so that its first upload is graded at once."""
+        self.get(self.course.load(name))
+
+    def check_sandbox(self) -> None:
+        """Fail now, not on the first upload, when this host cannot sandbox student code.
+
+        Raises:
+            SandboxError: namespaces are unavailable and the portal requires them.
+        """
+        from grader.errors import SandboxError  # noqa: PLC0415
+        from grader.sandbox.host import probe_isolation  # noqa: PLC0415
+
+        probe = probe_isolation()
+        if self.settings.require_isolation and not probe.full:
+            raise SandboxError(f"full sandbox isolation is not available: {probe.reason}; see docs/security.md")
 
     def drop(self, name: str) -> None:
         held = self._warm.pop(name, None)
@@ -155,6 +221,16 @@ def grade_job(job: Job, *, worker: str, store: PortalStore, book: Any, graders: 
                  error=result.error if result.status == "failed" else None, gradebook_id=gradebook_id)
 
 
+def _warm_quietly(graders: _Graders, name: str) -> bool:
+    """Warm one assignment's host while idle; a broken one is reported when an upload needs it."""
+    try:
+        graders.warm(name)
+    except Exception:  # noqa: BLE001 - never let warming kill the worker: the upload that needs it reports it
+        graders.drop(name)
+        return False
+    return True
+
+
 def _log_grading(store: PortalStore, job: Job, seconds: float) -> None:
     sub = store.submission(job.submission.id)
     if sub is None:
@@ -187,29 +263,38 @@ def worker_main(settings: WorkerSettings, worker: str, *, parent_pid: int, conn:
     """Body of one grading worker process: claim, grade, repeat, until ``stop`` is set."""
     _die_with_parent(parent_pid)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C in the server's terminal: the server stops us
+    if settings.nice:
+        with contextlib.suppress(OSError):
+            os.nice(settings.nice)
     from grader.gradebook import Gradebook  # noqa: PLC0415
 
     try:
         store = PortalStore(settings.db_path)
         book = Gradebook(settings.db_path)
         graders = _Graders(settings)
-        for name in graders.course.assignment_names()[: settings.max_warm]:
-            try:
-                graders.get(graders.course.load(name))
-            except GraderError as exc:
-                if exc.exit_code == 5:  # SandboxError: nothing can be graded here
-                    raise
+        graders.check_sandbox()
     except Exception as exc:
         conn.send(("fatal", f"{type(exc).__name__}: {exc}"))
         return
+    # Ready at once: the sandbox host of an assignment starts when its first upload is claimed, and the
+    # others are warmed while the queue is empty. A server restarted under a queue grades within seconds
+    # instead of warming every assignment first.
     conn.send(("ready", None))
+    cold = list(graders.course.assignment_names()[: settings.max_warm])
     try:
         while not stop.is_set() and os.getppid() == parent_pid:
             wake.clear()
             job = store.claim(worker)
             if job is None:
+                if cold:
+                    name = cold.pop(0)
+                    if _warm_quietly(graders, name):
+                        conn.send(("warm", name))
+                    continue
                 wake.wait(settings.poll_s)
                 continue
+            if job.submission.assignment in cold:
+                cold.remove(job.submission.assignment)
             started = time.monotonic()
             grade_job(job, worker=worker, store=store, book=book, graders=graders, files_dir=settings.files_dir)
             if settings.log:
@@ -230,6 +315,8 @@ class _Slot:
     conn: mpc.Connection
     started: float
     ready: bool = False
+    warm: set[str] = field(default_factory=set)
+    """Assignments whose sandbox host this worker has started while idle."""
 
 
 @dataclass
@@ -349,6 +436,8 @@ class GradingService:
                     kind, payload = slot.conn.recv()
                     if kind == "ready":
                         slot.ready = True
+                    elif kind == "warm":
+                        slot.warm.add(str(payload))
                     elif kind == "fatal":
                         if str(payload) != self.status.last_error:
                             print(f"rlgrade portal: a grading worker could not start: {payload}", file=sys.stderr,
@@ -393,4 +482,4 @@ class GradingService:
 
     def _publish(self) -> None:
         self.status.workers = [{"worker": s.worker, "pid": s.process.pid, "alive": s.process.is_alive(),
-                                "ready": s.ready} for s in self._slots]
+                                "ready": s.ready, "warm": sorted(s.warm)} for s in self._slots]

@@ -27,6 +27,7 @@ from conftest import REPO, build_course
 pytest.importorskip("flask", reason="the portal needs Flask: pip install -e '.[test]'")
 
 A1_FULL_MARKS = REPO / "reference_solutions" / "a1_math" / "examples" / "full_marks.ipynb"
+COURSE_TITLE = "RL 101: Reinforcement learning"
 
 
 def _iso(delta: dt.timedelta) -> str:
@@ -37,6 +38,7 @@ def build_portal_course(root: Path) -> Path:
     """A course with ``a1_math`` (the bundled one, due in a week), ``demo`` (due two days ago, 10% off per
     day late, still open) and ``demo_closed`` (cut off three days ago)."""
     build_course(root)
+    (root / "course.toml").write_text(f'[course]\ntitle = "{COURSE_TITLE}"\n')
     for part in ("assignments", "reference_solutions"):
         shutil.copytree(REPO / part / "a1_math", root / part / "a1_math")
         shutil.copytree(root / part / "demo", root / part / "demo_closed")
@@ -80,6 +82,7 @@ def start_portal(course: Path, db: Path, files: Path, *, max_per_hour: int | Non
     """Serve the real app with werkzeug's make_server on port 0, the grading service beside it."""
     from werkzeug.serving import make_server
 
+    from grader.config import Course
     from grader.gradebook import Gradebook
     from grader.portal.app import PortalSettings, create_app
     from grader.portal.store import PortalStore
@@ -89,9 +92,12 @@ def start_portal(course: Path, db: Path, files: Path, *, max_per_hour: int | Non
     book = Gradebook(db)
     service = GradingService(WorkerSettings(db_path=db, course_root=course, files_dir=files, poll_s=0.5))
     service.start()
-    # Wait for the grading worker to be warm, so that timings measure grading, not start-up.
+    # Wait for the grading worker to be warm (every assignment's sandbox started), so that timings measure
+    # grading, not start-up.
     deadline = time.monotonic() + 120
-    while not (service.status.workers and all(w["ready"] for w in service.status.workers)):
+    names = set(Course(course).assignment_names())
+    while not (service.status.workers and all(w["ready"] and names <= set(w["warm"])
+                                              for w in service.status.workers)):
         if time.monotonic() > deadline:
             raise RuntimeError(f"the grading worker did not start: {service.status.last_error}")
         time.sleep(0.05)

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from conftest import make_notebook
 
-from portal.conftest import add_people, portal_command, run_portal_command, subprocess_env
+from portal.conftest import COURSE_TITLE, add_people, portal_command, run_portal_command, subprocess_env
 from portal.httpclient import Browser, submission_id
 
 pytestmark = pytest.mark.slow
@@ -127,6 +127,9 @@ def test_sigkill_mid_queue_then_restart_grades_each_submission_once(portal_cours
         # A second server on the same gradebook is refused while this one runs.
         second = run_portal_command("serve", "--course", str(portal_course), "--db", str(db), "--port", "0")
         assert second.returncode == 2 and "another `rlgrade serve`" in second.stderr
+        # The header shows the course's title from course.toml, and the workers were sized for the machine.
+        assert f'class="brand" href="/">{COURSE_TITLE}</a>' in Browser(server.base).get("/signin").text
+        assert "chosen for this machine" in "".join(server.output)
         _wait(lambda: _states(db).get("graded", 0) == 6, 120, "every submission to be graded after the restart")
         # The production server (waitress) refuses a too large upload with the portal's own explanation.
         browser = Browser(server.base)

@@ -22,16 +22,19 @@
   if (status) {
     var url = status.getAttribute("data-status-url");
     var polls = 0;
+    var hint = 0;
     var next = function () {
       polls += 1;
-      // Quick at first (most gradings take seconds), then gentler on the server.
-      window.setTimeout(poll, polls < 60 ? 500 : 3000);
+      // Quick at first (most gradings take seconds), then gentler on the server; far back in a queue,
+      // as often as the server asks (poll_ms).
+      window.setTimeout(poll, Math.max(polls < 60 ? 500 : 3000, hint));
     };
     var poll = function () {
       fetch(url, { credentials: "same-origin", headers: { "Accept": "application/json" } })
         .then(function (response) { return response.ok ? response.json() : Promise.reject(response.status); })
         .then(function (state) {
           if (state.done) { window.location.reload(); return; }
+          hint = state.poll_ms || 0;
           status.textContent = state.label;
           status.className = "badge state-" + state.state;
           next();
