@@ -528,6 +528,7 @@ def main() -> int:
     parser.add_argument("--keep", action="store_true", help="keep the temporary folder")
     args = parser.parse_args()
     args.staff_sizes = [int(s) for s in args.staff_sizes.split(",") if s.strip()]
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # stop the servers on the way out (finally blocks)
     tmp = Path(tempfile.mkdtemp(prefix="rlgrade-rush-"))
     print(f"grader package: {PACKAGE_ROOT}; load average {os.getloadavg()[0]:.1f}; {os.cpu_count()} cores")
     try:
