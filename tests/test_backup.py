@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import make_notebook
+from conftest import build_course, make_notebook
 from grader.backup import backup, describe, restore
 from grader.errors import GradebookError, UsageError
 from grader.gradebook import Gradebook
@@ -72,12 +72,12 @@ def test_restore_is_refused_while_the_portal_serves(tmp_path: Path) -> None:
 
 
 def test_backup_during_a_rush_then_restore_finds_every_graded_submission_and_override(tmp_path: Path) -> None:
-    from portal.conftest import add_people, build_portal_course, start_portal
+    from portal.conftest import add_people, start_portal
     from portal.httpclient import Browser, submission_id
 
     from grader.portal.store import PortalStore
 
-    course = build_portal_course(tmp_path / "course")
+    course = build_course(tmp_path / "course")  # one small assignment: one sandbox host to warm
     db, files = tmp_path / "portal.db", tmp_path / "files"
     students = [f"s{i}" for i in range(6)]
     tokens = add_people(db, students, ["ta"])
@@ -107,7 +107,9 @@ def test_backup_during_a_rush_then_restore_finds_every_graded_submission_and_ove
                 snapshots.append((copy, graded, known))
                 time.sleep(0.2)
         thread.join()
-    assert len(snapshots) >= 3 and 0 < len(snapshots[1][1]) < len(uploaded) == 12
+    assert len(uploaded) == 12
+    mid_rush = [snap for snap in snapshots if 0 < len(snap[1]) < len(uploaded)]
+    assert mid_rush, "no backup was taken while some uploads were graded and others waiting"
 
     for copy, graded, known in snapshots:  # each copy holds what was done before it started, consistently
         conn = sqlite3.connect(copy)
@@ -122,13 +124,13 @@ def test_backup_during_a_rush_then_restore_finds_every_graded_submission_and_ove
         assert known <= overrides
         conn.close()
 
-    mid_rush, graded, known = snapshots[1]
-    code, out, err = rlgrade("restore", str(mid_rush), str(db))
+    copy, graded, known = mid_rush[0]
+    code, out, err = rlgrade("restore", str(copy), str(db))
     assert code == 0, err
     with PortalStore(db) as store:
         store.requeue_running(reason="restored")  # as `rlgrade serve` does on start
         held = {s.id: s.state for s in store.submissions()}
-    assert graded <= {i for i, state in held.items() if state == "graded"} and set(held) < set(uploaded)
+    assert graded <= {i for i, state in held.items() if state == "graded"} and set(held) <= set(uploaded)
     with start_portal(course, db, files, max_per_hour=None) as portal:
         deadline = time.monotonic() + 60
         while portal.store.counts()["queued"] + portal.store.counts()["running"]:

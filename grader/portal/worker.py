@@ -37,6 +37,7 @@ import threading
 import time
 import traceback
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import timedelta
 from pathlib import Path
@@ -136,10 +137,12 @@ def feedback_folder(files_dir: Path, submission_id: int) -> Path:
 class _Graders:
     """Warm :class:`AssignmentGrader` objects by assignment, reloaded when the assignment's config changes."""
 
-    def __init__(self, settings: WorkerSettings) -> None:
+    def __init__(self, settings: WorkerSettings, report: Callable[[list[str]], None] | None = None) -> None:
         self.settings = settings
         self.course = Course(settings.course_root)
         self._warm: OrderedDict[str, tuple[Assignment, Any]] = OrderedDict()
+        self._report = report
+        """Told the assignments with a warm host whenever that changes (the supervisor shows it)."""
         self.forbidden = (Path(settings.db_path).resolve().parent, Path(settings.files_dir).resolve(),
                           *settings.forbidden)
 
@@ -158,7 +161,12 @@ class _Graders:
         while len(self._warm) > self.settings.max_warm:
             _, (_, old) = self._warm.popitem(last=False)
             old.close()
+        self._changed()
         return grader
+
+    def _changed(self) -> None:
+        if self._report is not None:
+            self._report(sorted(self._warm))
 
     def warm(self, name: str) -> None:
         """Start the sandbox host of an assignment now (while idle), so that its first upload is graded at once."""
@@ -181,6 +189,7 @@ class _Graders:
         held = self._warm.pop(name, None)
         if held is not None:
             held[1].close()
+            self._changed()
 
     def close(self) -> None:
         for name in list(self._warm):
@@ -221,14 +230,12 @@ def grade_job(job: Job, *, worker: str, store: PortalStore, book: Any, graders: 
                  error=result.error if result.status == "failed" else None, gradebook_id=gradebook_id)
 
 
-def _warm_quietly(graders: _Graders, name: str) -> bool:
+def _warm_quietly(graders: _Graders, name: str) -> None:
     """Warm one assignment's host while idle; a broken one is reported when an upload needs it."""
     try:
         graders.warm(name)
     except Exception:  # noqa: BLE001 - never let warming kill the worker: the upload that needs it reports it
         graders.drop(name)
-        return False
-    return True
 
 
 def _log_grading(store: PortalStore, job: Job, seconds: float) -> None:
@@ -271,7 +278,7 @@ def worker_main(settings: WorkerSettings, worker: str, *, parent_pid: int, conn:
     try:
         store = PortalStore(settings.db_path)
         book = Gradebook(settings.db_path)
-        graders = _Graders(settings)
+        graders = _Graders(settings, report=lambda names: conn.send(("warm", names)))
         graders.check_sandbox()
     except Exception as exc:
         conn.send(("fatal", f"{type(exc).__name__}: {exc}"))
@@ -287,9 +294,7 @@ def worker_main(settings: WorkerSettings, worker: str, *, parent_pid: int, conn:
             job = store.claim(worker)
             if job is None:
                 if cold:
-                    name = cold.pop(0)
-                    if _warm_quietly(graders, name):
-                        conn.send(("warm", name))
+                    _warm_quietly(graders, cold.pop(0))
                     continue
                 wake.wait(settings.poll_s)
                 continue
@@ -316,7 +321,7 @@ class _Slot:
     started: float
     ready: bool = False
     warm: set[str] = field(default_factory=set)
-    """Assignments whose sandbox host this worker has started while idle."""
+    """Assignments whose sandbox host this worker keeps warm."""
 
 
 @dataclass
@@ -437,7 +442,7 @@ class GradingService:
                     if kind == "ready":
                         slot.ready = True
                     elif kind == "warm":
-                        slot.warm.add(str(payload))
+                        slot.warm = {str(name) for name in payload}
                     elif kind == "fatal":
                         if str(payload) != self.status.last_error:
                             print(f"rlgrade portal: a grading worker could not start: {payload}", file=sys.stderr,
