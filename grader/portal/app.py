@@ -151,6 +151,14 @@ class _SessionInterface(SecureCookieSessionInterface):
     def get_cookie_secure(self, app: Flask) -> bool:
         return bool(app.config["SESSION_COOKIE_SECURE"]) or bool(request and request.is_secure)
 
+    def get_signing_serializer(self, app: Flask) -> Any:
+        # Built once per app, not on every request (Flask derives the signing key each time otherwise): the
+        # key never changes while the portal runs.
+        cached = app.extensions.get("rlgrade_session_serializer")
+        if cached is None:
+            cached = app.extensions["rlgrade_session_serializer"] = super().get_signing_serializer(app)
+        return cached
+
     def should_set_cookie(self, app: Flask, session: Any) -> bool:
         # A page polled every half second (a submission's status) does not need to re-sign and resend the
         # cookie each time: the pages around it keep the session fresh.

@@ -378,11 +378,11 @@ class PortalStore:
         if not token or len(token) > 512:
             return None
         digest = hash_token(token)
-        return self._read(lambda c: _user(c.execute(
+        return self._read_one(lambda c: _user(c.execute(
             f"SELECT {_USER_COLUMNS} FROM portal_users WHERE token_hash = ?", (digest,)).fetchone()))  # noqa: S608
 
     def user(self, user_id: str) -> User | None:
-        return self._read(lambda c: _user(c.execute(
+        return self._read_one(lambda c: _user(c.execute(
             f"SELECT {_USER_COLUMNS} FROM portal_users WHERE id = ?", (user_id,)).fetchone()))  # noqa: S608
 
     def users(self, role: str | None = None, *, search: str | None = None, limit: int | None = None,
@@ -566,7 +566,7 @@ class PortalStore:
             (now, requested_by, submission_id)).rowcount == 1)
 
     def submission(self, submission_id: int) -> PortalSubmission | None:
-        return self._read(lambda c: _submission(c.execute(
+        return self._read_one(lambda c: _submission(c.execute(
             f"SELECT {_SUBMISSION_COLUMNS} FROM portal_submissions WHERE id = ?",  # noqa: S608
             (submission_id,)).fetchone()))
 
@@ -618,7 +618,7 @@ class PortalStore:
 
     def queue_position(self, submission_id: int) -> int:
         """How many queued submissions are ahead of this one."""
-        return self._read(lambda c: int(c.execute(
+        return self._read_one(lambda c: int(c.execute(
             "SELECT COUNT(*) FROM portal_submissions WHERE state = 'queued' AND id < ?",
             (submission_id,)).fetchone()[0]))
 
@@ -709,8 +709,11 @@ class PortalStore:
         return conn
 
     @contextmanager
-    def _transaction(self, begin: str) -> Iterator[sqlite3.Connection]:
+    def _transaction(self, begin: str | None) -> Iterator[sqlite3.Connection]:
         conn = self._conn()
+        if begin is None:  # one statement: atomic by itself, no BEGIN and COMMIT around it
+            yield conn
+            return
         conn.execute(begin)
         try:
             yield conn
@@ -721,7 +724,7 @@ class PortalStore:
                     conn.execute("ROLLBACK")
             raise
 
-    def _run(self, fn: Callable[[sqlite3.Connection], _T], begin: str) -> _T:
+    def _run(self, fn: Callable[[sqlite3.Connection], _T], begin: str | None) -> _T:
         pause = 0.05
         for attempt in range(4):
             try:
@@ -741,6 +744,10 @@ class PortalStore:
 
     def _read(self, fn: Callable[[sqlite3.Connection], _T]) -> _T:
         return self._run(fn, "BEGIN")
+
+    def _read_one(self, fn: Callable[[sqlite3.Connection], _T]) -> _T:
+        """A read of a single statement (the requests polled most often make only such reads)."""
+        return self._run(fn, None)
 
 
 _INFRA_MESSAGE = ("The grader could not finish this submission. It is not your fault: the course staff have been "
