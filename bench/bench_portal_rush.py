@@ -2,8 +2,10 @@
 
 N students (``--students``, default 200) sign in and upload an a1_math notebook
 within ``--arrival-s`` seconds (default 5), then poll their submission's status
-every ``--poll-s`` (0.5 s, as the page's script does) until it is graded and
-open the feedback page. The server is a real ``rlgrade serve`` (waitress, the
+as the page's script does (every 0.5 s, every 3 s after 60 polls, and never
+sooner than the ``poll_ms`` the server puts in its answer), or every
+``--poll-s`` seconds whatever the server says, until it is graded, and open the
+feedback page. The server is a real ``rlgrade serve`` (waitress, the
 grading workers it chooses or ``--workers``) in a subprocess on loopback; every
 student is a thread with its own keep-alive connection and cookies. Nothing
 leaves 127.0.0.1, and every thread ends when its submission is done or at
@@ -218,6 +220,7 @@ class Stats:
     upload_s: list[float] = field(default_factory=list)
     feedback_s: list[float] = field(default_factory=list)
     requests: int = 0
+    polls: int = 0
     errors: list[str] = field(default_factory=list)
     down_errors: int = 0
     """Connections refused while the server was deliberately down (``--kill``)."""
@@ -257,8 +260,10 @@ class Rush:
                 return
             page = urlsplit(headers["location"]).path
             self._call(client, "GET", page)
+            polls, hint = 0, 0.0
             while time.monotonic() < deadline:
-                time.sleep(self.args.poll_s)
+                polls += 1
+                time.sleep(self._delay(polls, hint))
                 self._target(client)
                 try:
                     status, _, body = client.get(page + "/status.json")
@@ -267,16 +272,28 @@ class Rush:
                     continue
                 with self.stats.lock:
                     self.stats.requests += 1
-                if status == 200 and json.loads(body)["done"]:
+                    self.stats.polls += 1
+                if status >= 500:
+                    self._error(f"status.json: {status}", client)
+                    continue
+                state = json.loads(body) if status == 200 else {}
+                if state.get("done"):
                     self.stats.add("feedback_s", time.monotonic() - t0)
                     self._call(client, "GET", page)
                     return
-                if status >= 500:
-                    self._error(f"status.json: {status}", client)
+                hint = float(state.get("poll_ms", 0)) / 1000
             with self.stats.lock:
                 self.stats.unfinished.append(sid)
         finally:
             client.close()
+
+    def _delay(self, polls: int, hint: float) -> float:
+        """Seconds before the next status request: a fixed interval, or what the page's script waits."""
+        if self.args.poll_s:
+            return self.args.poll_s
+        # grader/portal/static/portal.js: 0.5 s for the first 60 polls, then 3 s, never sooner than the
+        # server's poll_ms (servers that send none: the plain schedule).
+        return max(0.5 if polls < 60 else 3.0, hint)
 
     def _target(self, client: Client) -> None:
         """Point the client at the current server (a restarted one listens on another port)."""
@@ -399,9 +416,10 @@ def run_rush(args: argparse.Namespace, course: Path, tmp: Path, books: dict[str,
     queue_depth = log.read_text(errors="replace").count("Task queue depth")
     st = rush.stats
     drain = seen / max(last_graded_at - st.first_upload, 1e-9)
-    print(f"Rush: {n} students, arrivals over {args.arrival_s:g} s, polling every {args.poll_s:g} s, "
+    polling = f"polling every {args.poll_s:g} s" if args.poll_s else "polling as the page's script does"
+    print(f"Rush: {n} students, arrivals over {args.arrival_s:g} s, {polling}, "
           f"workers: {args.workers or 'the server default'}{', SIGKILL halfway' if args.kill else ''}")
-    print(f"  requests {st.requests}, HTTP errors {len(st.errors)}"
+    print(f"  requests {st.requests} (status polls {st.polls}), HTTP errors {len(st.errors)}"
           + (f" ({', '.join(sorted(set(st.errors))[:5])})" if st.errors else "")
           + (f", refused while killed {st.down_errors}" if args.kill else "")
           + f", waitress 'Task queue depth' warnings {queue_depth}")
@@ -517,7 +535,9 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--students", type=int, default=200)
     parser.add_argument("--arrival-s", type=float, default=5.0)
-    parser.add_argument("--poll-s", type=float, default=0.5)
+    parser.add_argument("--poll-s", type=float, default=0.0,
+                        help="poll every this many seconds, whatever the server says (default: as the page's "
+                             "script does: 0.5 s, 3 s after 60 polls, never sooner than the server's poll_ms)")
     parser.add_argument("--timeout-s", type=float, default=900.0, help="give up on a student after this long")
     parser.add_argument("--workers", type=int, default=None, help="grading workers of the server (default: its own)")
     parser.add_argument("--kill", action="store_true", help="SIGKILL the server when half is graded, restart it")

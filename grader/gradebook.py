@@ -480,21 +480,38 @@ class Gradebook:
     def check_score_counts(self, assignment: str) -> dict[str, dict[float, int]]:
         """How many current attempts got each score on each check, overrides applied (for pass rates).
 
-        One query, whatever the size of the class: check name -> {score after overrides: attempts}.
+        Check name -> {score after overrides: attempts}. The raw scores are counted by one grouped
+        query over the class; the (few) overridden checks are then corrected one by one, which keeps
+        the work proportional to the class, not to the class times its overrides.
         """
-        sql = (f"WITH cur AS ({_current_sql(None)}), "  # noqa: S608 - constants only
-               "ov AS (SELECT student, check_name, score FROM overrides WHERE id IN ("
-               "    SELECT MAX(id) FROM overrides WHERE assignment = ? GROUP BY student, check_name)) "
-               "SELECT c.name, CASE WHEN ov.score IS NULL THEN c.score "
-               "                    ELSE MIN(MAX(ov.score, 0.0), c.max_score) END AS effective, COUNT(*) "
-               "FROM cur JOIN check_results c ON c.submission_id = cur.id "
-               "LEFT JOIN ov ON ov.student = cur.student AND ov.check_name = c.name "
-               "GROUP BY c.name, effective")
+        current = _current_sql(None)
+        raw_sql = (f"WITH cur AS ({current}) SELECT c.name, c.score, COUNT(*) "  # noqa: S608 - constants only
+                   "FROM cur JOIN check_results c ON c.submission_id = cur.id GROUP BY c.name, c.score")
 
         def read(conn: sqlite3.Connection) -> dict[str, dict[float, int]]:
             counts: dict[str, dict[float, int]] = {}
-            for name, score, n in conn.execute(sql, (assignment, assignment)):
+            for name, score, n in conn.execute(raw_sql, (assignment,)):
                 counts.setdefault(name, {})[float(score)] = int(n)
+            latest: dict[tuple[str, str], float] = {}
+            for student, check_name, score in conn.execute(
+                "SELECT student, check_name, score FROM overrides WHERE assignment = ? ORDER BY id", (assignment,)
+            ):
+                latest[(student, check_name)] = float(score)
+            if not latest:
+                return counts
+            students = sorted({student for student, _ in latest})
+            for student, name, score, max_score in conn.execute(
+                f"WITH cur AS ({_current_sql(students)}) SELECT cur.student, c.name, c.score, c.max_score "  # noqa: S608
+                f"FROM cur JOIN check_results c ON c.submission_id = cur.id", (assignment, *students)
+            ):
+                override = latest.get((student, name))
+                if override is None:
+                    continue
+                raw, effective = float(score), min(max(override, 0.0), float(max_score))
+                counts[name][raw] -= 1
+                if not counts[name][raw]:
+                    del counts[name][raw]
+                counts[name][effective] = counts[name].get(effective, 0) + 1
             return counts
 
         return self._read(read)

@@ -363,3 +363,21 @@ def test_a_closed_gradebook_says_so(tmp_path: Path) -> None:
     book.close()
     with pytest.raises(GradebookError, match="is closed"):
         book.students("hw1")
+
+
+def test_check_score_counts_match_effective_scores_with_overrides(gb: Gradebook) -> None:
+    gb.record(result("alice", "a1", scores=(2.0, 1.0)), submitted_at="2024-03-01T10:00:00+00:00")
+    gb.record(result("alice", "a2", scores=(0.0, 1.0)), submitted_at="2024-03-02T10:00:00+00:00")  # counts
+    gb.record(result("bob", "b1", scores=(2.0, 2.0)))
+    gb.record(result("carol", "c1", scores=(1.0, 0.0)))
+    gb.add_override("hw1", "alice", "q1_value", 2.0, "regrade", "ta")
+    gb.add_override("hw1", "carol", "q2_policy", 1.5, "partial", "ta")
+    gb.add_override("hw1", "carol", "q2_policy", 2.0, "on second thought", "ta")  # the latest wins
+    counts = gb.check_score_counts("hw1")
+    assert counts == {"q1_value": {2.0: 2, 1.0: 1}, "q2_policy": {1.0: 1, 2.0: 2}}
+    for name, by_score in counts.items():
+        scores = [row["checks"][name] for row in gb.effective_scores("hw1")]
+        assert by_score == {s: scores.count(s) for s in set(scores)}
+    assert [r["student"] for r in gb.effective_scores("hw1", students=["carol", "nobody", "alice"])] == \
+        ["alice", "carol"]
+    assert gb.effective_scores("hw1", students=[]) == [] and gb.count_students("hw1") == 3
