@@ -25,7 +25,6 @@ care of the ``-wal`` and ``-shm`` files.
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import os
 import sqlite3
 from collections.abc import Iterator
@@ -34,6 +33,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from grader.errors import GradebookError, UsageError
+from grader.portal.server import server_lock
 
 __all__ = ["BackupInfo", "backup", "describe", "restore"]
 
@@ -138,7 +138,7 @@ def restore(backup_file: Path, db: Path) -> tuple[BackupInfo, Path | None]:
         raise UsageError("the backup and the gradebook are the same file")
     info = describe(backup_file)
     kept: Path | None = None
-    with _no_server(db):
+    with server_lock(db, busy="stop the portal, restore, then start it again"):
         try:
             with contextlib.closing(_open(backup_file, readonly=True)) as src:
                 _check_integrity(src, backup_file)
@@ -235,26 +235,6 @@ def _exclusive(conn: sqlite3.Connection, db: Path) -> None:
     except sqlite3.OperationalError as exc:
         raise UsageError(f"another process is writing to {db} ({exc}); stop it (rlgrade grade, rlgrade serve) "
                          "and restore again") from exc
-
-
-@contextlib.contextmanager
-def _no_server(db: Path) -> Iterator[None]:
-    """Hold the portal's lock (``DB.serve.lock``) so that no `rlgrade serve` starts while the file is replaced."""
-    lock = Path(f"{db}.serve.lock")
-    if not lock.exists():
-        yield
-        return
-    fd = os.open(lock, os.O_RDWR)
-    try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            pid = os.pread(fd, 64, 0).decode(errors="replace").strip() or "?"
-            raise UsageError(f"`rlgrade serve` (pid {pid}) is using {db}: stop the portal, restore, then start it "
-                             "again") from None
-        yield
-    finally:
-        os.close(fd)
 
 
 def _fsync(path: Path) -> None:

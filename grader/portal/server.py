@@ -36,10 +36,18 @@ def default_files_dir(db_path: Path) -> Path:
 
 
 @contextlib.contextmanager
-def server_lock(db_path: Path) -> Iterator[None]:
+def server_lock(db_path: Path, busy: str = "") -> Iterator[None]:
     """Hold ``DB.serve.lock`` for the life of one server; a second server on the same gradebook is refused.
 
-    The lock is an ``flock``: the kernel drops it when the process dies, however it dies.
+    The lock is an ``flock``: the kernel drops it when the process dies, however it dies. ``rlgrade
+    restore`` holds it too, so that no server starts while the file is replaced.
+
+    Args:
+        db_path: the gradebook.
+        busy: what to tell the user when a server holds it (default: stop it, or pass another --db).
+
+    Raises:
+        UsageError: a running ``rlgrade serve`` holds the lock.
     """
     path = Path(f"{db_path}.serve.lock")
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -50,7 +58,7 @@ def server_lock(db_path: Path) -> Iterator[None]:
         except BlockingIOError:
             other = os.pread(fd, 64, 0).decode(errors="replace").strip() or "?"
             raise UsageError(f"another `rlgrade serve` (pid {other}) is using the gradebook {db_path}; "
-                             "stop it first, or pass another --db") from None
+                             + (busy or "stop it first, or pass another --db")) from None
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
         yield
