@@ -56,9 +56,9 @@ WATCHDOG_MARGIN_S = 60.0
 NICE = 10
 """Grading yields the CPU to the web server: at nice 10 a busy worker gets about a tenth of a core the web
 side wants, so pages stay fast during a rush while the workers use everything left over."""
-WORKER_MEMORY_MB = 700
+WORKER_MEMORY_MB = 768
 """Memory of one grading worker with its warm sandbox hosts, on top of the submission it grades (measured
-with the bundled course: about 0.6 GiB with a1, a2 and a3 warm, torch preloaded in two of them)."""
+with the bundled course, a1, a2 and a3 warm, torch preloaded in two of them: 757 MiB RSS, 555 MiB PSS)."""
 MEMORY_RESERVE_MB = 1024
 """Memory left to the web server and the system when the number of workers is chosen."""
 _INFRA_MESSAGE = ("The grader could not finish this submission. It is not your fault: the course staff can see "
@@ -179,11 +179,17 @@ class _Graders:
             SandboxError: namespaces are unavailable and the portal requires them.
         """
         from grader.errors import SandboxError  # noqa: PLC0415
-        from grader.sandbox.host import probe_isolation  # noqa: PLC0415
+        from grader.sandbox.host import linux_sandbox_missing, probe_isolation  # noqa: PLC0415
 
-        probe = probe_isolation()
-        if self.settings.require_isolation and not probe.full:
-            raise SandboxError(f"full sandbox isolation is not available: {probe.reason}; see docs/security.md")
+        if not self.settings.require_isolation:
+            return
+        why = linux_sandbox_missing()
+        if not why:
+            probe = probe_isolation()
+            why = "" if probe.full else probe.reason
+        if why:
+            raise SandboxError(f"full sandbox isolation is not available: {why}; see docs/security.md "
+                               "(--allow-weak-sandbox only for trusted notebooks)")
 
     def drop(self, name: str) -> None:
         held = self._warm.pop(name, None)
