@@ -175,11 +175,18 @@ class Worker:
     """Executes cells and answers requests on one channel. Created once per sandbox."""
 
     def __init__(self, channel: Any, max_output_bytes: int = 64 * 1024) -> None:
+        global _PREPARED  # noqa: PLW0603 - taken once: the shell the zygote made before it forked this process
         self.channel = channel
-        self.sink = _OutputSink(max_output_bytes)
         self.handles: dict[str, Any] = {}
         self.harness_ns: dict[str, Any] = {"__builtins__": __builtins__}
-        self.shell = _make_shell(self.sink)
+        prepared, _PREPARED = _PREPARED, None
+        if prepared is not None:
+            self.sink, self.shell = prepared
+            self.sink.limit = max_output_bytes
+            self.sink.reset()
+        else:
+            self.sink = _OutputSink(max_output_bytes)
+            self.shell = _make_shell(self.sink)
         self.cell_label = "?"
         self.stdout = _BoundedStream("stdout", self.sink)
         self.stderr = _BoundedStream("stderr", self.sink)
@@ -421,9 +428,21 @@ def _make_shell(sink: _OutputSink) -> Any:
     return shell
 
 
+_PREPARED: tuple[_OutputSink, Any] | None = None
+"""A shell (and its output sink) made by :func:`warm_up` in the zygote, before any student code exists.
+
+Each sandbox forked from the zygote takes its own copy-on-write copy, untouched, so no state passes
+from one submission to the next; making it costs 50 to 60 ms of CPU, once per zygote instead of once
+per submission."""
+
+
 def warm_up() -> None:
-    """Import IPython's shell machinery before forking (cost paid once per zygote)."""
+    """Import IPython's shell machinery and make the shell before forking (cost paid once per zygote)."""
+    global _PREPARED  # noqa: PLW0603 - one per zygote, see _PREPARED
     import IPython.core.interactiveshell  # noqa: F401, PLC0415
+
+    sink = _OutputSink(64 * 1024)
+    _PREPARED = (sink, _make_shell(sink))
 
 
 def run_worker(channel_fd: int, max_output_bytes: int) -> None:

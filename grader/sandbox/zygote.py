@@ -299,6 +299,10 @@ def zygote_main(cfg: dict[str, Any], control: socket.socket) -> None:
     info: dict[str, Any] = {"op": "ready", "isolation": cfg["isolation"], "uid": os.getuid()}
     if cfg["isolation"] == "namespaces":
         linux.mount("proc", "/proc", "proc", linux.MS_NOSUID | linux.MS_NODEV | linux.MS_NOEXEC)
+        # The IPython shell made once here (grader.worker.warm_up) wants a writable profile folder: a small
+        # private /tmp of the zygote's own (each submission mounts a fresh one over it).
+        linux.mount("tmpfs", cfg["tmpdir"], "tmpfs", linux.MS_NOSUID | linux.MS_NODEV, "size=4m,mode=0700")
+        os.environ["IPYTHONDIR"] = os.path.join(cfg["tmpdir"], ".ipython")
     info["preloaded"] = _preload(cfg["preload"])
     send_message(control, info)
     children: dict[int, str] = {}
