@@ -53,9 +53,10 @@ MAX_ATTEMPTS = 3
 """A submission whose worker died this many times while grading it is marked failed."""
 WATCHDOG_MARGIN_S = 60.0
 """Seconds past an assignment's ``submission_timeout_s`` before a grading counts as hung."""
-NICE = 10
-"""Grading yields the CPU to the web server: at nice 10 a busy worker gets about a tenth of a core the web
-side wants, so pages stay fast during a rush while the workers use everything left over."""
+NICE = 5
+"""Grading yields the CPU to the web server: at nice 5 a worker weighs a third of the web server when they
+compete for a core, so pages stay fast during a rush while the workers use everything left over. Not more:
+on a machine that also runs other work (a batch `rlgrade grade`, say), a higher nice would starve grading."""
 WORKER_MEMORY_MB = 768
 """Memory of one grading worker with its warm sandbox hosts, on top of the submission it grades (measured
 with the bundled course, a1, a2 and a3 warm, torch preloaded in two of them: 757 MiB RSS, 555 MiB PSS)."""
