@@ -66,6 +66,25 @@ def collect_submissions(paths: list[Path], student: str | None = None) -> list[S
 
 # --------------------------------------------------------------------- parent side
 
+_OUTPUT_MODULES = ("grader.report", "grader.similarity", "grader.exports")
+"""What :meth:`BatchGrader.write_outputs` needs at the end: the class report pulls in matplotlib, about as
+long to import as grading twenty small notebooks, so it is imported while the workers grade."""
+
+
+def _import_in_background(modules: tuple[str, ...]) -> None:
+    """Import ``modules`` in a daemon thread (the parent only waits for results meanwhile)."""
+    import importlib  # noqa: PLC0415
+    import threading  # noqa: PLC0415
+
+    def load() -> None:
+        for name in modules:
+            try:
+                importlib.import_module(name)
+            except Exception:  # noqa: BLE001, S112 - the import at the end reports any problem properly
+                continue
+
+    threading.Thread(target=load, name="rlgrade-warm-outputs", daemon=True).start()
+
 
 @dataclass
 class BatchSummary:
@@ -119,6 +138,7 @@ class BatchGrader:
         started = time.monotonic()
         summary = BatchSummary()
         policy = late_policy(self.assignment)  # a bad [late] table fails before any grading
+        _import_in_background(_OUTPUT_MODULES)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         forbidden = self.forbidden + tuple(sorted({s.path.resolve().parent for s in submissions}))
         with Gradebook(self.db_path, timeout_s=self.db_timeout_s / 3, retries=2) as book:
