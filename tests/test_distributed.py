@@ -10,7 +10,7 @@ from conftest import make_notebook
 from grader.batch import BatchGrader, collect_submissions
 from grader.gradebook import Gradebook
 
-distributed = pytest.importorskip("distributed")
+distributed = pytest.importorskip("distributed", reason="Dask is not installed: pip install -e '.[dask]' (or .[test])")
 
 
 @pytest.fixture(scope="module")
