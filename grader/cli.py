@@ -84,6 +84,9 @@ def cmd_grade(args: argparse.Namespace) -> int:
     with Progress(len(subs), label=assignment.name) as progress:
         summary = batch.run(subs, on_event=progress.event)
     console.print(_score_table(summary.results, f"{assignment.title}: {len(summary.results)} graded now"))
+    if assignment.manual:
+        console.print(f"{assignment.manual_points:g} of the {assignment.max_score:g} points are written answers graded "
+                      f"by TAs: see `rlgrade manual status {assignment.name} --db {batch.db_path}`.")
     if summary.skipped:
         console.print(f"{summary.skipped} submission(s) already graded earlier were skipped "
                       "(same file, same assignment version); pass --no-resume to grade them again.")
@@ -150,7 +153,9 @@ def cmd_validate(args: argparse.Namespace) -> int:
     if args.seeds:
         from grader.validate import seed_sweep  # noqa: PLC0415
 
-        report.items.extend(seed_sweep(assignment, args.seeds, console=console))
+        sweep = seed_sweep(assignment, args.seeds, console=console)
+        report.items.extend(sweep)
+        _print_sweep([item.figures for item in sweep if item.figures], args.seeds)
     if args.mutants:
         from grader.mutants import mutation_report  # noqa: PLC0415
 
@@ -167,6 +172,26 @@ def cmd_validate(args: argparse.Namespace) -> int:
     console.print(table)
     console.print("[green]valid[/]" if report.ok else "[red]not valid[/]")
     return 0 if report.ok else 1
+
+
+def _print_sweep(rows: list[dict[str, Any]], n_seeds: int) -> None:
+    """The performance checks' figures over the seeds: what choosing thresholds needs."""
+
+    def mmm(v: Any) -> str:
+        return "-" if not v else f"{v[0]:.3g} / {v[1]:.3g} / {v[2]:.3g}"
+
+    table = Table(title=f"Performance checks of the solution over {n_seeds} seeds")
+    for col in ("check", "full marks", "at 1st attempt", "retried", "graded value min/med/max",
+                "1st attempts min/med/max", "top threshold", "lowest margin", "in SE", "s/check"):
+        table.add_column(col, justify="left" if col == "check" else "right")
+    for r in rows:
+        table.add_row(escape(r["check"]), f"{r['full_marks']}/{r['seeds']}", str(r["first_attempt_full"]),
+                      str(r["retries"]), mmm(r["graded"]), mmm(r["first"]),
+                      "-" if r["top_threshold"] is None else f"{r['top_threshold']:g}",
+                      "-" if r["lowest_margin"] is None else f"{r['lowest_margin']:+.3g}",
+                      "-" if r["lowest_margin_in_se"] is None else f"{r['lowest_margin_in_se']:+.1f}",
+                      f"{r['max_seconds']:.1f}")
+    console.print(table)
 
 
 def _authoring_root(args: argparse.Namespace) -> Path:
@@ -265,17 +290,23 @@ def cmd_check(args: argparse.Namespace) -> int:
         err_console.print(f"[red]This notebook could not be checked:[/] {escape(result.error or '')}")
         return 1
     # The messages in full, never in a table: long messages and names must not be cut.
-    problems = [t for t in result.tests if t.status != "passed"]
+    checks = [t for t in result.tests if not t.manual]
+    problems = [t for t in checks if t.status != "passed"]
     if problems:
         console.print("\nWhat to fix:")
         for t in problems:
             console.print(f"\n[bold]{escape(t.name)}[/] ({t.status}, {t.score:g}/{t.max_score:g})")
             for line in (t.output or "(no message)").splitlines():
                 console.print(f"    {escape(line)}")
-    passed = sum(t.status == "passed" for t in result.tests)
-    score = sum(t.score for t in result.tests)
-    most = sum(t.max_score for t in result.tests)
-    console.print(f"\n{passed} of {len(result.tests)} public checks pass ({score:g} of {most:g} points). "
+    written = [t for t in result.tests if t.manual]
+    if written:
+        console.print("\nWritten answers (graded by the course staff, not by these checks):")
+        for t in written:
+            console.print(f"  {escape(t.name)} ({t.max_score:g} points): {escape(t.output)}")
+    passed = sum(t.status == "passed" for t in checks)
+    score = sum(t.score for t in checks)
+    most = sum(t.max_score for t in checks)
+    console.print(f"\n{passed} of {len(checks)} public checks pass ({score:g} of {most:g} points). "
                   f"{HIDDEN_CHECKS_NOTE}")
     sandbox = result.sandbox or {}
     if sandbox.get("mode") != "namespaces":
@@ -308,6 +339,11 @@ def cmd_export(args: argparse.Namespace) -> int:
             items = getattr(canvas, label, None)
             if items:
                 console.print(f"canvas.csv {label.replace('_', ' ')}: {escape(', '.join(map(str, items)))}")
+        waiting = getattr(canvas, "manual_pending", None)
+        if waiting:
+            console.print(f"canvas.csv leaves empty the students whose written answers wait for a TA "
+                          f"({len(waiting)}: {escape(', '.join(waiting[:10]))}{' ...' if len(waiting) > 10 else ''}); "
+                          f"see `rlgrade manual status {assignment.name} --db {db}`.")
     return 0
 
 
@@ -319,7 +355,8 @@ def cmd_override(args: argparse.Namespace) -> int:
 
     course = _course(args)
     assignment = course.load(args.assignment)
-    assignment.check(args.check)  # a clear error for an unknown check
+    if args.check not in {m.name for m in assignment.manual}:
+        assignment.check(args.check)  # a clear error for an unknown check
     db = Path(args.db)
     if not db.is_file():
         raise UsageError(f"no gradebook at {db}")
@@ -351,6 +388,66 @@ def cmd_restore(args: argparse.Namespace) -> int:
     if info.counts.get("queued or running uploads"):
         console.print("Uploads that were waiting or being graded when the backup was taken are graded when the "
                       "portal starts.")
+    return 0
+
+
+def cmd_manual(args: argparse.Namespace) -> int:
+    """`rlgrade manual status|export|import|rubric`: manual parts graded by TAs, offline."""
+    import getpass  # noqa: PLC0415
+
+    from grader.gradebook import Gradebook  # noqa: PLC0415
+    from grader.manual.offline import export_csv, import_csv  # noqa: PLC0415
+    from grader.manual.store import ManualBook  # noqa: PLC0415
+
+    assignment = _course(args).load(args.assignment)
+    if not assignment.manual:
+        raise UsageError(f"{assignment.name} has no manual parts: add [[manual]] tables to its assignment.toml "
+                         "(see docs/manual_grading.md)")
+    db = Path(args.db)
+    if not db.is_file():
+        raise UsageError(f"no gradebook at {db}; pass --db PATH (the file `rlgrade grade` or `rlgrade serve` uses)")
+    with Gradebook(db) as book:
+        manual = ManualBook(book)
+        manual.ensure(assignment)
+        if args.manual_command == "export":
+            out = Path(args.out) if args.out else Path(f"{assignment.name}-manual.csv")
+            rows = export_csv(manual, assignment, out, parts=args.part or None)
+            console.print(f"Wrote {rows} answers to {out}. Tick rubric items with x, fill in adjustment and comment, "
+                          f"then: rlgrade manual import {assignment.name} {out} --db {db}")
+        elif args.manual_command == "import":
+            report = import_csv(manual, assignment, Path(args.file), grader=args.grader or getpass.getuser(),
+                                force=args.force)
+            console.print(f"Imported {report.saved} grading(s); {report.unchanged} unchanged; "
+                          f"{len(report.skipped)} skipped.")
+            for line in report.skipped:
+                console.print(f"  skipped: {escape(line)}")
+            if args.out:
+                from grader.exports import write_grades_csv  # noqa: PLC0415
+
+                write_grades_csv(book, assignment, Path(args.out) / "grades.csv")
+        elif args.manual_command == "rubric":
+            for part in assignment.manual:
+                console.print(f"[bold]{part.name}[/] ({part.points:g} points, scored {part.scoring}ly)")
+                for k, item in enumerate(manual.rubric(assignment.name, part.name), start=1):
+                    console.print(f"  {k}. [{item.id}] {item.points:+g}  {escape(item.description)}")
+                for change in manual.history(assignment.name, part.name):
+                    if change.author == "assignment.toml":
+                        continue
+                    console.print(f"  {change.created_at[:16]} {escape(change.author)} {change.action} item "
+                                  f"{change.item_id}: {change.old_points} -> {change.new_points} "
+                                  f"({change.affected} grading(s) re-scored)")
+        else:
+            table = Table(title=f"Manual parts of {assignment.name}")
+            for col in ("part", "points", "answers", "graded", "changed", "waiting", "regrades"):
+                table.add_column(col, justify="left" if col == "part" else "right")
+            requests = manual.requests(assignment=assignment.name, state="open")
+            for part in assignment.manual:
+                rows = manual.answers(assignment.name, part.name)
+                count = {k: sum(r.status == k for r in rows) for k in ("graded", "changed", "ungraded")}
+                table.add_row(part.name, f"{part.points:g}", str(len(rows)), str(count["graded"]),
+                              str(count["changed"]), str(count["changed"] + count["ungraded"]),
+                              str(sum(r.target == part.name for r in requests)))
+            console.print(table)
     return 0
 
 
@@ -408,6 +505,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--db", required=True, help="the gradebook file")
     p.add_argument("--out", help="also rewrite OUT/grades.csv")
     p.set_defaults(func=cmd_override)
+
+    p = sub.add_parser("manual", help="written answers graded by TAs: progress, CSV export/import, rubrics")
+    msub = p.add_subparsers(dest="manual_command", metavar="ACTION")
+    msub.required = True
+    for action, text in (("status", "how many answers of each manual part are graded"),
+                         ("export", "write a CSV to grade offline (rubric items as columns to tick)"),
+                         ("import", "save the gradings of a filled-in CSV (never overwrites newer ones)"),
+                         ("rubric", "print each part's rubric and its history")):
+        mp = msub.add_parser(action, help=text, parents=[common])
+        mp.add_argument("assignment")
+        if action == "import":
+            mp.add_argument("file", help="the CSV written by `rlgrade manual export`")
+            mp.add_argument("--grader", help="who graded (default: your user name)")
+            mp.add_argument("--force", action="store_true",
+                            help="let the file win over gradings saved since the export")
+            mp.add_argument("--out", help="also rewrite OUT/grades.csv")
+        if action == "export":
+            mp.add_argument("--out", help="the CSV file (default: ASSIGNMENT-manual.csv)")
+            mp.add_argument("--part", action="append", help="only this manual part (repeatable)")
+        mp.add_argument("--db", required=True, help="the gradebook file")
+    p.set_defaults(func=cmd_manual)
 
     p = sub.add_parser("demo", help="grade the bundled example submissions of every assignment")
     p.add_argument("assignments", nargs="*", metavar="ASSIGNMENT", help="default: all")

@@ -42,6 +42,7 @@ from types import TracebackType
 from typing import Any, TypeVar
 
 from grader.errors import GradebookError
+from grader.manual import tables as manual_tables
 from grader.results import SubmissionResult, write_bytes_atomic
 
 SCHEMA_VERSION = 1
@@ -111,7 +112,7 @@ _SUBMISSION_COLUMNS = (
 # The attempt that counts is the latest submitted; an unknown submission time
 # counts as the grading time.
 _NEWEST_FIRST = "COALESCE(submitted_at, graded_at) DESC, graded_at DESC, id DESC"
-_CURRENT_SQL = f"""
+_CURRENT_TEMPLATE = f"""
     SELECT {_SUBMISSION_COLUMNS}, n_attempts FROM (
         SELECT {_SUBMISSION_COLUMNS},
                ROW_NUMBER() OVER (PARTITION BY student ORDER BY {_NEWEST_FIRST}) AS rank,
@@ -124,8 +125,11 @@ _CURRENT_SQL = f"""
 def _current_sql(students: list[str] | None) -> str:
     """The current attempts of an assignment, of every student or of ``students`` only (one ? each)."""
     if students is None:
-        return _CURRENT_SQL.format(students="")
-    return _CURRENT_SQL.format(students=f" AND student IN ({', '.join('?' for _ in students)})")
+        return _CURRENT_TEMPLATE.format(students="")
+    return _CURRENT_TEMPLATE.format(students=f" AND student IN ({', '.join('?' for _ in students)})")
+
+
+_CURRENT_SQL = _current_sql(None)
 
 # SQLite primary result codes (``sqlite3.Error.sqlite_errorcode & 0xFF``).
 _SQLITE_CORRUPT = 11
@@ -327,6 +331,7 @@ class Gradebook:
                 [(sid, i, t.name, t.question, t.score, t.max_score, t.status, t.visibility, t.output)
                  for i, t in enumerate(result.tests)],
             )
+            manual_tables.store_answers(conn, sid, result.tests)
             return sid
 
         return self._write(write)
@@ -447,6 +452,12 @@ class Gradebook:
         ``assignment_version``, ``late_days``, ``penalty``, and ``checks``
         (check name to score after overrides, in the result's order).
 
+        Manual parts (graded by TAs, :mod:`grader.manual`) are in ``checks``
+        too, with the score of the TA's grading in force (0 while none is);
+        ``pending`` sums the points still waiting for a TA and ``manual``
+        maps each manual part to ``{"score", "grader", "graded_at",
+        "pending"}``. An override beats a TA's grading.
+
         Args:
             assignment: which assignment.
             students: only these students (a page of a gradebook, one student's own grade); the
@@ -460,20 +471,22 @@ class Gradebook:
         def read(conn: sqlite3.Connection) -> list[dict[str, Any]]:
             current = _current_sql(wanted)
             rows = conn.execute(current + " ORDER BY student", params).fetchall()
-            checks: dict[int, list[tuple[str, float, float]]] = {}
-            for sid, name, score, max_score in conn.execute(
-                f"WITH cur AS ({current}) SELECT c.submission_id, c.name, c.score, c.max_score "  # noqa: S608
-                "FROM cur JOIN check_results c ON c.submission_id = cur.id ORDER BY c.submission_id, c.position",
+            checks: dict[int, list[tuple[str, float, float, str]]] = {}
+            for sid, name, score, max_score, visibility in conn.execute(
+                f"WITH cur AS ({current}) SELECT c.submission_id, c.name, c.score, c.max_score, "  # noqa: S608
+                "c.visibility FROM cur JOIN check_results c ON c.submission_id = cur.id "
+                "ORDER BY c.submission_id, c.position",
                 params,
             ):
-                checks.setdefault(sid, []).append((name, score, max_score))
+                checks.setdefault(sid, []).append((name, score, max_score, visibility))
             latest: dict[tuple[str, str], float] = {}
             who = "" if wanted is None else f" AND student IN ({', '.join('?' for _ in wanted)})"
             for student, check_name, score in conn.execute(
                 f"SELECT student, check_name, score FROM overrides WHERE assignment = ?{who} ORDER BY id", params  # noqa: S608
             ):
                 latest[(student, check_name)] = score
-            return [_effective(_row(r[:-1]), int(r[-1]), checks.get(r[0], []), latest) for r in rows]
+            gradings = manual_tables.current_gradings(conn, assignment, {int(r[0]): str(r[3]) for r in rows})
+            return [_effective(_row(r[:-1]), int(r[-1]), checks.get(r[0], []), latest, gradings) for r in rows]
 
         return self._read(read)
 
@@ -553,8 +566,19 @@ class Gradebook:
 
     # -- plumbing ----------------------------------------------------------
 
+    # -- for modules that keep their own tables in this file (grader.manual) ----------------------
+
+    def read_transaction(self, fn: Callable[[sqlite3.Connection], _T]) -> _T:
+        """Run ``fn(conn)`` in one read transaction (a consistent snapshot) of this gradebook's connection."""
+        return self._read(fn)
+
+    def write_transaction(self, fn: Callable[[sqlite3.Connection], _T]) -> _T:
+        """Run ``fn(conn)`` in one write transaction (``BEGIN IMMEDIATE``, retried while the file is locked)."""
+        return self._write(fn)
+
     def _migrate(self) -> None:
-        if self._read(_stored_version) == SCHEMA_VERSION:
+        current = self._read(lambda c: (_stored_version(c), manual_tables.stored_version(c)))
+        if current == (SCHEMA_VERSION, manual_tables.MANUAL_SCHEMA_VERSION):
             return  # the usual case: no write lock needed to open the file
 
         def migrate(conn: sqlite3.Connection) -> None:
@@ -569,6 +593,11 @@ class Gradebook:
                     conn.execute(statement)
             conn.execute("INSERT OR REPLACE INTO meta (key, value) VALUES ('schema_version', ?)",
                          (str(SCHEMA_VERSION),))
+            try:
+                manual_tables.migrate(conn)
+            except ValueError as exc:
+                raise GradebookError(f"the gradebook {self.path} cannot be used by this rlgrade: {exc}; "
+                                     "upgrade rlgrade or pass --db to use another file") from None
 
         self._write(migrate)
 
@@ -693,16 +722,29 @@ def _students(conn: sqlite3.Connection, assignment: str) -> list[str]:
 
 
 def _effective(
-    row: SubmissionRow, n_attempts: int, checks: list[tuple[str, float, float]], latest: dict[tuple[str, str], float]
+    row: SubmissionRow, n_attempts: int, checks: list[tuple[str, float, float, str]],
+    latest: dict[tuple[str, str], float], gradings: dict[tuple[str, str], manual_tables.CurrentGrading],
 ) -> dict[str, Any]:
     scores: dict[str, float] = {}
+    manual: dict[str, dict[str, Any]] = {}
     overridden = False
-    for name, score, max_score in checks:
+    pending = 0.0
+    for name, score, max_score, visibility in checks:
         override = latest.get((row.student, name))
+        if visibility == "manual":
+            grading = gradings.get((row.student, name))
+            waiting = grading is None and override is None and row.status != "failed"
+            score = grading.score(max_score) if grading is not None else 0.0
+            manual[name] = {"score": None if waiting else score, "pending": waiting,
+                            "grader": grading.grader if grading else None,
+                            "graded_at": grading.graded_at if grading else None}
+            pending += max_score if waiting else 0.0
         if override is not None:
             # The check's points may have changed since the override was made.
             score = min(max(override, 0.0), max_score)
             overridden = True
+            if name in manual:
+                manual[name]["score"] = score
         scores[name] = score
     return {
         "student": row.student,
@@ -718,6 +760,8 @@ def _effective(
         "late_days": row.late_days,
         "penalty": row.penalty,
         "checks": scores,
+        "pending": round(pending, 6),
+        "manual": manual,
     }
 
 

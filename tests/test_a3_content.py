@@ -182,8 +182,10 @@ def test_public_pins_match_the_reference() -> None:
     assert pinned.keys() == computed.keys()
     for key in pinned:
         if isinstance(pinned[key], dict):
-            assert pinned[key] == pytest.approx(computed[key], rel=1e-9, abs=1e-12), \
-                "run reference_solutions/a3_policy_gradient/public_values.py --write"
+            assert pinned[key].keys() == computed[key].keys()
+            for sub in pinned[key]:
+                np.testing.assert_allclose(pinned[key][sub], computed[key][sub], rtol=1e-9, atol=1e-12,
+                                           err_msg="run reference_solutions/a3_policy_gradient/public_values.py --write")
         else:
             np.testing.assert_allclose(pinned[key], computed[key], rtol=1e-9, atol=1e-12)
     for hints, values in ((PUBLIC_CHECKS.LOSS_HINTS, pinned["loss"]), (PUBLIC_CHECKS.ENTROPY_HINTS, pinned["entropy"])):
@@ -209,8 +211,10 @@ def test_solution_notebook_is_current_and_well_formed() -> None:
     assert all(t in ((), ("instructor",), ("skip-grading",)) for t in tags)
     network_cell = next(c.source for c in committed.cells if "def make_policy_network" in c.source)
     assert "nn.Linear(state_dim, HIDDEN_SIZE), nn.ReLU(), nn.Linear(HIDDEN_SIZE, n_actions)" in network_cell
-    assert "HIDDEN_SIZE = 16" in network_cell and f"LEARNING_RATE = {PUBLIC_CHECKS.PROTOCOL.lr}" in network_cell
-    assert f"VALUE_LEARNING_RATE = {PUBLIC_CHECKS.PROTOCOL.value_lr}" in "\n".join(c.source for c in committed.cells)
+    protocol = ASSIGNMENT.check("q9_baseline_learns").training
+    assert "HIDDEN_SIZE = 16" in network_cell and f"LEARNING_RATE = {protocol.lr}" in network_cell
+    assert f"VALUE_LEARNING_RATE = {protocol.value_lr}" in "\n".join(c.source for c in committed.cells)
+    assert ASSIGNMENT.check("q6_reinforce_learns").training.lr == protocol.lr
     assert H.HIDDEN_SIZE == 16
 
 
@@ -243,7 +247,12 @@ def test_assignment_totals() -> None:
     assert ASSIGNMENT.max_score == 100.0
     assert ASSIGNMENT.preload == ("numpy", "torch", "gymnasium")
     points = {q.id: sum(c.points for c in checks) for q, checks in ASSIGNMENT.questions_with_checks()}
+    for part in ASSIGNMENT.manual:
+        points[part.question] += part.points
     assert list(points.values()) == [8, 7, 8, 4, 18, 15, 6, 12, 12, 10]
+    # 10c is written, graded by a TA: 3 of question 10's points, with a rubric that can give them all.
+    assert [(m.name, m.question, m.points) for m in ASSIGNMENT.manual] == [("q10_explain_baseline", "q10_bandit", 3)]
+    assert sum(i.points for i in ASSIGNMENT.manual[0].rubric if i.points > 0) == 3
     for name in LEARNING:
         spec = ASSIGNMENT.check(name)
         assert spec.visibility == "visible" and spec.timeout_s is not None and spec.timeout_s >= 200
@@ -337,60 +346,72 @@ def _scripted_student(good: bool) -> LocalStudent:
     def compute_loss(model: torch.nn.Module, *_args: Any, **_kwargs: Any) -> torch.Tensor:
         return sum(p.sum() for p in model.parameters())
 
-    return LocalStudent({"model": model, "predict_probs": predict_probs, "sample_actions": sample_actions,
-                         "compute_loss": compute_loss})
+    return LocalStudent({"model": model, "make_policy_network": H.make_policy_network, "predict_probs": predict_probs,
+                         "sample_actions": sample_actions, "compute_loss": compute_loss})
 
 
 def _run_protocol(student: LocalStudent, seed: int, protocol: Any) -> Any:
+    """One attempt of the REINFORCE protocol (``grader.checks.rl.Reinforce``), as the learning check runs it."""
+    from grader.checks.rl import StudentSide  # noqa: PLC0415
+
     spec = ASSIGNMENT.check("q6_reinforce_learns")
     ctx = CheckContext(spec=spec, student=student, seed=seed, assignment=ASSIGNMENT.name,
-                       deadline=time.monotonic() + 120)
-    PUBLIC_CHECKS.install_harness(ctx)
-    return PUBLIC_CHECKS.train_and_evaluate(ctx, seed, "compute_loss", baseline=False, protocol=protocol)
+                       deadline=time.monotonic() + 120, data_dir=ASSIGNMENT.public_dir)
+    return protocol.attempt(ctx, StudentSide(ctx, protocol.harness), seed)
 
 
 def _updates_seen(student: LocalStudent, seed: int, lr: float) -> float:
     torch.manual_seed(derive_seed(seed, "init"))
     init = H.make_policy_network()
-    snap = student.call("harness:copy_state")
+    snap = student.call("harness:rlgrade_rl.pg_snapshot_state")["value"]
     steps = [(p.detach().double().numpy() - snap[k]) / lr for k, p in zip(snap, init.parameters(), strict=True)]
     flat = np.concatenate([s.ravel() for s in steps])
     assert np.allclose(flat, flat[0], atol=1e-4)
     return float(flat[0])
 
 
+def _protocol(**changes: Any) -> Any:
+    import dataclasses  # noqa: PLC0415
+
+    return dataclasses.replace(ASSIGNMENT.check("q6_reinforce_learns").training, **changes)
+
+
 def test_training_stops_at_the_target_and_grades_that_snapshot() -> None:
-    protocol = PUBLIC_CHECKS.Protocol(max_episodes=300)
+    protocol = _protocol(max_episodes=300)
     student = _scripted_student(good=True)
     run = _run_protocol(student, 11, protocol)
+    training = run.details["training"]
     # The controller balances the pole for 500 steps: the target is met by the first 100 episodes,
     # after 9 updates; the 10th batch's update is never applied.
-    assert run.reached_at == 100 == run.graded_episode == len(run.returns)
-    assert min(run.returns) == 500
+    assert training["target_reached_at"] == 100 == training["graded_snapshot_episode"] == training["episodes"]
+    assert min(training["training_returns"]) == 500
     assert _updates_seen(student, 11, protocol.lr) == pytest.approx(9, abs=1e-3)
     # The snapshot is what was evaluated, greedily, on grader-seeded episodes.
-    assert run.evaluation.seeds == [derive_seed(derive_seed(11, "evaluation"), "episode", i) for i in range(100)]
+    assert run.details["seeds"]["evaluation"] == derive_seed(11, "evaluation")
+    assert run.details["evaluation"]["episodes"] == 100
 
 
 def test_without_the_target_the_best_moment_is_graded() -> None:
-    protocol = PUBLIC_CHECKS.Protocol(max_episodes=200)
+    protocol = _protocol(max_episodes=200)
     student = _scripted_student(good=False)
-    run = _run_protocol(student, 12, protocol)
-    assert run.reached_at is None and len(run.returns) == 200
-    rolling = [np.mean(run.returns[i - 100:i]) for i in range(100, 201, 10)]
-    assert run.best_rolling == pytest.approx(max(rolling))
+    training = _run_protocol(student, 12, protocol).details["training"]
+    returns = training["training_returns"]
+    assert training["target_reached_at"] is None and len(returns) == 200
+    rolling = [np.mean(returns[i - 100:i]) for i in range(100, 201, 10)]
+    assert training["best_rolling_mean"] == pytest.approx(max(rolling))
     best_at = 100 + 10 * int(np.argmax(rolling))
-    assert run.graded_episode == best_at
+    assert training["graded_snapshot_episode"] == best_at
     assert _updates_seen(student, 12, protocol.lr) == pytest.approx(best_at // 10 - 1, abs=1e-3)
 
 
 def test_training_is_deterministic() -> None:
-    protocol = PUBLIC_CHECKS.Protocol(max_episodes=120, eval_episodes=10)
+    protocol = _protocol(max_episodes=120, eval_episodes=10)
     runs = []
     for _ in range(2):
         student = VARIANTS.local_student(VARIANTS.fill({}))
         run = _run_protocol(student, 5, protocol)
-        runs.append((run.returns, run.evaluation.returns.tolist(), student.call("harness:copy_state")))
+        runs.append((run.details["training"]["training_returns"], run.details["evaluation"]["returns"],
+                     student.call("harness:rlgrade_rl.pg_snapshot_state")["value"]))
     assert runs[0][:2] == runs[1][:2]
     for k in runs[0][2]:
         np.testing.assert_array_equal(runs[0][2][k], runs[1][2][k])
@@ -402,10 +423,11 @@ def test_learning_checks_pass_on_the_solution(name: str) -> None:
     result = graded(EXAMPLES / "full_marks.ipynb", name, "full_marks")
     assert result.status == "passed", result.output
     attempt = result.details["attempts"][0]
-    assert attempt["target_reached_at"] is not None or attempt["best_rolling_mean"] > 300
-    assert attempt["evaluation"]["episodes"] == 100 and len(attempt["training_returns"]) == attempt["episodes_trained"]
+    training = attempt["training"]
+    assert training["target_reached_at"] is not None or training["best_rolling_mean"] > 300
+    assert attempt["evaluation"]["episodes"] == 100 and len(training["training_returns"]) == training["episodes"]
     assert result.artifacts and result.artifacts[0].mime == "image/png"
-    assert result.details["protocol"]["target"] == 475.0
+    assert result.details["protocol"]["target"] == 475.0 and result.details["protocol"]["name"] == "reinforce"
 
 
 # ====================================================================== (e) the example submissions
@@ -413,18 +435,19 @@ def test_learning_checks_pass_on_the_solution(name: str) -> None:
 EXPECTED_BY_QUESTION = {
     "full_marks": {"q1_predict_probs": 8, "q2_sample_actions": 7, "q3_returns": 8, "q4_one_hot": 4, "q5_loss": 18,
                    "q6_reinforce_learning": 15, "q7_advantages": 6, "q8_baseline_losses": 12,
-                   "q9_baseline_learning": 12, "q10_bandit": 10},
+                   "q9_baseline_learning": 12, "q10_bandit": 7},
     "half_right": {"q1_predict_probs": 8, "q2_sample_actions": 7, "q3_returns": 8, "q4_one_hot": 4, "q5_loss": 18,
                    "q6_reinforce_learning": 15, "q7_advantages": 0, "q8_baseline_losses": 0,
                    "q9_baseline_learning": 0, "q10_bandit": 1},
     "sign_flip": {"q1_predict_probs": 8, "q2_sample_actions": 7, "q3_returns": 8, "q4_one_hot": 4, "q5_loss": 6,
                   "q6_reinforce_learning": 0, "q7_advantages": 6, "q8_baseline_losses": 4,
-                  "q9_baseline_learning": 0, "q10_bandit": 10},
+                  "q9_baseline_learning": 0, "q10_bandit": 7},
     "broken": {"q1_predict_probs": 8, "q2_sample_actions": 0, "q3_returns": 8, "q4_one_hot": 4, "q5_loss": 18,
                "q6_reinforce_learning": 0, "q7_advantages": 6, "q8_baseline_losses": 12,
-               "q9_baseline_learning": 0, "q10_bandit": 5},
+               "q9_baseline_learning": 0, "q10_bandit": 3},
 }
-EXPECTED_TOTAL = {"full_marks": 100, "half_right": 61, "sign_flip": 53, "broken": 61}
+# From the checks; the written answer 10c (3 points) waits for a TA in every example.
+EXPECTED_TOTAL = {"full_marks": 97, "half_right": 61, "sign_flip": 50, "broken": 59}
 
 
 def _points(name: str) -> dict[str, float]:
@@ -461,7 +484,11 @@ def test_sandboxed_grader_agrees_with_the_in_process_checks() -> None:
         for name in ("full_marks", "broken"):
             result = grader.grade_file(EXAMPLES / f"{name}.ipynb", name)
             assert result.status == "graded", result.error
-            assert {t.name: t.score for t in result.tests} == pytest.approx(_points(name)), name
+            assert {t.name: t.score for t in result.tests if not t.manual} == pytest.approx(_points(name)), name
+            # The written answer 10c waits for a TA, holding the model answer the example carries.
+            [written] = [t for t in result.tests if t.manual]
+            assert (written.name, written.status, written.max_score) == ("q10_explain_baseline", "pending", 3.0)
+            assert "lower-variance estimate" in written.details["answer"]["cells"][0]["source"]
             if name == "full_marks":
                 sandboxed = next(t for t in result.tests if t.name == "q6_reinforce_learns").details
                 local = graded(EXAMPLES / "full_marks.ipynb", "q6_reinforce_learns", name).details
@@ -473,4 +500,4 @@ def test_a_policy_that_did_not_learn_earns_nothing_however_its_snapshot_plays() 
     # show learning; whatever the snapshot's greedy evaluation, the learning check gives 0.
     result = grade_check(_scripted_student(good=False), "q6_reinforce_learns")
     assert result.score == 0 and "did not learn" in result.output, result.output
-    assert all(a["best_rolling_mean"] < 100 for a in result.details["attempts"])
+    assert all(a["training"]["best_rolling_mean"] < 100 for a in result.details["attempts"])
