@@ -180,7 +180,8 @@ def describe(path: Path) -> BackupInfo:
             for what, sql in _COUNTS.items():
                 table = sql.split(" FROM ")[1].split()[0]
                 counts[what] = int(conn.execute(sql).fetchone()[0]) if table in tables else 0
-            meta = dict(conn.execute(f"SELECT key, value FROM meta WHERE key IN ({', '.join('?' for _ in _BACKUP_KEYS)})",
+            marks = ", ".join("?" for _ in _BACKUP_KEYS)
+            meta = dict(conn.execute(f"SELECT key, value FROM meta WHERE key IN ({marks})",  # noqa: S608
                                      _BACKUP_KEYS).fetchall())
     except sqlite3.Error as exc:
         raise GradebookError(f"{path} cannot be read as a gradebook: {exc}") from exc

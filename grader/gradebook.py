@@ -481,9 +481,8 @@ class Gradebook:
                 checks.setdefault(sid, []).append((name, score, max_score, visibility))
             latest: dict[tuple[str, str], float] = {}
             who = "" if wanted is None else f" AND student IN ({', '.join('?' for _ in wanted)})"
-            for student, check_name, score in conn.execute(
-                f"SELECT student, check_name, score FROM overrides WHERE assignment = ?{who} ORDER BY id", params  # noqa: S608
-            ):
+            sql = f"SELECT student, check_name, score FROM overrides WHERE assignment = ?{who} ORDER BY id"  # noqa: S608
+            for student, check_name, score in conn.execute(sql, params):
                 latest[(student, check_name)] = score
             gradings = manual_tables.current_gradings(conn, assignment, {int(r[0]): str(r[3]) for r in rows})
             return [_effective(_row(r[:-1]), int(r[-1]), checks.get(r[0], []), latest, gradings) for r in rows]
@@ -513,10 +512,9 @@ class Gradebook:
             if not latest:
                 return counts
             students = sorted({student for student, _ in latest})
-            for student, name, score, max_score in conn.execute(
-                f"WITH cur AS ({_current_sql(students)}) SELECT cur.student, c.name, c.score, c.max_score "  # noqa: S608
-                f"FROM cur JOIN check_results c ON c.submission_id = cur.id", (assignment, *students)
-            ):
+            sql = (f"WITH cur AS ({_current_sql(students)}) SELECT cur.student, c.name, c.score, "  # noqa: S608
+                   "c.max_score FROM cur JOIN check_results c ON c.submission_id = cur.id")
+            for student, name, score, max_score in conn.execute(sql, (assignment, *students)):
                 override = latest.get((student, name))
                 if override is None:
                     continue

@@ -1,4 +1,4 @@
-"""The staff pages of a large class: pages of students, search, pass rates over everyone, a bounded number of queries."""
+"""The staff pages of a large class: pages, search, pass rates over everyone, a bounded number of queries."""
 
 from __future__ import annotations
 
