@@ -33,7 +33,7 @@ import math
 import sqlite3
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -112,14 +112,24 @@ _SUBMISSION_COLUMNS = (
 # The attempt that counts is the latest submitted; an unknown submission time
 # counts as the grading time.
 _NEWEST_FIRST = "COALESCE(submitted_at, graded_at) DESC, graded_at DESC, id DESC"
-_CURRENT_SQL = f"""
+_CURRENT_TEMPLATE = f"""
     SELECT {_SUBMISSION_COLUMNS}, n_attempts FROM (
         SELECT {_SUBMISSION_COLUMNS},
                ROW_NUMBER() OVER (PARTITION BY student ORDER BY {_NEWEST_FIRST}) AS rank,
                COUNT(*) OVER (PARTITION BY student) AS n_attempts
-        FROM submissions WHERE assignment = ?
+        FROM submissions WHERE assignment = ?{{students}}
     ) WHERE rank = 1
 """  # noqa: S608 - only constant column lists are interpolated
+
+
+def _current_sql(students: list[str] | None) -> str:
+    """The current attempts of an assignment, of every student or of ``students`` only (one ? each)."""
+    if students is None:
+        return _CURRENT_TEMPLATE.format(students="")
+    return _CURRENT_TEMPLATE.format(students=f" AND student IN ({', '.join('?' for _ in students)})")
+
+
+_CURRENT_SQL = _current_sql(None)
 
 # SQLite primary result codes (``sqlite3.Error.sqlite_errorcode & 0xFF``).
 _SQLITE_CORRUPT = 11
@@ -393,7 +403,7 @@ class Gradebook:
     def current(self, assignment: str) -> list[SubmissionRow]:
         """Each student's attempt that counts (latest submitted), sorted by student."""
         return self._read(
-            lambda c: [_row(r[:-1]) for r in c.execute(_CURRENT_SQL + " ORDER BY student", (assignment,))]
+            lambda c: [_row(r[:-1]) for r in c.execute(_current_sql(None) + " ORDER BY student", (assignment,))]
         )
 
     def history(self, assignment: str, student: str) -> list[SubmissionRow]:
@@ -433,7 +443,7 @@ class Gradebook:
             params += (student,)
         return self._read(lambda c: [Override(*r) for r in c.execute(sql + " ORDER BY student, id", params)])
 
-    def effective_scores(self, assignment: str) -> list[dict[str, Any]]:
+    def effective_scores(self, assignment: str, students: Iterable[str] | None = None) -> list[dict[str, Any]]:
         """Each student's grade: the current attempt with overrides applied, sorted by student.
 
         Each dict has ``student``, ``score``, ``max_score``, ``status``,
@@ -447,26 +457,80 @@ class Gradebook:
         ``pending`` sums the points still waiting for a TA and ``manual``
         maps each manual part to ``{"score", "grader", "graded_at",
         "pending"}``. An override beats a TA's grading.
+
+        Args:
+            assignment: which assignment.
+            students: only these students (a page of a gradebook, one student's own grade); the
+                work then grows with their number, not with the class's.
         """
+        wanted = None if students is None else sorted(set(students))
+        if wanted is not None and not wanted:
+            return []
+        params = (assignment, *(wanted or ()))
+
         def read(conn: sqlite3.Connection) -> list[dict[str, Any]]:
-            rows = conn.execute(_CURRENT_SQL + " ORDER BY student", (assignment,)).fetchall()
+            current = _current_sql(wanted)
+            rows = conn.execute(current + " ORDER BY student", params).fetchall()
             checks: dict[int, list[tuple[str, float, float, str]]] = {}
             for sid, name, score, max_score, visibility in conn.execute(
-                f"WITH cur AS ({_CURRENT_SQL}) SELECT c.submission_id, c.name, c.score, c.max_score, "  # noqa: S608
-                "c.visibility FROM check_results c JOIN cur ON cur.id = c.submission_id "
+                f"WITH cur AS ({current}) SELECT c.submission_id, c.name, c.score, c.max_score, "  # noqa: S608
+                "c.visibility FROM cur JOIN check_results c ON c.submission_id = cur.id "
                 "ORDER BY c.submission_id, c.position",
-                (assignment,),
+                params,
             ):
                 checks.setdefault(sid, []).append((name, score, max_score, visibility))
             latest: dict[tuple[str, str], float] = {}
-            for student, check_name, score in conn.execute(
-                "SELECT student, check_name, score FROM overrides WHERE assignment = ? ORDER BY id", (assignment,)
-            ):
+            who = "" if wanted is None else f" AND student IN ({', '.join('?' for _ in wanted)})"
+            sql = f"SELECT student, check_name, score FROM overrides WHERE assignment = ?{who} ORDER BY id"  # noqa: S608
+            for student, check_name, score in conn.execute(sql, params):
                 latest[(student, check_name)] = score
             gradings = manual_tables.current_gradings(conn, assignment, {int(r[0]): str(r[3]) for r in rows})
             return [_effective(_row(r[:-1]), int(r[-1]), checks.get(r[0], []), latest, gradings) for r in rows]
 
         return self._read(read)
+
+    def check_score_counts(self, assignment: str) -> dict[str, dict[float, int]]:
+        """How many current attempts got each score on each check, overrides applied (for pass rates).
+
+        Check name -> {score after overrides: attempts}. The raw scores are counted by one grouped
+        query over the class; the (few) overridden checks are then corrected one by one, which keeps
+        the work proportional to the class, not to the class times its overrides.
+        """
+        current = _current_sql(None)
+        raw_sql = (f"WITH cur AS ({current}) SELECT c.name, c.score, COUNT(*) "  # noqa: S608 - constants only
+                   "FROM cur JOIN check_results c ON c.submission_id = cur.id GROUP BY c.name, c.score")
+
+        def read(conn: sqlite3.Connection) -> dict[str, dict[float, int]]:
+            counts: dict[str, dict[float, int]] = {}
+            for name, score, n in conn.execute(raw_sql, (assignment,)):
+                counts.setdefault(name, {})[float(score)] = int(n)
+            latest: dict[tuple[str, str], float] = {}
+            for student, check_name, score in conn.execute(
+                "SELECT student, check_name, score FROM overrides WHERE assignment = ? ORDER BY id", (assignment,)
+            ):
+                latest[(student, check_name)] = float(score)
+            if not latest:
+                return counts
+            students = sorted({student for student, _ in latest})
+            sql = (f"WITH cur AS ({_current_sql(students)}) SELECT cur.student, c.name, c.score, "  # noqa: S608
+                   "c.max_score FROM cur JOIN check_results c ON c.submission_id = cur.id")
+            for student, name, score, max_score in conn.execute(sql, (assignment, *students)):
+                override = latest.get((student, name))
+                if override is None:
+                    continue
+                raw, effective = float(score), min(max(override, 0.0), float(max_score))
+                counts[name][raw] -= 1
+                if not counts[name][raw]:
+                    del counts[name][raw]
+                counts[name][effective] = counts[name].get(effective, 0) + 1
+            return counts
+
+        return self._read(read)
+
+    def count_students(self, assignment: str) -> int:
+        """How many students have a result for the assignment."""
+        return self._read(lambda c: int(c.execute(
+            "SELECT COUNT(DISTINCT student) FROM submissions WHERE assignment = ?", (assignment,)).fetchone()[0]))
 
     def export_csv(self, assignment: str, path: Path, checks: list[str] | None = None) -> None:
         """Write the grades (``effective_scores``) as CSV, atomically, one row per student.

@@ -308,9 +308,11 @@ def zygote_main(cfg: dict[str, Any], control: socket.socket) -> None:
     info: dict[str, Any] = {"op": "ready", "isolation": cfg["isolation"], "uid": os.getuid()}
     if cfg["isolation"] == "namespaces":
         linux.mount("proc", "/proc", "proc", linux.MS_NOSUID | linux.MS_NODEV | linux.MS_NOEXEC)
-        # A small private /tmp for the imports' own needs (torch's optimisers look for one); every sandbox
-        # mounts a fresh one over it, so nothing written here is ever seen by a submission.
+        # A small private /tmp of the zygote's own, for what the warm-up writes: the IPython shell made once
+        # here (grader.worker.warm_up) wants a profile folder, torch's optimisers a temporary folder. Each
+        # submission mounts a fresh /tmp over it, so nothing written here is ever seen by a submission.
         linux.mount("tmpfs", cfg["tmpdir"], "tmpfs", linux.MS_NOSUID | linux.MS_NODEV, "size=16m,mode=0700")
+        os.environ["IPYTHONDIR"] = os.path.join(cfg["tmpdir"], ".ipython")
     info["preloaded"] = _preload(cfg["preload"])
     send_message(control, info)
     children: dict[int, str] = {}
