@@ -276,6 +276,8 @@ def cmd_check(args: argparse.Namespace) -> int:
         if kind == "executed":
             console.print(f"{escape(path.name)} ({escape(assignment)}): ran {data['cells']} code cell(s) from top to "
                           f"bottom; its public checks{' (without the training checks)' if args.skip_training else ''}:")
+        elif kind == "regrade":
+            console.print("  [yellow]the machine was too busy for the time limits: checking again from the start[/]")
         elif kind == "check":
             took = f" ({data.duration_s:.1f} s)" if data.duration_s >= 1.0 else ""
             console.print(f"  {marks.get(data.status, data.status)} {escape(data.name)}  "
