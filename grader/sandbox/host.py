@@ -550,22 +550,22 @@ class Sandbox:
             target = os.readlink(f"/proc/{self.pid}/ns/pid")
         except OSError:
             return 0
-        total = 0
         found = []
         for entry in os.scandir("/proc"):
             if not entry.name.isdigit():
                 continue
             try:
-                if os.readlink(f"/proc/{entry.name}/ns/pid") != target:
-                    continue
-                with open(f"/proc/{entry.name}/statm") as f:
-                    total += int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
-                found.append(int(entry.name))
-            except (OSError, ValueError, IndexError):
+                if os.readlink(f"/proc/{entry.name}/ns/pid") == target:
+                    found.append(int(entry.name))
+            except OSError:
                 continue
         if found:
             self._cpu_pids = tuple(found)
-        return total
+        # Forked children share their parent's pages until they write them: summing resident sizes would count
+        # a fork storm's shared interpreter thirty times. With more than the worker and its init, each process
+        # counts its proportional share (PSS) instead.
+        proportional = len(found) > 2
+        return sum(_process_memory(pid, proportional) for pid in found)
 
     def cpu_time(self) -> float:
         """CPU seconds used so far by every process of this sandbox, read by the grader from ``/proc``.
@@ -772,6 +772,23 @@ class Sandbox:
             if remaining <= 0:
                 raise SandboxTimeout("timeout")
             self._buffer += self._recv_some(remaining, first and self.pid is None)
+
+
+def _process_memory(pid: int, proportional: bool) -> int:
+    """Bytes of memory of one process: resident, or its proportional share of what it shares with others."""
+    if proportional:
+        try:
+            with open(f"/proc/{pid}/smaps_rollup") as f:
+                for line in f:
+                    if line.startswith("Pss:"):
+                        return int(line.split()[1]) * 1024
+        except (OSError, ValueError, IndexError):
+            pass  # not readable (another owner, an old kernel): the resident size, which is never less
+    try:
+        with open(f"/proc/{pid}/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, IndexError):
+        return 0
 
 
 def _parent_pid(pid: int) -> int | None:

@@ -29,6 +29,7 @@ import select
 import signal
 import socket
 import sys
+import tempfile
 from typing import Any
 
 from grader.sandbox import linux
@@ -290,6 +291,11 @@ def _preload(modules: list[str]) -> dict[str, str]:
         # torch imports the machinery of its optimisers and autograd on first use, a second or more: do it once
         # here, so that every sandbox forked from this process starts warm.
         try:
+            # Half-done, this warm-up would leave torch half-imported in every sandbox: only with a writable
+            # temporary folder (which torch's optimisers need).
+            handle, probe = tempfile.mkstemp()
+            os.close(handle)
+            os.unlink(probe)
             layer = torch.nn.Linear(4, 2)
             layer(torch.zeros(3, 4)).sum().backward()
             torch.optim.Adam(layer.parameters(), lr=0.01).step()
@@ -313,6 +319,9 @@ def zygote_main(cfg: dict[str, Any], control: socket.socket) -> None:
         # submission mounts a fresh /tmp over it, so nothing written here is ever seen by a submission.
         linux.mount("tmpfs", cfg["tmpdir"], "tmpfs", linux.MS_NOSUID | linux.MS_NODEV, "size=16m,mode=0700")
         os.environ["IPYTHONDIR"] = os.path.join(cfg["tmpdir"], ".ipython")
+        # The temporary folder is not always /tmp (a course under /tmp takes that name): say where it is.
+        os.environ["TMPDIR"] = cfg["tmpdir"]
+        tempfile.tempdir = cfg["tmpdir"]
     info["preloaded"] = _preload(cfg["preload"])
     send_message(control, info)
     children: dict[int, str] = {}
