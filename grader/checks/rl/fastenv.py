@@ -25,6 +25,8 @@ import functools
 import threading
 from typing import Any
 
+import numpy as np
+
 from grader.checks.rl.tabular import TabularModel
 from grader.envs import make_env
 from grader.seeding import derive_seed
@@ -45,6 +47,14 @@ class FastEnv:
         self.spec = env.spec
         self.action_space = env.action_space
         self.observation_space = env.observation_space
+        space = self._raw.action_space
+        if model is None and isinstance(getattr(space, "n", None), (int, np.integer)) and hasattr(space, "start"):
+            # The environment asserts its action is valid at every step with gymnasium's general-purpose
+            # Discrete.contains (numpy scalars: a fifth of a CartPole step). The grader's own loops validate
+            # every action first (grader.envs.validate_actions), so this pool's own copy of the space answers
+            # with a plain comparison.
+            low, high = int(space.start), int(space.start) + int(space.n)
+            space.contains = lambda x, low=low, high=high: (type(x) is int or isinstance(x, np.integer)) and low <= x < high
 
     def reset(self, *, seed: int) -> tuple[Any, dict[str, Any]]:
         if seed is None:
