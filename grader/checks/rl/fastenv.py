@@ -54,7 +54,8 @@ class FastEnv:
             # every action first (grader.envs.validate_actions), so this pool's own copy of the space answers
             # with a plain comparison.
             low, high = int(space.start), int(space.start) + int(space.n)
-            space.contains = lambda x, low=low, high=high: (type(x) is int or isinstance(x, np.integer)) and low <= x < high
+            space.contains = lambda x, low=low, high=high: (
+                (type(x) is int or isinstance(x, np.integer)) and low <= x < high)
 
     def reset(self, *, seed: int) -> tuple[Any, dict[str, Any]]:
         if seed is None:
