@@ -89,6 +89,39 @@ class CheckSpec:
 
 
 @dataclass(frozen=True)
+class ParameterRange:
+    """One per-student parameter drawn from a range declared in ``[parameters.ranges]``.
+
+    Either ``choices`` (one of them, equally likely) or ``low`` and ``high``
+    (uniform, both included; whole numbers with ``integer``, rounded to
+    ``decimals`` places otherwise).
+    """
+
+    name: str
+    """The parameter's name, as templates write it: ``{{name}}``."""
+    choices: tuple[Any, ...] = ()
+    """The values to choose from (numbers or strings); empty for a ``low``..``high`` range."""
+    low: float = 0.0
+    high: float = 0.0
+    integer: bool = False
+    """Draw a whole number in ``low..high``."""
+    decimals: int | None = None
+    """Round a drawn number to this many decimal places (``None``: keep every digit)."""
+
+
+@dataclass(frozen=True)
+class ParametersSpec:
+    """The ``[parameters]`` table: what is drawn for every student (see ``grader.parameters``)."""
+
+    module: Path | None
+    """The private module defining ``make_variant(rng) -> dict`` (and, optionally, ``answers(parameters)``);
+    ``None`` when only ranges are declared or the private folder is not there (a student's bundle)."""
+    module_name: str | None
+    """The module's file name as declared (kept to say what is missing)."""
+    ranges: tuple[ParameterRange, ...] = ()
+
+
+@dataclass(frozen=True)
 class Assignment:
     """An assignment loaded from a course directory."""
 
@@ -111,6 +144,8 @@ class Assignment:
     """Paths relative to ``public_dir`` copied into the sandbox."""
     preload: tuple[str, ...] = ("numpy",)
     """Modules imported once per worker before any submission runs."""
+    parameters: ParametersSpec | None = None
+    """Per-student parameters (``[parameters]``), or ``None``: every student gets the same numbers."""
     raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
     @property
@@ -268,6 +303,59 @@ CHECK_KEYS = ("name", "question", "points", "visibility", "function", "timeout_s
 CHECK_KINDS = ("unit", "performance")
 QUESTION_KEYS = ("id", "title")
 FILE_KEYS = ("public_checks", "hidden_checks", "reference", "solution", "data")
+PARAMETER_KEYS = ("module", "ranges")
+RANGE_KEYS = ("choices", "low", "high", "integer", "decimals")
+
+
+def _parameter_range(name: str, table: Any, where: str) -> ParameterRange:
+    w = f"{where}: [parameters.ranges] {name}"
+    if not NAME_RE.match(name):
+        raise ConfigError(f"{w}: a parameter name must be an identifier")
+    table = _table(table, w)
+    _no_unknown(table, RANGE_KEYS, w)
+    if "choices" in table:
+        choices = table["choices"]
+        if set(table) - {"choices"}:
+            raise ConfigError(f"{w}: give either choices or low and high, not both")
+        if not isinstance(choices, list) or not choices or not all(
+                isinstance(c, (int, float, str)) and not isinstance(c, bool) for c in choices):
+            raise ConfigError(f"{w}: choices must be a non-empty list of numbers or strings, got {choices!r}")
+        return ParameterRange(name, choices=tuple(choices))
+    low, high = _req(table, "low", (int, float), w), _req(table, "high", (int, float), w)
+    _finite(low, "low", w)
+    _finite(high, "high", w)
+    if low > high:
+        raise ConfigError(f"{w}: low ({low!r}) is above high ({high!r})")
+    integer = table.get("integer", False)
+    if not isinstance(integer, bool):
+        raise ConfigError(f"{w}: integer must be true or false, got {integer!r}")
+    decimals = table.get("decimals")
+    if decimals is not None and (isinstance(decimals, bool) or not isinstance(decimals, int)
+                                 or not 0 <= decimals <= 12):
+        raise ConfigError(f"{w}: decimals must be a whole number from 0 to 12, got {decimals!r}")
+    if integer and (low != int(low) or high != int(high) or decimals is not None):
+        raise ConfigError(f"{w}: an integer range needs whole-number low and high and no decimals")
+    return ParameterRange(name, low=float(low), high=float(high), integer=integer, decimals=decimals)
+
+
+def _parameters(raw: dict[str, Any], private_dir: Path, where: str) -> ParametersSpec | None:
+    if "parameters" not in raw:
+        return None
+    table = _table(raw["parameters"], f"{where}: [parameters]")
+    _no_unknown(table, PARAMETER_KEYS, f"{where}: [parameters]")
+    module_name = table.get("module")
+    if module_name is not None and (not isinstance(module_name, str) or not module_name.endswith(".py")
+                                    or Path(module_name).name != module_name):
+        raise ConfigError(f"{where}: [parameters] module must be the name of a .py file in {private_dir}, "
+                          f"got {module_name!r}")
+    ranges = _table(table.get("ranges", {}), f"{where}: [parameters.ranges]")
+    spec_ranges = tuple(_parameter_range(name, value, where) for name, value in sorted(ranges.items()))
+    if module_name is None and not spec_ranges:
+        raise ConfigError(f"{where}: [parameters] declares nothing: name a module (module = \"parameters.py\", "
+                          "defining make_variant(rng)) or add [parameters.ranges]")
+    module = private_dir / module_name if module_name else None
+    return ParametersSpec(module=module.resolve() if module is not None and module.is_file() else None,
+                          module_name=module_name, ranges=spec_ranges)
 
 
 def load_assignment(public_dir: Path, private_dir: Path) -> Assignment:
@@ -369,6 +457,7 @@ def load_assignment(public_dir: Path, private_dir: Path) -> Assignment:
     if not public_checks.is_file():
         raise ConfigError(f"{where}: public checks module {public_checks} is missing")
     preload = _strings(raw.get("preload", ["numpy"]), f"{where}: preload")
+    parameters = _parameters(raw, private_dir, where)
 
     return Assignment(
         name=name, title=title, version=version, seed=seed, limits=limits,
@@ -377,5 +466,5 @@ def load_assignment(public_dir: Path, private_dir: Path) -> Assignment:
         hidden_checks_file=hidden.resolve() if hidden.is_file() else None,
         reference_file=reference.resolve() if reference.is_file() else None,
         solution_notebook=solution.resolve() if solution.is_file() else None,
-        data_files=data_files, preload=preload, raw=raw,
+        data_files=data_files, preload=preload, parameters=parameters, raw=raw,
     )

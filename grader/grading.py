@@ -137,6 +137,8 @@ class _Run:
         self.outcomes: dict[int, CellOutcome] = {}
         self.raw_output: list[str] = []
         self.death_notes: list[str] = []
+        self.variant: Any = None
+        """The student's per-student parameters (``ctx.variant`` of every check)."""
 
     def _spawn(self) -> SandboxStudent:
         self._retire()
@@ -242,6 +244,10 @@ class AssignmentGrader:
         self.files = {rel: (assignment.public_dir / rel).read_bytes() for rel in assignment.data_files}
         self.environment = environment_info()
         self.template = _load_template(assignment)
+        from grader.parameters import GraderParameters  # noqa: PLC0415
+
+        self.per_student = GraderParameters(assignment, self.template, trusted=hidden)
+        """Per-student parameters: drawn from the student id here, read from the notebook for public checks."""
 
     @property
     def host(self) -> SandboxHost:
@@ -280,14 +286,20 @@ class AssignmentGrader:
             nb, notes = read_notebook_bytes(data, name=Path(path_label).name)
         except NotebookError as exc:
             return self._failed(student, path_label, sha, exc.message, started)
-        if self.template is not None:
-            # Instructor cells (setup, tests) run as published, whatever the student did to them.
-            nb, lock_notes = restore_locked_cells(nb, self.template)
-            notes = notes + lock_notes
         plan = SeedPlan(self.assignment.seed, self.assignment.name, student)
+        # The student's own parameters; their data cells are restored from them like any locked cell.
+        prepared = self.per_student.prepare(nb, student)
+        if self.per_student.active:
+            plan.parameters()
+        notes = notes + prepared.notes
+        if prepared.restore_from is not None:
+            # Instructor cells (setup, tests) run as published, whatever the student did to them.
+            nb, lock_notes = restore_locked_cells(nb, prepared.restore_from)
+            notes = notes + lock_notes
         limits = self.assignment.limits
         run = _Run(self, code_cells(nb), {**self.files, SUBMISSION_FILE: data}, plan,
                    started + limits.submission_timeout_s)
+        run.variant = prepared.parameters
         try:
             try:
                 run.execute()
@@ -295,6 +307,8 @@ class AssignmentGrader:
                 if isinstance(exc, SandboxError) and not isinstance(exc, (SandboxDied, SandboxTimeout, ProtocolError)):
                     raise
                 run.death_notes.append(str(exc))
+            if prepared.record and (proxy := run.student()) is not None:
+                prepared.record["answers"] = self.per_student.answers(proxy)
             tests = [self._run_check(run, spec) for spec in self.assignment.checks
                      if spec.name in self.checks.functions]
         finally:
@@ -306,6 +320,7 @@ class AssignmentGrader:
             cells=[run.outcomes[c.index].run for c in run.cells if c.index in run.outcomes],
             notes=notes + _cell_notes(run), duration_s=time.monotonic() - started, graded_at=_now(),
             executed_notebook=_executed(nb, run), raw_output="".join(run.raw_output)[-65536:],
+            parameters=prepared.record or None,
         )
         return result
 
@@ -336,7 +351,7 @@ class AssignmentGrader:
         proxy.deadline = deadline
         ctx = CheckContext(spec=spec, student=proxy, seed=seed, assignment=self.assignment.name,
                            deadline=deadline, reference_module=self.checks.reference if spec.hidden else None,
-                           data_dir=self.assignment.public_dir)
+                           data_dir=self.assignment.public_dir, variant=run.variant)
         result = run_check(spec, self.checks.functions[spec.name], ctx)
         if result.status == "error" and not (run.box and run.box.alive):
             run.death_notes.append(result.output)

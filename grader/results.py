@@ -5,8 +5,11 @@ relies on. Keys: ``assignment``, ``student``, ``submission`` (``path``,
 ``sha256``), ``status`` (``graded`` or ``failed``; when ``failed``, ``error``
 holds a clear message), ``score``, ``max_score`` (sums over ``tests``),
 ``tests`` (each ``name``, ``score``, ``max_score``, ``status``, ``output``,
-``visibility``), ``seeds``, ``environment``, ``duration_s``. More keys may be
-added; none may be removed.
+``visibility``), ``seeds``, ``environment``, ``duration_s``, and for an
+assignment with per-student parameters ``parameters`` (``id``, ``seed``,
+``values``, what the data cells held, the stored ``answers`` and any
+``matches`` with other students' parameters). More keys may be added; none
+may be removed.
 """
 
 from __future__ import annotations
@@ -97,6 +100,8 @@ class SubmissionResult:
     """The submission as executed, with outputs (kept out of the JSON file)."""
     raw_output: str = ""
     """What the process wrote to its file descriptors outside any cell capture."""
+    parameters: dict[str, Any] | None = None
+    """Per-student parameters this submission was graded against, and what it held (``grader.parameters``)."""
 
     @property
     def score(self) -> float:
@@ -131,6 +136,7 @@ class SubmissionResult:
             "notes": self.notes,
             "duration_s": round(self.duration_s, 3),
             "graded_at": self.graded_at,
+            **({"parameters": self.parameters} if self.parameters is not None else {}),
         }
 
     @classmethod
@@ -153,7 +159,7 @@ class SubmissionResult:
             sandbox=data.get("sandbox", {}),
             cells=[CellRun(**{k: v for k, v in c.items() if k in cell_fields}) for c in data.get("cells", [])],
             notes=list(data.get("notes", [])), duration_s=data.get("duration_s", 0.0),
-            graded_at=data.get("graded_at", ""),
+            graded_at=data.get("graded_at", ""), parameters=data.get("parameters"),
         )
 
     def comparable(self) -> dict[str, Any]:

@@ -14,7 +14,7 @@ import hashlib
 from dataclasses import dataclass, field
 
 SEED_BITS = 31  # fits numpy's legacy seeding, torch.manual_seed and gymnasium
-RESERVED_NAMES = frozenset({"base", "notebook", "PYTHONHASHSEED"})
+RESERVED_NAMES = frozenset({"base", "notebook", "parameters", "PYTHONHASHSEED"})
 """Keys of :meth:`SeedPlan.as_dict` that are not check names: a check may not be called so."""
 
 
@@ -29,6 +29,19 @@ def derive_seed(base: int, *names: object) -> int:
     text = "\x1f".join([str(int(base)), *(str(n) for n in names)])
     digest = hashlib.sha256(text.encode("utf-8")).digest()
     return int.from_bytes(digest[:8], "little") % (2**SEED_BITS)
+
+
+def parameters_seed(base: int, assignment: str, student: str) -> int:
+    """Seed from which one student's per-student parameters are drawn (``grader.parameters``).
+
+    It depends on the assignment's base seed, its name and the student id only:
+    not on the assignment's version (fixing a check must not change the numbers
+    in a notebook the student already has) and not on any check.
+
+    >>> parameters_seed(7, "a1_math", "alice") == parameters_seed(7, "a1_math", "alice")
+    True
+    """
+    return derive_seed(base, assignment, "parameters", student)
 
 
 @dataclass
@@ -52,6 +65,10 @@ class SeedPlan:
     def notebook(self) -> int:
         """Seed applied before the student's cells run."""
         return self._record("notebook", derive_seed(self.base, self.assignment, "notebook", self.student))
+
+    def parameters(self) -> int:
+        """Seed of the student's per-student parameters (see :func:`parameters_seed`)."""
+        return self._record("parameters", parameters_seed(self.base, self.assignment, self.student))
 
     def check(self, check_name: str, *extra: object) -> int:
         """Seed of one check (and, with ``extra``, of a stream inside it)."""

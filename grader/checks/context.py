@@ -15,6 +15,7 @@ outcome by returning (full marks), returning a fraction in ``[0, 1]`` or a
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import ModuleType
 from typing import Any
@@ -115,6 +116,12 @@ def harness_ref(name: str) -> Ref:
     return Ref("harness:" + name)
 
 
+def _no_parameters() -> Mapping[str, Any]:
+    from grader.parameters import Parameters  # noqa: PLC0415 - grader.parameters imports this package
+
+    return Parameters({})
+
+
 @dataclass
 class CheckContext:
     """Everything one check may use."""
@@ -127,6 +134,10 @@ class CheckContext:
     """``time.monotonic()`` value by which the check must finish."""
     reference_module: ModuleType | None = None
     data_dir: Any = None
+    variant: Mapping[str, Any] = field(default_factory=_no_parameters)
+    """The student's per-student parameters (:class:`grader.parameters.Parameters`; empty when the
+    assignment declares none). Hidden checks compute expected values from them through the reference;
+    public checks read stored values (an example and its result) from them."""
     messages: list[str] = field(default_factory=list)
     details: dict[str, Any] = field(default_factory=dict)
     artifacts: list[Any] = field(default_factory=list)
