@@ -292,6 +292,8 @@ class AssignmentGrader:
         if self.per_student.active:
             plan.parameters()
         notes = notes + prepared.notes
+        if prepared.submission is not None:
+            nb = prepared.submission
         if prepared.restore_from is not None:
             # Instructor cells (setup, tests) run as published, whatever the student did to them.
             nb, lock_notes = restore_locked_cells(nb, prepared.restore_from)

@@ -315,6 +315,8 @@ class PreparedSubmission:
     """The student's own parameters: what every check grades against."""
     restore_from: Any
     """The notebook its locked cells are restored from (the template rendered for this student)."""
+    submission: Any = None
+    """The submission to run, if it had to change (data cells of the common template replaced); else ``None``."""
     notes: list[str] = field(default_factory=list)
     """Messages for the student."""
     record: dict[str, Any] = field(default_factory=dict)
@@ -350,6 +352,7 @@ def prepare_submission(source: ParameterSource, nb: Any, template: Any, student:
     record: dict[str, Any] = {"id": own.id, "seed": own.seed, "values": own.as_dict(), "released_to": claim,
                               "data_fingerprint": submitted}
     notes: list[str] = []
+    submission = None
     restore_from = render_parameters(template, own, student=student)
     other = source.draw(claim) if claim is not None and claim != student else None
     if submitted == rendered_fingerprint(template, own):
@@ -363,12 +366,28 @@ def prepare_submission(source: ParameterSource, nb: Any, template: Any, student:
     elif submitted == data_fingerprint(template, template):
         record["data_cells"] = "common template's"
         notes.append(_COMMON)
+        # Not an edit of the student's: replaced here, so that no "you edited a locked cell" note follows.
+        submission = _with_cells_of(nb, restore_from, template)
     else:
         record["data_cells"] = "edited"
     if other is not None and record["data_cells"] != "another student's":
         notes.append("This notebook says it was released to another student (its metadata names someone else). "
                      "It was graded against your own parameters; download your own notebook and work in it.")
-    return PreparedSubmission(own, restore_from, notes, record)
+    return PreparedSubmission(own, restore_from, submission, notes, record)
+
+
+def _with_cells_of(nb: Any, rendered: Any, template: Any) -> Any:
+    """``nb`` with its data cells' sources taken from ``rendered`` (cells matched by id)."""
+    import copy  # noqa: PLC0415
+
+    sources = {c.get("id"): c.get("source") for _, c, _ in parameterised_cells(rendered)
+               if c.get("cell_type") == "code"}
+    data_ids = {c.get("id") for _, c, _ in parameterised_cells(template) if c.get("cell_type") == "code"}
+    out = copy.deepcopy(nb)
+    for cell in out.get("cells", []):
+        if cell.get("id") in data_ids and cell.get("id") in sources:
+            cell["source"] = sources[cell.get("id")]
+    return out
 
 
 def read_answers(student: Any, names: tuple[str, ...]) -> dict[str, Any]:

@@ -44,6 +44,9 @@ REF = _load_module("a1_math_reference", ASSIGNMENT.reference_file)
 PUBLIC_CHECKS = _load_module("a1_math_checks", ASSIGNMENT.public_checks_file)
 HIDDEN_CHECKS = _load_module("a1_math_hidden_checks", ASSIGNMENT.hidden_checks_file)
 BUILD = _load_module("a1_math_build_solution", PRIVATE / "build_solution.py")
+PARAMS = _load_module("a1_math_parameters", PRIVATE / "parameters.py")
+DEFAULTS = PARAMS.DEFAULTS
+"""The common template's parameters: what the solution notebook's data cells hold."""
 MAKE_EXAMPLES = _load_module("a1_math_make_examples", EXAMPLES / "make_examples.py")
 
 # ====================================================================== the fake student side
@@ -105,12 +108,16 @@ def _run_cell(source: str, ns: dict[str, Any], label: str) -> None:
         pass
 
 
-def run_check(spec: CheckSpec, proxy: StudentProxy, seed: int = 123) -> tuple[float, str]:
-    """The fraction of ``spec``'s points ``proxy`` earns, and the message shown."""
+def run_check(spec: CheckSpec, proxy: StudentProxy, seed: int = 123,
+              variant: dict[str, Any] | None = None) -> tuple[float, str]:
+    """The fraction of ``spec``'s points ``proxy`` earns against ``variant`` (default: the template's), and the message."""
+    from grader.parameters import Parameters
+
     module = HIDDEN_CHECKS if spec.hidden else PUBLIC_CHECKS
     ctx = CheckContext(spec=spec, student=proxy, seed=seed, assignment="a1_math",
                        deadline=time.monotonic() + 30,
-                       reference_module=REF if spec.hidden else None)
+                       reference_module=REF if spec.hidden else None,
+                       variant=Parameters(DEFAULTS if variant is None else variant))
     try:
         outcome = getattr(module, spec.function)(ctx)
     except CheckFailed as exc:
@@ -122,9 +129,9 @@ def run_check(spec: CheckSpec, proxy: StudentProxy, seed: int = 123) -> tuple[fl
     return float(outcome), ""
 
 
-def grade(proxy: StudentProxy) -> dict[str, float]:
+def grade(proxy: StudentProxy, variant: dict[str, Any] | None = None) -> dict[str, float]:
     """Points per check."""
-    return {spec.name: spec.points * run_check(spec, proxy)[0] for spec in ASSIGNMENT.checks}
+    return {spec.name: spec.points * run_check(spec, proxy, variant=variant)[0] for spec in ASSIGNMENT.checks}
 
 
 def by_question(points: dict[str, float]) -> dict[str, float]:
@@ -144,7 +151,7 @@ SPECS = {spec.name: spec for spec in ASSIGNMENT.checks}
 def test_discounted_return_reference() -> None:
     assert REF.discounted_return([], 0.9) == 0.0
     assert REF.discounted_return([1.0, 1.0], 0.5) == 1.5
-    assert math.isclose(REF.discounted_return(REF.Q1_REWARDS, REF.Q1_GAMMA), -1 - 0.9 - 0.81 + 7.29)
+    assert math.isclose(REF.discounted_return(DEFAULTS["rewards_q1"], DEFAULTS["gamma_q1"]), -1 - 0.9 - 0.81 + 7.29)
     assert REF.discounted_return([3.0, 5.0], 0.0) == 3.0
     rng = np.random.default_rng(0)
     for _ in range(20):
@@ -176,10 +183,11 @@ def test_infinite_constant_return_reference() -> None:
 
 
 def test_steps_to_fraction_reference_by_summing() -> None:
-    steps = REF.steps_to_fraction(REF.Q3_GAMMA, REF.Q3_FRACTION)
-    target = REF.Q3_FRACTION * REF.infinite_constant_return(1.0, REF.Q3_GAMMA)
-    partial_sums = np.cumsum(REF.Q3_GAMMA ** np.arange(2000))  # partial_sums[T - 1] = sum of the first T
-    assert steps == int(np.argmax(partial_sums >= target)) + 1 == 459
+    for gamma, known in ((DEFAULTS["gamma_q3"], 459), (0.9, 44), (0.95, 90), (0.995, 919)):
+        steps = REF.steps_to_fraction(gamma, REF.Q3_FRACTION)
+        target = REF.Q3_FRACTION * REF.infinite_constant_return(1.0, gamma)
+        partial_sums = np.cumsum(gamma ** np.arange(2000))  # partial_sums[T - 1] = sum of the first T
+        assert steps == int(np.argmax(partial_sums >= target)) + 1 == known
 
 
 def test_markov_answer_is_consistent() -> None:
@@ -210,7 +218,7 @@ def test_policy_evaluation_matches_iterative_evaluation() -> None:
 
 
 def test_robot_mdp_is_well_formed() -> None:
-    P, R, pi, gamma = REF.robot_mdp()
+    P, R, pi, gamma = REF.robot_mdp(DEFAULTS)
     assert P.shape == (3, 2, 3) and R.shape == (3, 2) and pi.shape == (3, 2) and 0 < gamma < 1
     np.testing.assert_allclose(P.sum(axis=2), 1.0)
     np.testing.assert_allclose(pi.sum(axis=1), 1.0)
@@ -313,11 +321,13 @@ def test_reinforce_bandit_estimate_is_unbiased() -> None:
 
 
 def test_solution_data_cells_match_the_reference() -> None:
-    P, R, pi, gamma = REF.robot_mdp()
+    P, R, pi, gamma = REF.robot_mdp(DEFAULTS)
     for name, value in (("P", P), ("R", R), ("pi", pi)):
         np.testing.assert_array_equal(SOLUTION.ns[name], value)
     assert SOLUTION.ns["gamma"] == gamma
-    assert tuple(SOLUTION.ns["rewards_q1"]) == REF.Q1_REWARDS and SOLUTION.ns["gamma_q1"] == REF.Q1_GAMMA
+    assert SOLUTION.ns["rewards_q1"] == DEFAULTS["rewards_q1"] and SOLUTION.ns["gamma_q1"] == DEFAULTS["gamma_q1"]
+    assert SOLUTION.ns["gamma_q3"] == DEFAULTS["gamma_q3"]
+    assert read_nb(PRIVATE / "a1_math_solution.ipynb").metadata["rlgrade"]["parameters"] == DEFAULTS
 
 
 def test_solution_notebook_is_what_build_solution_writes() -> None:
@@ -486,7 +496,7 @@ def reinforce_bandit_estimate(logits, actions, rewards):
 WRONG_VARIANTS: dict[str, list[str]] = {
     "q1_value_is_number": ["G0_value = str(discounted_return(rewards_q1, gamma_q1))", "G0_value = [4.0]"],
     "q1_value_correct": ["G0_value = sum(rewards_q1)",
-                         WRONG_DISCOUNT + "G0_value = discounted_return(rewards_q1, 0.9)"],
+                         WRONG_DISCOUNT + "G0_value = discounted_return(rewards_q1, gamma_q1)"],
     "q1_function_simple": [WRONG_DISCOUNT],
     "q1_function_random": [WRONG_DISCOUNT],
     "q1_function_edge_cases": [LAST_REWARD_FIRST],
@@ -672,3 +682,67 @@ def test_sandboxed_grader_agrees_with_the_in_process_checks() -> None:
             in_process = grade(NotebookProxy.from_notebook(read_nb(path)))
             assert {t.name: t.score for t in result.tests} == pytest.approx(in_process), name
             assert result.score == EXPECTED_TOTAL.get(name, 0)
+
+
+# ====================================================================== per-student parameters
+
+VARIANT_CHECKS = ("q1_value_correct", "q3_steps_correct", "q5_value_correct", "q6_edge_cases", "q7_simple")
+"""The checks whose expected values depend on the student's parameters."""
+
+
+def _drawn(student: str) -> dict[str, Any]:
+    from grader.parameters import ParameterSource
+
+    return ParameterSource(ASSIGNMENT).draw(student).as_dict()
+
+
+def _rendered(path: Path, variant: dict[str, Any]) -> nbformat.NotebookNode:
+    from grader.transforms.per_student import render_parameters
+
+    return render_parameters(read_nb(path), variant)
+
+
+def test_parameters_are_well_posed_and_drawn_deterministically() -> None:
+    assert PARAMS.problems(DEFAULTS) == []
+    for k in range(20):
+        first, again = PARAMS.make_variant(np.random.default_rng(k)), PARAMS.make_variant(np.random.default_rng(k))
+        assert first == again and set(first) == set(DEFAULTS) and PARAMS.problems(first) == []
+    assert _drawn("alice") == _drawn("alice") != _drawn("bob")
+
+
+def test_template_data_cells_are_rendered_from_the_defaults() -> None:
+    from grader.transforms.per_student import parameterised_cells, render_text
+
+    template = read_nb(ASSIGNMENT.template_notebook)
+    cells = parameterised_cells(template)
+    assert [c.cell_type for _, c, _ in cells].count("code") == 3  # questions 1b, 3b and 5
+    for _, cell, text in cells:
+        assert cell.source == render_text(text, DEFAULTS)
+        assert cell.cell_type == "markdown" or cell.metadata["rlgrade"]["locked"] is True
+
+
+@pytest.mark.parametrize("student", ["alice", "bob", "student_0042"])
+def test_solution_and_examples_score_the_same_on_drawn_parameters(student: str) -> None:
+    variant = _drawn(student)
+    solution = NotebookProxy.from_notebook(_rendered(PRIVATE / "a1_math_solution.ipynb", variant))
+    assert sum(grade(solution, variant).values()) == 100
+    stored = {name: solution.get(name) for name in PARAMS.answers(variant)}
+    for name, value in PARAMS.answers(variant).items():
+        np.testing.assert_allclose(np.asarray(stored[name], dtype=float), value, rtol=1e-12)
+    for name, total in EXPECTED_TOTAL.items():
+        points = grade(NotebookProxy.from_notebook(_rendered(EXAMPLES / f"{name}.ipynb", variant)), variant)
+        assert by_question(points) == pytest.approx(EXPECTED_BY_QUESTION[name]), name
+        assert sum(points.values()) == pytest.approx(total)
+
+
+@pytest.mark.parametrize("name", VARIANT_CHECKS)
+def test_variant_checks_grade_against_the_students_own_parameters(name: str) -> None:
+    alice, bob = _drawn("alice"), _drawn("bob")
+    alices_notebook = NotebookProxy.from_notebook(_rendered(PRIVATE / "a1_math_solution.ipynb", alice))
+    assert run_check(SPECS[name], alices_notebook, variant=alice)[0] == 1.0
+    for code in WRONG_VARIANTS[name]:
+        assert run_check(SPECS[name], alices_notebook.with_code(code), variant=alice)[0] == 0.0, code
+    if name in ("q1_value_correct", "q3_steps_correct", "q5_value_correct"):
+        # Alice's stored answers are wrong for Bob's numbers.
+        fraction, message = run_check(SPECS[name], alices_notebook, variant=bob)
+        assert fraction == 0.0 and message

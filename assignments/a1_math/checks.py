@@ -248,20 +248,24 @@ def check_q6_simple(ctx: CheckContext) -> None:
 
 
 def check_q7_simple(ctx: CheckContext) -> None:
-    """``tabular_cem_update`` on four elite pairs; state 2 is never visited."""
-    states, actions = [0, 0, 1, 0], [1, 1, 0, 0]
-    expected = np.array([[1 / 3, 2 / 3], [1.0, 0.0], [0.5, 0.5]])
-    what = "tabular_cem_update([0, 0, 1, 0], [1, 1, 0, 0], 3, 2)"
-    got = ctx.expect_shape(ctx.student.call("tabular_cem_update", states, actions, 3, 2), (3, 2), what=what)
+    """``tabular_cem_update`` on the question's example (the student's own: ``ctx.variant``), with an unvisited state.
+
+    The example, its result and the elite counts (for the hints) are stored in the student's parameters.
+    """
+    v = ctx.variant
+    states, actions, n_states, n_actions = v["q7_states"], v["q7_actions"], v["q7_n_states"], v["q7_n_actions"]
+    expected, counts = np.array(v["q7_policy"]), np.array(v["q7_counts"])
+    what = f"tabular_cem_update({states}, {actions}, {n_states}, {n_actions})"
+    got = ctx.expect_shape(ctx.student.call("tabular_cem_update", states, actions, n_states, n_actions),
+                           (n_states, n_actions), what=what)
     if _same(got, expected):
         return
+    unvisited = [s for s in range(n_states) if counts[s].sum() == 0]
     hint = _first_hint(got, [
-        (np.array([[1.0, 2.0], [1.0, 0.0], [0.0, 0.0]]),
-         "These are counts: divide each row by the number of elite pairs in that state."),
-        (np.array([[1 / 3, 2 / 3], [1.0, 0.0], [0.0, 0.0]]),
-         "State 2 appears in no elite pair: its row should stay uniform, 1 / n_actions."),
-        (np.array([[0.25, 0.5], [0.25, 0.0], [0.0, 0.0]]),
-         "Normalise per state (each row sums to 1), not by the total number of pairs."),
+        (counts, "These are counts: divide each row by the number of elite pairs in that state."),
+        (np.where(counts.sum(axis=1, keepdims=True) > 0, expected, 0.0),
+         f"State {unvisited[0]} appears in no elite pair: its row should stay uniform, 1 / n_actions."),
+        (counts / len(states), "Normalise per state (each row sums to 1), not by the total number of pairs."),
     ])
     raise CheckFailed(f"{what}: expected {describe(expected)}, got {describe(got)}.{hint}")
 

@@ -104,7 +104,7 @@ def parameters_id(values: Mapping[str, Any]) -> str:
     >>> parameters_id({"b": 1, "a": [0.5]}) == parameters_id({"a": [0.5], "b": 1})
     True
     """
-    text = json.dumps(values, sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=False)
+    text = json.dumps(dict(values), sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=False)
     return hashlib.sha256(text.encode("ascii")).hexdigest()[:12]
 
 
@@ -136,6 +136,7 @@ def render_parameters(nb: Any, values: Mapping[str, Any], *, student: str | None
     Raises:
         ConfigError: a placeholder names no parameter; the message names the cell.
     """
+    values = dict(values)
     out = copy.deepcopy(nbformat.from_dict(nb))
     for index, cell, text in parameterised_cells(out):
         where = f"cell {index} ({cell.get('id') or cell.get('cell_type')})"
@@ -144,7 +145,7 @@ def render_parameters(nb: Any, values: Mapping[str, Any], *, student: str | None
             cell["outputs"] = []
             cell["execution_count"] = None
     meta = out.metadata.setdefault("rlgrade", {})
-    meta["parameters"] = copy.deepcopy(dict(values))
+    meta["parameters"] = copy.deepcopy(values)
     meta["parameters_id"] = parameters_id(values)
     if student is None:
         meta.pop("student", None)

@@ -13,6 +13,13 @@ framework replaces every such region by ``# YOUR CODE HERE`` and
 ``raise NotImplementedError()`` to make the student template. Everything
 outside the regions (imports, data, signatures, docstrings) reaches students
 as written.
+
+The data of questions 1b, 3b, 5 and 7 are per-student parameters
+(``parameters.py``): their cells are written with ``{{name}}`` placeholders,
+kept in the cell's metadata (``rlgrade.parameterised_source``), and shown
+here rendered with the common template's numbers (``parameters.DEFAULTS``).
+The data cells are locked: the grader restores them from the student's own
+parameters before a submission runs.
 """
 
 from __future__ import annotations
@@ -34,6 +41,20 @@ def code(text: str) -> nbformat.NotebookNode:
     return new_code_cell(text.strip("\n"))
 
 
+def md_with_parameters(text: str) -> nbformat.NotebookNode:
+    """A markdown cell that quotes per-student parameters (``{{name}}``): rendered for each student."""
+    cell = md(text)
+    cell.metadata["rlgrade"] = {"parameterised_source": cell.source}
+    return cell
+
+
+def data(text: str) -> nbformat.NotebookNode:
+    """A locked code cell defining per-student data (``{{name}}``): restored from the student's own parameters."""
+    cell = code(text)
+    cell.metadata["rlgrade"] = {"locked": True, "parameterised_source": cell.source}
+    return cell
+
+
 INTRO = r"""
 # Assignment 1: the mathematics of reinforcement learning
 
@@ -47,8 +68,9 @@ log-derivative trick behind REINFORCE. There are 10 questions of 10 points each.
   `raise NotImplementedError()` below it.
 * Keep the names, the arguments and their order exactly as given: the grader calls your functions
   and reads your variables by name.
-* Do not edit the cells that define data (the rewards of question 1, the MDP of question 5). The
-  grader uses its own copy of the data anyway.
+* The numbers of questions 1b, 3b, 5 and 7 are **your own**: every student gets different ones, and
+  your answers are graded against yours. Do not edit the cells that define them (they say
+  "do not edit"): the grader restores them from your own numbers before it runs your notebook.
 * Only `numpy` is available. The notebook must not read files or use the network.
 * Before you submit, choose *Restart kernel and run all cells*. The grader runs your notebook from top
   to bottom in a fresh Python process; a cell that raises an error leaves the names it should define
@@ -89,15 +111,16 @@ of the rewards.
 **1a.** Write `discounted_return(rewards, gamma)`. `rewards` is a list or a 1-D numpy array (it may be
 empty: an empty episode earns $0$); return $G_0$ as a float.
 
-**1b.** A robot pays $-1$ for each of its first three moves and receives $+10$ at the fourth step, when
-it reaches its goal: the rewards are `rewards_q1 = [-1, -1, -1, 10]`, with $\gamma = 0.9$. Store the
-discounted return of this episode in `G0_value` (you may call your function).
+**1b.** A robot pays a cost for each of its moves and receives a reward at the step when it reaches its
+goal. With your numbers, the rewards of its episode are `rewards_q1 = {{rewards_q1}}` and the discount
+is $\gamma = {{gamma_q1}}$ (the cell below defines both). Store the discounted return of this episode in
+`G0_value` (you may call your function).
 """
 
 Q1_DATA = """
-# Question 1b: the robot's episode (do not edit).
-rewards_q1 = [-1.0, -1.0, -1.0, 10.0]
-gamma_q1 = 0.9
+# Question 1b: the robot's episode, your own numbers (do not edit).
+rewards_q1 = {{rewards_q1}}
+gamma_q1 = {{gamma_q1}}
 """
 
 Q1_FUNCTION = '''
@@ -120,7 +143,7 @@ def discounted_return(rewards, gamma):
 
 Q1_VALUE = """
 ### BEGIN SOLUTION
-G0_value = discounted_return(rewards_q1, gamma_q1)  # -1 - 0.9 - 0.81 + 7.29 = 4.58
+G0_value = discounted_return(rewards_q1, gamma_q1)  # [-1, -1, -1, 10] and 0.9: -1 - 0.9 - 0.81 + 7.29 = 4.58
 ### END SOLUTION
 """
 
@@ -185,10 +208,16 @@ the *effective horizon*: a discount of $0.99$ values the future roughly like an 
 **3a.** Write `infinite_constant_return(r, gamma)`, returning $r / (1-\gamma)$ as a float. If `gamma`
 is not in $[0, 1)$ it raises `ValueError` (with a message saying why).
 
-**3b.** Take $\gamma = 0.99$ and a constant reward $r > 0$. What is the smallest number of steps $T$
-such that the return of the first $T$ rewards $r_0, \dots, r_{T-1}$ is at least 99% of the infinite
-return? Store this integer in `steps_to_99_percent`. (Solve the inequality with logarithms, round in
-the right direction, and check your answer by summing numerically.)
+**3b.** Take your discount $\gamma = {{gamma_q3}}$ (`gamma_q3`, defined in the cell below) and a constant
+reward $r > 0$. What is the smallest number of steps $T$ such that the return of the first $T$ rewards
+$r_0, \dots, r_{T-1}$ is at least 99% of the infinite return? Store this integer in
+`steps_to_99_percent`. (Solve the inequality with logarithms, round in the right direction, and check
+your answer by summing numerically.)
+"""
+
+Q3_DATA = """
+# Question 3b: your discount (do not edit).
+gamma_q3 = {{gamma_q3}}
 """
 
 Q3_FUNCTION = '''
@@ -214,8 +243,8 @@ def infinite_constant_return(r, gamma):
 
 Q3_VALUE = """
 ### BEGIN SOLUTION
-# 1 - gamma^T >= 0.99  <=>  gamma^T <= 0.01  <=>  T >= log(0.01) / log(0.99) = 458.2...
-steps_to_99_percent = int(np.ceil(np.log(0.01) / np.log(0.99)))
+# 1 - gamma^T >= 0.99  <=>  gamma^T <= 0.01  <=>  T >= log(0.01) / log(gamma) (458.2... for gamma = 0.99)
+steps_to_99_percent = int(np.ceil(np.log(0.01) / np.log(gamma_q3)))
 ### END SOLUTION
 """
 
@@ -294,21 +323,22 @@ $$V^\pi = R_\pi + \gamma P_\pi V^\pi \quad\Longleftrightarrow\quad (I - \gamma P
 
 which has exactly one solution when $\gamma < 1$.
 
-**The cleaning robot.** States: 0 = battery high, 1 = battery low, 2 = battery flat. Actions:
-0 = clean, 1 = recharge (go back to the dock). Cleaning earns 2; a flat robot cannot move, and
-someone has to carry it to the dock, which costs $-5$. The discount is $\gamma = 0.9$.
+**The cleaning robot** (with your own numbers). States: 0 = battery high, 1 = battery low, 2 = battery
+flat. Actions: 0 = clean, 1 = recharge (go back to the dock). Cleaning earns {{r_clean:g}}; a flat robot
+cannot move, and someone has to carry it to the dock, which costs ${{r_rescue:g}}$. The discount is
+$\gamma = {{robot_gamma}}$.
 
 | state | action | next state: high, low, flat | reward |
 |---|---|---|---|
-| 0 high | 0 clean | 0.7, 0.3, 0 | 2 |
+| 0 high | 0 clean | {{p_stay_high}}, {{p_drain}}, 0 | {{r_clean:g}} |
 | 0 high | 1 recharge | 1, 0, 0 | 0 |
-| 1 low | 0 clean | 0, 0.6, 0.4 | 2 |
+| 1 low | 0 clean | 0, {{p_stay_low}}, {{p_flat}} | {{r_clean:g}} |
 | 1 low | 1 recharge | 1, 0, 0 | 0 |
 | 2 flat | 0 clean | 0, 0, 1 | 0 |
-| 2 flat | 1 recharge | 1, 0, 0 | $-5$ |
+| 2 flat | 1 recharge | 1, 0, 0 | ${{r_rescue:g}}$ |
 
-The robot's current policy `pi` cleans with probability 0.9 when the battery is high, 0.5 when it is
-low, and always asks for help when the battery is flat.
+The robot's current policy `pi` cleans with probability {{pi_high_clean}} when the battery is high,
+{{pi_low_clean}} when it is low, and always asks for help when the battery is flat.
 
 **5a.** Write `policy_evaluation(P, R, policy, gamma)`, returning $V^\pi$ as an array of shape
 $(n_S,)$ for *any* finite MDP given as arrays (not only the robot). Build $R_\pi$ and $P_\pi$ (for
@@ -319,22 +349,22 @@ is faster and more accurate than inverting the matrix.
 """
 
 Q5_DATA = """
-# The cleaning robot (do not edit). States: 0 = high, 1 = low, 2 = flat battery.
+# The cleaning robot, your own numbers (do not edit). States: 0 = high, 1 = low, 2 = flat battery.
 # Actions: 0 = clean, 1 = recharge. P[s, a, s2] = p(s2 | s, a), R[s, a] = expected reward.
 P = np.zeros((3, 2, 3))
-P[0, 0] = [0.7, 0.3, 0.0]
+P[0, 0] = [{{p_stay_high}}, {{p_drain}}, 0.0]
 P[0, 1] = [1.0, 0.0, 0.0]
-P[1, 0] = [0.0, 0.6, 0.4]
+P[1, 0] = [0.0, {{p_stay_low}}, {{p_flat}}]
 P[1, 1] = [1.0, 0.0, 0.0]
 P[2, 0] = [0.0, 0.0, 1.0]
 P[2, 1] = [1.0, 0.0, 0.0]
-R = np.array([[2.0, 0.0],
-              [2.0, 0.0],
-              [0.0, -5.0]])
-pi = np.array([[0.9, 0.1],
-               [0.5, 0.5],
+R = np.array([[{{r_clean}}, 0.0],
+              [{{r_clean}}, 0.0],
+              [0.0, {{r_rescue}}]])
+pi = np.array([[{{pi_high_clean}}, {{pi_high_recharge}}],
+               [{{pi_low_clean}}, {{pi_low_recharge}}],
                [0.0, 1.0]])
-gamma = 0.9
+gamma = {{robot_gamma}}
 """
 
 Q5_FUNCTION = '''
@@ -441,8 +471,8 @@ other; possibly empty). Return the new policy, an array of shape `(n_states, n_a
 sum to 1. (In Assignment 2 the same update appears as `get_new_policy(elite_states, elite_actions)`
 for the Taxi environment.)
 
-Example: `elite_states = [0, 0, 1, 0]`, `elite_actions = [1, 1, 0, 0]`, 3 states and 2 actions give
-`[[1/3, 2/3], [1, 0], [0.5, 0.5]]`.
+Example (your own): `elite_states = {{q7_states}}`, `elite_actions = {{q7_actions}}`, {{q7_n_states}}
+states and {{q7_n_actions}} actions give `{{q7_policy_text!s}}`.
 """
 
 Q7_FUNCTION = '''
@@ -616,13 +646,13 @@ def build() -> nbformat.NotebookNode:
     """The solution notebook, cell by cell in reading order."""
     cells = [
         md(INTRO), code(IMPORTS),
-        md(Q1_TEXT), code(Q1_DATA), code(Q1_FUNCTION), code(Q1_VALUE),
+        md_with_parameters(Q1_TEXT), data(Q1_DATA), code(Q1_FUNCTION), code(Q1_VALUE),
         md(Q2_TEXT), code(Q2_FUNCTION),
-        md(Q3_TEXT), code(Q3_FUNCTION), code(Q3_VALUE),
+        md_with_parameters(Q3_TEXT), code(Q3_FUNCTION), data(Q3_DATA), code(Q3_VALUE),
         md(Q4_TEXT), code(Q4_VALUE),
-        md(Q5_TEXT), code(Q5_DATA), code(Q5_FUNCTION), code(Q5_VALUE),
+        md_with_parameters(Q5_TEXT), data(Q5_DATA), code(Q5_FUNCTION), code(Q5_VALUE),
         md(Q6_TEXT), code(Q6_FUNCTION),
-        md(Q7_TEXT), code(Q7_FUNCTION),
+        md_with_parameters(Q7_TEXT), code(Q7_FUNCTION),
         md(Q8_TEXT), code(Q8_FUNCTION),
         md(Q9_TEXT), code(Q9_FUNCTION),
         md(Q10_TEXT), code(Q10_FUNCTION),
@@ -637,8 +667,22 @@ def build() -> nbformat.NotebookNode:
     # Stable cell ids keep the committed file identical from one build to the next.
     for i, cell in enumerate(nb.cells):
         cell["id"] = f"a1-cell-{i:02d}"
+    # The common template's numbers; each student's notebook is rendered with their own (grader.parameters).
+    from grader.transforms.per_student import render_parameters  # noqa: PLC0415
+
+    nb = render_parameters(nb, _defaults())
     nbformat.validate(nb)
     return nb
+
+
+def _defaults() -> dict:
+    import importlib.util  # noqa: PLC0415
+
+    spec = importlib.util.spec_from_file_location("a1_math_parameters_for_build", HERE / "parameters.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.DEFAULTS
 
 
 def main() -> None:

@@ -4,7 +4,9 @@ Private: they run in the grader process with ``ctx.reference`` set to
 ``reference.py`` and never reach students. Their messages say which kind of
 input failed (and show the input) but never the expected value. Random
 inputs come from ``ctx.rng``, which is seeded per check and student, so a
-regrade draws the same inputs.
+regrade draws the same inputs. The data of questions 1b, 3b and 5 are the
+student's own parameters, ``ctx.variant`` (``parameters.py``): the expected
+answers are computed from them with the reference.
 """
 
 from __future__ import annotations
@@ -62,13 +64,14 @@ def _options(ctx: CheckContext) -> set[int]:
 
 
 def check_q1_value_correct(ctx: CheckContext) -> None:
-    """``G0_value`` is the discounted return of the robot's episode in question 1b."""
-    expected = ctx.reference.discounted_return(ctx.reference.Q1_REWARDS, ctx.reference.Q1_GAMMA)
+    """``G0_value`` is the discounted return of the student's own robot episode in question 1b."""
+    rewards, gamma = ctx.variant["rewards_q1"], ctx.variant["gamma_q1"]
+    expected = ctx.reference.discounted_return(rewards, gamma)
     try:
         ctx.expect_close(ctx.student.get("G0_value"), expected, what="G0_value")
     except CheckFailed as exc:
-        exc.message += (" The episode has rewards -1, -1, -1, 10 at steps 0 to 3 and gamma = 0.9: "
-                        "G_0 = sum_t gamma^t r_t, with the first reward not discounted.")
+        exc.message += (f" Your episode has the rewards {describe(rewards)} at steps 0 to {len(rewards) - 1} and "
+                        f"gamma = {gamma}: G_0 = sum_t gamma^t r_t, with the first reward not discounted.")
         raise
 
 
@@ -133,12 +136,13 @@ def check_q3_edge_cases(ctx: CheckContext) -> None:
 
 def check_q3_steps_correct(ctx: CheckContext) -> None:
     """``steps_to_99_percent`` is the smallest T whose truncated return reaches 99% of the infinite one."""
-    expected = ctx.reference.steps_to_fraction(ctx.reference.Q3_GAMMA, ctx.reference.Q3_FRACTION)
+    expected = ctx.reference.steps_to_fraction(ctx.variant["gamma_q3"], ctx.reference.Q3_FRACTION)
     got = as_number(ctx.student.get("steps_to_99_percent"), what="steps_to_99_percent")
     if got != expected:
         raise CheckFailed(f"steps_to_99_percent = {describe(got)} is not the expected answer. The first T rewards "
                           "r_0, ..., r_{T-1} sum to r (1 - gamma^T) / (1 - gamma): find the smallest integer T "
-                          "with 1 - gamma^T >= 0.99, and check it by summing numerically.")
+                          f"with 1 - gamma^T >= 0.99 for your gamma_q3 = {ctx.variant['gamma_q3']}, and check it by "
+                          "summing numerically.")
 
 
 # ----------------------------------------------------------------- question 4
@@ -165,8 +169,8 @@ def check_q4_pong(ctx: CheckContext) -> None:
 
 
 def check_q5_value_correct(ctx: CheckContext) -> None:
-    """``V_pi`` is the value of the robot's policy ``pi``."""
-    P, R, pi, gamma = ctx.reference.robot_mdp()
+    """``V_pi`` is the value of the policy ``pi`` of the student's own cleaning robot."""
+    P, R, pi, gamma = ctx.reference.robot_mdp(ctx.variant)
     ctx.expect_close(ctx.student.get("V_pi"), ctx.reference.policy_evaluation(P, R, pi, gamma), what="V_pi")
 
 
@@ -245,9 +249,9 @@ def _expect_optimal(ctx: CheckContext, policy: Any, mdp: tuple[np.ndarray, np.nd
 
 
 def check_q6_edge_cases(ctx: CheckContext) -> None:
-    """``value_iteration`` with gamma = 0, with a single action, and on the cleaning robot."""
+    """``value_iteration`` with gamma = 0, with a single action, and on the student's own cleaning robot."""
     random_P, random_R = _mdp(ctx.rng)
-    robot_P, robot_R, _, robot_gamma = ctx.reference.robot_mdp()
+    robot_P, robot_R, _, robot_gamma = ctx.reference.robot_mdp(ctx.variant)
     cases = (("gamma = 0", (random_P, random_R, 0.0)),
              ("an MDP with a single action", (random_P[:, :1], random_R[:, :1], 0.8)),
              ("the cleaning robot", (robot_P, robot_R, robot_gamma)))

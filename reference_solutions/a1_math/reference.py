@@ -13,18 +13,15 @@ MDPs are arrays ``P[s, a, s']`` (transition probabilities), ``R[s, a]``
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
 # ----------------------------------------------------------------- question data
+# The numbers of questions 1b, 3b, 5 and 7 are per-student parameters (``parameters.py``): the hidden
+# checks read them from ``ctx.variant`` and compute the expected answers with the functions below.
 
-Q1_REWARDS: tuple[float, ...] = (-1.0, -1.0, -1.0, 10.0)
-"""Rewards of the episode in question 1 (given in the notebook too)."""
-Q1_GAMMA = 0.9
-
-Q3_GAMMA = 0.99
-"""Discount of question 3's "effective horizon" part."""
 Q3_FRACTION = 0.99
 """Fraction of the infinite return the truncated return must reach."""
 
@@ -36,26 +33,26 @@ MARKOV_STATES = frozenset({1, 3, 4, 6})
 """Answer of question 4: the options whose state representation is Markov."""
 
 
-def robot_mdp() -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-    """The cleaning-robot MDP of questions 5 and 6: ``(P, R, pi, gamma)``.
+def robot_mdp(p: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """The cleaning-robot MDP of questions 5 and 6 with a student's parameters ``p``: ``(P, R, pi, gamma)``.
 
     States: 0 = battery high, 1 = battery low, 2 = battery flat.
-    Actions: 0 = clean, 1 = go to the dock and recharge.
+    Actions: 0 = clean, 1 = go to the dock and recharge. The notebook's data cell builds the same arrays.
     """
     P = np.zeros((3, 2, 3))
-    P[0, 0] = [0.7, 0.3, 0.0]  # cleaning drains a full battery now and then
+    P[0, 0] = [p["p_stay_high"], p["p_drain"], 0.0]  # cleaning drains a full battery now and then
     P[0, 1] = [1.0, 0.0, 0.0]
-    P[1, 0] = [0.0, 0.6, 0.4]  # cleaning on a low battery may flatten it
+    P[1, 0] = [0.0, p["p_stay_low"], p["p_flat"]]  # cleaning on a low battery may flatten it
     P[1, 1] = [1.0, 0.0, 0.0]
     P[2, 0] = [0.0, 0.0, 1.0]  # a flat robot cannot move
     P[2, 1] = [1.0, 0.0, 0.0]  # ... until someone carries it to the dock
-    R = np.array([[2.0, 0.0],
-                  [2.0, 0.0],
-                  [0.0, -5.0]])
-    pi = np.array([[0.9, 0.1],
-                   [0.5, 0.5],
+    R = np.array([[p["r_clean"], 0.0],
+                  [p["r_clean"], 0.0],
+                  [0.0, p["r_rescue"]]])
+    pi = np.array([[p["pi_high_clean"], p["pi_high_recharge"]],
+                   [p["pi_low_clean"], p["pi_low_recharge"]],
                    [0.0, 1.0]])
-    return P, R, pi, 0.9
+    return P, R, pi, float(p["robot_gamma"])
 
 
 # ----------------------------------------------------------------- returns

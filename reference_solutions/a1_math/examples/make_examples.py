@@ -98,7 +98,7 @@ WRONG_ANSWERS: dict[str, str | None] = {
     # The series started at gamma * r, and no check of gamma.
     "infinite_constant_return": "return r * gamma / (1 - gamma)",
     # Rounded down instead of up.
-    "steps_to_99_percent": "steps_to_99_percent = int(np.log(0.01) / np.log(0.99))",
+    "steps_to_99_percent": "steps_to_99_percent = int(np.log(0.01) / np.log(gamma_q3))",
     # Only the "minimal" representations: misses the history and the image.
     "markov_states": "markov_states = {3, 6}",
     # P_pi transposed: columns instead of rows index the current state.
