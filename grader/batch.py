@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from grader.config import Assignment
+from grader.copies import class_parameters
 from grader.errors import UsageError
 from grader.feedback import write_feedback
 from grader.gradebook import Gradebook
@@ -131,7 +132,12 @@ class BatchGrader:
                         on_event("skip", sub, None)
                 else:
                     todo.append(sub)
+            # Per-student parameters: who in the class holds whose numbers (grader.copies).
+            copies = class_parameters(self.assignment, sorted({s.student for s in submissions}
+                                                              | set(book.students(self.assignment.name)))) if todo else None
             for sub, result in self._grade_all(todo, forbidden, on_event):
+                if copies is not None:
+                    result = copies.annotate(result)
                 result = self._store(book, sub, result, policy)
                 if result.status == "failed":
                     summary.failed += 1

@@ -427,6 +427,14 @@ class _Session:
     baselines: dict[str, _Baseline] = field(default_factory=dict)
     sources: dict[str, str] = field(default_factory=dict)
     """Check name -> its function's source (to attribute uncovered mutants to questions)."""
+    variant: Any = None
+    """Per-student parameters the checks see: the common template's (``grader.parameters.default_parameters``)."""
+
+    def __post_init__(self) -> None:
+        if self.variant is None:
+            from grader.parameters import default_parameters  # noqa: PLC0415
+
+            self.variant = default_parameters(self.assignment)
 
     def module(self, tree: ast.Module) -> dict[str, Any]:
         return _exec_module(compile(tree, self.filename, "exec"), self.path, f"rlgrade_mutant.{self.assignment.name}")
@@ -437,7 +445,7 @@ class _Session:
         ctx = CheckContext(spec=spec, student=LocalStudent(namespace), seed=self.plan.check(spec.name),
                            assignment=self.assignment.name, deadline=time.monotonic() + budget,
                            reference_module=self.checks.reference if spec.hidden else None,
-                           data_dir=self.assignment.public_dir)
+                           data_dir=self.assignment.public_dir, variant=self.variant)
         with warnings.catch_warnings():
             # In the sandbox a student's warnings are printed; here they must not turn into errors (-W error).
             warnings.simplefilter("ignore")

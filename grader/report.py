@@ -11,7 +11,9 @@ Sections: summary (submissions, mean, median, highest and lowest score),
 score histogram, pass rate per check (table and chart), failures by kind per
 check (wrong answer, error, timeout, not run), the slowest submissions,
 submissions that could not be graded, similar pairs with their shared code
-side by side, and late submissions. The same inputs give the same page, byte
+side by side (and, for an assignment with per-student parameters, the
+submissions holding another student's numbers or answers,
+:mod:`grader.copies`), and late submissions. The same inputs give the same page, byte
 for byte, except the one line ``<p class="generated">Generated at ...</p>``.
 """
 
@@ -25,7 +27,7 @@ import re
 import statistics
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -39,6 +41,9 @@ from grader.gradebook import Gradebook
 from grader.results import CheckResult, SubmissionResult, write_bytes_atomic
 from grader.scoring import format_duration
 from grader.similarity import Pair, find_similar, template_code
+
+if TYPE_CHECKING:
+    from grader.copies import ParameterMatch
 
 __all__ = ["FAILURE_KINDS", "failure_kind", "render_class_report", "similarity_settings", "write_class_report"]
 
@@ -94,13 +99,17 @@ def failure_kind(check: CheckResult) -> str:
 def render_class_report(assignment: Assignment, rows: Sequence[SubmissionResult],
                         similar_pairs: Sequence[Pair] = (), *,
                         grades: Mapping[str, Mapping[str, Any]] | None = None,
-                        generated_at: str | None = None) -> str:
+                        generated_at: str | None = None,
+                        parameter_matches: Sequence[ParameterMatch] | None = None) -> str:
     """Render the class report as a self-contained HTML document.
 
     Args:
         assignment: the assignment (title, checks in order, max score).
         rows: the result of each student's current submission.
         similar_pairs: from :func:`grader.similarity.find_similar`.
+        parameter_matches: submissions holding another student's per-student parameters or
+            answers (:meth:`grader.copies.ClassParameters.matches`); ``None`` when the assignment
+            has no per-student parameters.
         grades: student id to their :meth:`Gradebook.effective_scores` row;
             when given, scores are final ones (overrides and late penalty
             applied) and the late section is shown.
@@ -119,6 +128,7 @@ def render_class_report(assignment: Assignment, rows: Sequence[SubmissionResult]
         _slowest(results),
         _failed(results),
         _similarity(similar_pairs),
+        _parameter_matches(parameter_matches, rows),
     ]
     if grades:
         parts.append(_late(grades))
@@ -131,7 +141,7 @@ def render_class_report(assignment: Assignment, rows: Sequence[SubmissionResult]
 
 def write_class_report(book: Gradebook, assignment: Assignment, out_dir: Path,
                        submissions_code: Mapping[str, str] | None = None, *, template: str | None = None,
-                       generated_at: str | None = None) -> Path:
+                       generated_at: str | None = None, students: Sequence[str] = ()) -> Path:
     """Write ``out_dir/report.html`` for the students' current submissions and return its path.
 
     Args:
@@ -145,6 +155,8 @@ def write_class_report(book: Gradebook, assignment: Assignment, out_dir: Path,
         template: the template's code; default the code cells of
             ``assignment.template_notebook``.
         generated_at: see :func:`render_class_report`.
+        students: more students of the class (a roster) whose per-student parameters a
+            submission may hold, besides those with a submission.
     """
     current = book.effective_scores(assignment.name)
     grades = {g["student"]: g for g in current}
@@ -154,7 +166,14 @@ def write_class_report(book: Gradebook, assignment: Assignment, out_dir: Path,
         code = {s: c for s, c in submissions_code.items() if s in grades}
         given = template if template is not None else template_code(assignment.template_notebook)
         pairs = find_similar(code, given, **similarity_settings(assignment))
-    page = render_class_report(assignment, rows, pairs, grades=grades, generated_at=generated_at)
+    matches = None
+    if assignment.parameters is not None:
+        from grader.copies import class_parameters  # noqa: PLC0415
+
+        known = class_parameters(assignment, sorted({*grades, *students}))
+        matches = [m for r in rows for m in known.matches(r.student, r.parameters)] if known is not None else []
+    page = render_class_report(assignment, rows, pairs, grades=grades, generated_at=generated_at,
+                               parameter_matches=matches)
     path = Path(out_dir) / "report.html"
     write_bytes_atomic(path, page.encode("utf-8"))
     return path
@@ -295,6 +314,24 @@ def _similarity(pairs: Sequence[Pair]) -> str:
     if len(pairs) > _MAX_PAIRS:
         parts.append(f'<p class="muted">{len(pairs) - _MAX_PAIRS} more pairs not shown.</p>')
     return "".join(parts)
+
+
+def _parameter_matches(matches: Sequence[ParameterMatch] | None, rows: Sequence[SubmissionResult]) -> str:
+    if matches is None:
+        return ""
+    head = "<h3>Per-student parameters: submissions holding another student's numbers</h3>"
+    if not matches:
+        return (head + "<p>No submission holds another student's parameters (data cells) or their answers "
+                "instead of its own.</p>")
+    held = {r.student: (r.parameters or {}).get("data_cells", "") for r in rows}
+    body = "".join(
+        f"<tr><td>{_esc(m.student)}</td><td>{_esc(m.other)}</td><td>{_esc(', '.join(m.evidence))}</td>"
+        f"<td>{_esc(held.get(m.student, ''))}</td></tr>" for m in matches)
+    return (f"{head}<p class=\"muted\">Every student's numbers are their own, so a submission whose data cells are "
+            "exactly those released to another student, or whose stored answers are wrong for its own numbers but "
+            "right for another student's, is a reason to look. Answers that many students' numbers share are not "
+            "counted.</p><table><thead><tr><th>Submission of</th><th>Holds the parameters of</th><th>Evidence</th>"
+            f"<th>Its data cells</th></tr></thead><tbody>{body}</tbody></table>")
 
 
 def _late(grades: Mapping[str, Mapping[str, Any]]) -> str:

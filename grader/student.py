@@ -5,8 +5,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from typing import Any
+
 from grader.config import Course
-from grader.errors import UsageError
+from grader.errors import GraderError, UsageError
 from grader.grading import AssignmentGrader
 from grader.results import SubmissionResult
 
@@ -139,16 +141,52 @@ def check_in_notebook(question: str | None = None, notebook: str | None = None, 
     checks = load_checks(spec, hidden=False)
     proxy = LocalStudent(shell.user_ns)
     plan = SeedPlan(spec.seed, spec.name, "local")
+    variant = _kernel_parameters(spec, shell.user_ns)
     results = []
     for c in spec.checks:
         if c.hidden or (question and question not in (c.question, c.name)):
             continue
         ctx = CheckContext(spec=c, student=proxy, seed=plan.check(c.name), assignment=spec.name,
-                           deadline=time.monotonic() + (c.timeout_s or spec.limits.check_timeout_s))
+                           deadline=time.monotonic() + (c.timeout_s or spec.limits.check_timeout_s), variant=variant)
         results.append(run_check(c, checks.functions[c.name], ctx))
     if not results:
         raise UsageError(f"{spec.name} has no public checks for {question!r}")
     return CheckReport(spec.name, results)
+
+
+def _kernel_parameters(spec: Any, user_ns: dict[str, Any]) -> Any:
+    """The per-student parameters of the notebook being edited, read from its file's metadata.
+
+    The kernel does not know its notebook's file: Jupyter names it in ``JPY_SESSION_NAME`` (and
+    ipykernel in ``__session__``, VS Code in ``__vsc_ipynb_file__``); otherwise the notebooks of the
+    working folder that belong to the assignment are read, and used if they all hold the same parameters.
+    """
+    import os  # noqa: PLC0415
+
+    from grader.notebook import read_notebook  # noqa: PLC0415
+    from grader.parameters import Parameters, UnknownParameters, notebook_parameters  # noqa: PLC0415
+
+    if spec.parameters is None:
+        return Parameters({})
+    named = [os.environ.get("JPY_SESSION_NAME"), user_ns.get("__session__"), user_ns.get("__vsc_ipynb_file__")]
+    files = [Path(n) for n in named if isinstance(n, str) and n.endswith(".ipynb") and Path(n).is_file()]
+    candidates = files[:1] or sorted(Path.cwd().glob("*.ipynb"))
+    found: dict[str, Any] = {}
+    for path in candidates:
+        try:
+            nb, _ = read_notebook(path)
+        except GraderError:
+            continue
+        if (nb.metadata.get("rlgrade") or {}).get("assignment") not in (None, spec.name):
+            continue
+        mine = notebook_parameters(nb)
+        if mine is not None:
+            found.setdefault(mine.id, mine)
+    if len(found) == 1:
+        return next(iter(found.values()))
+    why = ("this kernel could not tell which notebook file it runs" if not found else
+           "several notebooks in this folder hold different parameters")
+    return UnknownParameters(why)
 
 
 def _course_default() -> Course:

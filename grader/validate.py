@@ -111,9 +111,12 @@ def seed_sweep(assignment: Assignment, n_seeds: int, *, console: object | None =
 
     if assignment.solution_notebook is None:
         return [ValidationItem("seed sweep", False, "no solution notebook")]
+    from grader.parameters import default_parameters  # noqa: PLC0415
+
     checks = load_checks(assignment)
     specs = [c for c in assignment.checks if c.kind == "performance"] or list(assignment.checks)
     namespace = namespace_of_notebook(assignment.solution_notebook)
+    variant = default_parameters(assignment)  # what the solution notebook's data cells hold
     items = []
     for spec in specs:
         fractions: list[float] = []
@@ -123,7 +126,7 @@ def seed_sweep(assignment: Assignment, n_seeds: int, *, console: object | None =
             budget = spec.timeout_s or assignment.limits.check_timeout_s
             ctx = CheckContext(spec=spec, student=LocalStudent(namespace), seed=plan.check(spec.name),
                                assignment=assignment.name, deadline=time.monotonic() + budget,
-                               reference_module=checks.reference if spec.hidden else None)
+                               reference_module=checks.reference if spec.hidden else None, variant=variant)
             result = run_check(spec, checks.functions[spec.name], ctx)
             fractions.append(result.score / spec.points if spec.points else 1.0)
             for key, value in result.details.items():

@@ -78,11 +78,11 @@ def test_functions_take_turns_and_methods_are_named():
 
 
 OBVIOUSLY_WRONG = [
-    "discounted_return, line 67: `np.sum(r * gamma ** np.arange(r.size))` -> `np.mean(r * gamma ** np.arange(r.size))`",
-    "returns_to_go, line 76: `r[t] + gamma * g` -> `r[t]`",
-    "infinite_constant_return, line 83: `0.0 <= gamma < 1.0` -> `0.0 <= gamma <= 1.0`",
-    "value_iteration, line 117: `q_values(P, R, V, gamma).max(axis=1)` -> `q_values(P, R, V, gamma).min(axis=1)`",
-    "gaussian_cem_update, line 141: `x.mean(axis=0)` -> `x.sum(axis=0)`",
+    "discounted_return, line 64: `np.sum(r * gamma ** np.arange(r.size))` -> `np.mean(r * gamma ** np.arange(r.size))`",
+    "returns_to_go, line 73: `r[t] + gamma * g` -> `r[t]`",
+    "infinite_constant_return, line 80: `0.0 <= gamma < 1.0` -> `0.0 <= gamma <= 1.0`",
+    "value_iteration, line 114: `q_values(P, R, V, gamma).max(axis=1)` -> `q_values(P, R, V, gamma).min(axis=1)`",
+    "gaussian_cem_update, line 138: `x.mean(axis=0)` -> `x.sum(axis=0)`",
 ]
 
 
