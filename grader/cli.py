@@ -141,6 +141,11 @@ def cmd_validate(args: argparse.Namespace) -> int:
         from grader.validate import seed_sweep  # noqa: PLC0415
 
         report.items.extend(seed_sweep(assignment, args.seeds, console=console))
+    if args.variants:
+        from grader.validate import parameter_sweep  # noqa: PLC0415
+
+        report.items.extend(parameter_sweep(assignment, args.variants, require_isolation=not args.allow_weak_sandbox,
+                                            console=console))
     if args.mutants:
         from grader.mutants import mutation_report  # noqa: PLC0415
 
@@ -194,7 +199,16 @@ def cmd_release(args: argparse.Namespace) -> int:
 
     assignment = _course(args).load(args.assignment)
     out = Path(args.out) if args.out else Path("release") / assignment.name
-    report = release_assignment(assignment, out, force=args.force)
+    students = None
+    if args.roster:  # per-student notebooks (grader.student_notebooks)
+        from grader.student_notebooks import roster_ids  # noqa: PLC0415
+
+        students = roster_ids(Path(args.roster))
+    elif assignment.parameters is not None:
+        console.print(f"  note: {assignment.name} has per-student parameters, but without --roster every student "
+                      "gets the common template's numbers (the grader restores each student's own before grading): "
+                      "pass --roster roster.csv to write each student's own notebook.")
+    report = release_assignment(assignment, out, force=args.force, students=students)
     for note in report.notes:
         console.print(f"  note: {escape(str(note))}")
     console.print(f"Released {assignment.name} to {out}: {len(report.files)} files, leak check passed.")
@@ -350,6 +364,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--allow-weak-sandbox", action="store_true")
     p.add_argument("--seeds", type=int, metavar="N",
                    help="also run the reference's performance checks over N seeds: pass rate and margins")
+    p.add_argument("--variants", type=int, metavar="N",
+                   help="also grade the solution with the per-student parameters of N students: full marks on each")
     p.add_argument("--mutants", action="store_true",
                    help="also grade automatic mutants of the reference and report those no check caught")
     p.add_argument("--max-mutants", type=int, default=None, metavar="N")
@@ -373,6 +389,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("assignment")
     p.add_argument("--out", help="output folder (default: release/ASSIGNMENT)")
     p.add_argument("--force", action="store_true", help="replace an existing bundle folder")
+    p.add_argument("--roster", metavar="CSV",
+                   help="write one notebook per student (their own parameters) instead of the common template; "
+                        "the roster CSV of `rlgrade roster import` (student id, name, e-mail)")
     p.set_defaults(func=cmd_release)
 
     p = sub.add_parser("submit", help="run your notebook top to bottom and pack it for upload")

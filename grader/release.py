@@ -431,7 +431,8 @@ def _manifest(assignment: Assignment, stage: Path, files: list[str]) -> str:
                        "files": digests}, indent=2) + "\n"
 
 
-def release_assignment(assignment: Assignment, out_dir: Path, *, force: bool = False) -> ReleaseReport:
+def release_assignment(assignment: Assignment, out_dir: Path, *, force: bool = False,
+                       students: list[str] | None = None) -> ReleaseReport:
     """Write the student bundle of ``assignment`` to ``out_dir``, refusing one that leaks.
 
     The bundle is assembled in a temporary folder beside ``out_dir`` and
@@ -443,6 +444,8 @@ def release_assignment(assignment: Assignment, out_dir: Path, *, force: bool = F
         out_dir: The bundle folder. It must not exist, be empty, or hold an
             earlier release of this assignment (which is replaced).
         force: Replace ``out_dir`` whatever it holds.
+        students: Write one notebook per student instead of the common template
+            (:mod:`grader.student_notebooks`); ``None``: the common template.
 
     Returns:
         The report: files written and notes (a stale template, files not searched).
@@ -472,6 +475,10 @@ def release_assignment(assignment: Assignment, out_dir: Path, *, force: bool = F
     stage = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
     try:
         _build(assignment, stage, report)
+        if students is not None:  # per-student notebooks (grader.student_notebooks), leak-checked below
+            from grader.student_notebooks import add_student_notebooks  # noqa: PLC0415
+
+            add_student_notebooks(assignment, stage, students, report)
         leaks, notes = find_leaks(assignment, stage)
         report.leaks, report.notes = leaks, report.notes + notes
         if leaks:

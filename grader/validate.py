@@ -142,3 +142,62 @@ def seed_sweep(assignment: Assignment, n_seeds: int, *, console: object | None =
             f"{passed}/{n_seeds} full marks, mean fraction {statistics.mean(fractions):.3f}"
             + (f"; {spread}" if spread else "")))
     return items
+
+
+def parameter_sweep(assignment: Assignment, n_students: int, *, require_isolation: bool = True,
+                    console: object | None = None) -> list[ValidationItem]:
+    """Grade the solution with the per-student parameters of ``n_students`` students, in the sandbox.
+
+    For pseudo-students ``validate-0``, ``validate-1``, ... the solution notebook
+    is rendered with their parameters (as their own notebook would be) and
+    graded as theirs, as a submission is: each must get full marks. Reports
+    the variants where it does not (their parameters, the checks not passed),
+    how many distinct parameter sets were drawn, and whether drawing is
+    deterministic.
+    """
+    import time  # noqa: PLC0415
+
+    import nbformat  # noqa: PLC0415
+
+    from grader.notebook import read_notebook  # noqa: PLC0415
+    from grader.parameters import ParameterSource  # noqa: PLC0415
+    from grader.transforms.per_student import render_parameters  # noqa: PLC0415
+
+    if assignment.parameters is None:
+        return [ValidationItem("per-student parameters", False, f"{assignment.name} declares no [parameters] "
+                                                                "in its assignment.toml: there is nothing to vary")]
+    if assignment.solution_notebook is None:
+        return [ValidationItem("per-student parameters", False, "no solution notebook")]
+    source = ParameterSource(assignment)
+    solution, _ = read_notebook(assignment.solution_notebook)
+    started = time.monotonic()
+    failures: list[ValidationItem] = []
+    ids: set[str] = set()
+    unstable: list[str] = []
+    with AssignmentGrader(assignment, require_isolation=require_isolation) as grader:
+        for k in range(n_students):
+            student = f"validate-{k}"
+            parameters = source.draw(student)
+            if source.draw(student).as_dict() != parameters.as_dict():
+                unstable.append(student)
+            ids.add(parameters.id)
+            nb = render_parameters(solution, parameters, student=student)
+            result = grader.grade_bytes(nbformat.writes(nb).encode("utf-8"), f"solution rendered for {student}",
+                                        student)
+            if not (result.status == "graded" and result.score == result.max_score):
+                failures.append(ValidationItem(
+                    f"solution with the parameters of {student} ({parameters.id})", False,
+                    f"{result.score:g}/{result.max_score:g}; not passed: {_not_passed(result)}"
+                    + (f"; {result.error}" if result.error else "") + f"; parameters: {parameters.as_dict()}"))
+            if console is not None and ((k + 1) % 50 == 0 or k + 1 == n_students):
+                console.print(f"  parameters of {k + 1}/{n_students} students graded, "  # type: ignore[attr-defined]
+                              f"{len(failures)} without full marks ({time.monotonic() - started:.0f} s)")
+    elapsed = time.monotonic() - started
+    passed = n_students - len(failures)
+    items = [ValidationItem(
+        f"solution gets full marks with {n_students} students' parameters", not failures and n_students > 0,
+        f"{passed}/{n_students} full marks; {len(ids)} distinct parameter sets; {elapsed:.0f} s "
+        f"({elapsed / max(n_students, 1):.2f} s per student)")]
+    items.append(ValidationItem("parameters are drawn deterministically", not unstable,
+                                "" if not unstable else f"drawn twice, different for: {', '.join(unstable[:5])}"))
+    return items + failures[:20]
