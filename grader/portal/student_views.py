@@ -65,11 +65,14 @@ def _assignment_page(assignment: Assignment, *, error: str | None = None, status
             final = round(max(float(grade["score"]) - float(grade["penalty"] or 0.0), 0.0), 6)
     left, freed = p.store.uploads_left(g.user.id, p.settings.max_per_hour)
     public_max = sum(c.points for c in assignment.checks if not c.hidden)
+    from grader.student_notebooks import notebook_name  # noqa: PLC0415
+
     return render_template(
         "assignment.html", assignment=assignment, schedule=sched, open=sched.is_open(now), late=sched.is_late(now),
         release=release, history=history, grade=grade, final=final, left=left, freed=freed, error=error,
         labels=STATE_LABELS, max_per_hour=p.settings.max_per_hour, max_upload_mb=p.settings.max_upload_mb,
-        public_max=public_max,
+        public_max=public_max, notebook_file=notebook_name(assignment, g.user.id),
+        per_student=assignment.parameters is not None,
     ), status
 
 
@@ -79,6 +82,26 @@ def assignment(name: str) -> Any:
     if g.user.is_staff:
         return redirect(url_for("staff.assignment", name=name))
     return _assignment_page(_assignment_or_404(name))
+
+
+@bp.get("/assignments/<name>/notebook")
+@signed_in
+def own_notebook(name: str) -> Any:
+    """The signed-in student's own notebook: the template with their per-student parameters (staff: the common one)."""
+    import nbformat  # noqa: PLC0415
+
+    from grader.student_notebooks import notebook_name, student_notebook  # noqa: PLC0415
+
+    assignment = _assignment_or_404(name)
+    if g.user.is_staff:
+        if not assignment.template_notebook.is_file():
+            abort(404)
+        data, filename = assignment.template_notebook.read_bytes(), assignment.template_notebook.name
+    else:
+        data = nbformat.writes(student_notebook(assignment, g.user.id)).encode("utf-8")
+        filename = notebook_name(assignment, g.user.id)
+    return Response(data, mimetype="application/x-ipynb+json",
+                    headers={"Content-Disposition": f'attachment; filename="{filename}"'})
 
 
 @bp.post("/assignments/<name>/submit")

@@ -121,6 +121,27 @@ def test_upload_is_graded_and_public_feedback_shown(portal: RunningPortal, capsy
         print(f"\n[portal] a1_math upload -> visible public feedback over HTTP: {elapsed:.2f} s")
 
 
+def test_each_student_downloads_their_own_notebook(portal: RunningPortal) -> None:
+    import json
+
+    from grader.config import Course
+    from grader.parameters import ParameterSource
+
+    a1 = Course(portal.course).load("a1_math")
+    page = signed_in(portal, "alice").get("/assignments/a1_math").text
+    assert 'href="/assignments/a1_math/notebook"' in page and "The numbers in this notebook are your own" in page
+    for student in ("alice", "bob"):
+        reply = signed_in(portal, student).get("/assignments/a1_math/notebook")
+        assert reply.status == 200
+        assert reply.headers["content-disposition"] == f'attachment; filename="a1_math_{student}.ipynb"'
+        meta = json.loads(reply.body)["metadata"]["rlgrade"]
+        assert meta["student"] == student and meta["parameters"] == ParameterSource(a1).draw(student).as_dict()
+    staff = signed_in(portal, "tara").get("/assignments/a1_math/notebook")
+    assert staff.status == 200 and staff.body == a1.template_notebook.read_bytes()
+    assert signed_in(portal, "alice").get("/assignments/nope/notebook").status == 404
+    assert Browser(portal.base).get("/assignments/a1_math/notebook").status == 302  # signed out: sign in first
+
+
 def test_status_moves_from_queued_to_graded(portal: RunningPortal, tmp_path: Path) -> None:
     browser = signed_in(portal, "carol")
     sid = submission_id(browser.upload("/assignments/demo/submit", "demo.ipynb", demo_notebook(tmp_path)))
