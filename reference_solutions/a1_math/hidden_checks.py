@@ -220,13 +220,35 @@ def check_q6_values_random(ctx: CheckContext) -> None:
                      atol=_vi_tolerance(gamma, tol), reveal=False)
 
 
+def _delayed_reward_chain() -> tuple[np.ndarray, np.ndarray, float]:
+    """Three states in a row; the big reward is at the end, and the first step towards it pays nothing.
+
+    Greedy for the immediate reward stays in state 0 forever (V = 10); walking on is worth 24.3. Random
+    small MDPs alone would let that usual mistake through for some students' seeds: often the myopic
+    policy happens to be optimal on all of them.
+    """
+    P, R = np.zeros((3, 2, 3)), np.zeros((3, 2))
+    P[0, 0, 0], R[0, 0] = 1.0, 1.0  # stay: a small reward
+    P[0, 1, 1] = 1.0                # walk on: nothing yet
+    P[1, 0, 0], R[1, 0] = 1.0, 0.5  # back
+    P[1, 1, 2] = 1.0                # walk on
+    P[2, 0, 2], R[2, 0] = 1.0, 3.0  # the big reward, forever
+    P[2, 1, 0] = 1.0
+    return P, R, 0.9
+
+
 def check_q6_policy_optimal(ctx: CheckContext) -> None:
-    """The greedy policy of ``value_iteration`` is optimal on 15 random MDPs (any optimal action counts)."""
+    """The greedy policy of ``value_iteration`` is optimal on a delayed-reward chain and 15 random MDPs.
+
+    Any optimal action counts.
+    """
     tol = 1e-9
-    for i, (P, R, gamma) in enumerate(_value_iteration_cases(ctx.rng, 15), 1):
+    for i, (P, R, gamma) in enumerate([_delayed_reward_chain(), *_value_iteration_cases(ctx.rng, 15)]):
         ctx.check_time()
         n_states, n_actions = R.shape
-        what = f"greedy_policy of value_iteration on random MDP {i} of 15 ({n_states} states, {n_actions} actions)"
+        what = (f"greedy_policy of value_iteration on random MDP {i} of 15 ({n_states} states, {n_actions} actions)"
+                if i else "greedy_policy of value_iteration on a chain whose big reward comes after a step that "
+                          "pays nothing")
         _, policy = _pair(ctx.student.call("value_iteration", P, R, gamma, tol), what)
         _expect_optimal(ctx, policy, (P, R, gamma), what)
 
