@@ -119,6 +119,9 @@ class ParametersSpec:
     module_name: str | None
     """The module's file name as declared (kept to say what is missing)."""
     ranges: tuple[ParameterRange, ...] = ()
+    private: bool = False
+    """Drawn (also) by a private module: true with ``module``, and in a student's bundle, whose public
+    ``assignment.toml`` says ``private = true`` instead of naming the module."""
 
 
 @dataclass(frozen=True)
@@ -226,6 +229,33 @@ def find_course(explicit: str | os.PathLike[str] | None = None) -> Course:
     raise UsageError("no course found: run inside a course directory or pass --course DIR")
 
 
+def find_course_of_notebook(notebook: str | os.PathLike[str], explicit: str | os.PathLike[str] | None = None
+                            ) -> Course:
+    """The course (for a student: the released bundle) a notebook belongs to.
+
+    ``--course`` and ``$RLGRADE_COURSE`` decide when given. Otherwise the notebook's
+    own folder and the folders above it are searched for an ``assignments/``
+    folder (a bundle keeps the notebook next to it), then the current directory
+    and the bundled course, as :func:`find_course` does. The error speaks of the
+    bundle, the thing a student has.
+    """
+    if explicit or os.environ.get(COURSE_ENV_VAR):
+        return find_course(explicit)
+    folder = Path(notebook).resolve().parent
+    for candidate in (folder, *folder.parents):
+        if (candidate / "assignments").is_dir() and any((candidate / "assignments").glob("*/assignment.toml")):
+            return Course(candidate)
+    try:
+        return find_course()
+    except UsageError:
+        name = Path(notebook).name
+        raise UsageError(
+            f"cannot find the checks of {name}: rlgrade looks for the `assignments/` folder that came with the "
+            "notebook (in the assignment's download, next to its README.md), in the notebook's folder or a folder "
+            f"above it. Keep {name} in the folder you downloaded, or pass --course FOLDER (the downloaded folder)."
+        ) from None
+
+
 def _req(table: dict[str, Any], key: str, typ: type | tuple[type, ...], where: str) -> Any:
     if key not in table:
         raise ConfigError(f"{where}: missing required key {key!r}")
@@ -303,7 +333,7 @@ CHECK_KEYS = ("name", "question", "points", "visibility", "function", "timeout_s
 CHECK_KINDS = ("unit", "performance")
 QUESTION_KEYS = ("id", "title")
 FILE_KEYS = ("public_checks", "hidden_checks", "reference", "solution", "data")
-PARAMETER_KEYS = ("module", "ranges")
+PARAMETER_KEYS = ("module", "ranges", "private")
 RANGE_KEYS = ("choices", "low", "high", "integer", "decimals")
 
 
@@ -344,18 +374,21 @@ def _parameters(raw: dict[str, Any], private_dir: Path, where: str) -> Parameter
     table = _table(raw["parameters"], f"{where}: [parameters]")
     _no_unknown(table, PARAMETER_KEYS, f"{where}: [parameters]")
     module_name = table.get("module")
+    private = table.get("private", False)
+    if not isinstance(private, bool):
+        raise ConfigError(f"{where}: [parameters] private must be true or false, got {private!r}")
     if module_name is not None and (not isinstance(module_name, str) or not module_name.endswith(".py")
                                     or Path(module_name).name != module_name):
         raise ConfigError(f"{where}: [parameters] module must be the name of a .py file in {private_dir}, "
                           f"got {module_name!r}")
     ranges = _table(table.get("ranges", {}), f"{where}: [parameters.ranges]")
     spec_ranges = tuple(_parameter_range(name, value, where) for name, value in sorted(ranges.items()))
-    if module_name is None and not spec_ranges:
+    if module_name is None and not spec_ranges and not private:
         raise ConfigError(f"{where}: [parameters] declares nothing: name a module (module = \"parameters.py\", "
                           "defining make_variant(rng)) or add [parameters.ranges]")
     module = private_dir / module_name if module_name else None
     return ParametersSpec(module=module.resolve() if module is not None and module.is_file() else None,
-                          module_name=module_name, ranges=spec_ranges)
+                          module_name=module_name, ranges=spec_ranges, private=private or module_name is not None)
 
 
 def load_assignment(public_dir: Path, private_dir: Path) -> Assignment:

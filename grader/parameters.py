@@ -206,6 +206,10 @@ class ParameterSource:
         self.spec = spec
         self.module: ModuleType | None = None
         self._make = self._answers = None
+        if spec.private and spec.module_name is None:
+            raise ConfigError(f"{assignment.name}: the per-student parameters are drawn by the course's private "
+                              "module, which is not here (a student's bundle reads each student's parameters from "
+                              "their own notebook)")
         if spec.module_name is not None:
             if spec.module is None:
                 raise ConfigError(f"{assignment.name}: the per-student parameters module "
