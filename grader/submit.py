@@ -46,7 +46,9 @@ from grader.config import Course
 from grader.errors import GraderError, NotebookError
 from grader.notebook import SKIP_TAG, cell_questions, code_cells, read_notebook, sanitize_student_id
 from grader.student import infer_assignment
+from grader.parameters import notebook_parameters
 from grader.transforms.lock_cells import restore_locked_cells
+from grader.transforms.per_student import render_parameters
 
 __all__ = ["MANIFEST_NAME", "CellFailure", "Submission", "SubmissionRefused", "read_submission_zip", "submit_notebook"]
 
@@ -291,6 +293,9 @@ def submit_notebook(path: Path, course: Course, out_dir: Path, assignment: str |
     if spec.template_notebook.is_file():
         # Warn now about what the grader will do anyway: edits to locked cells are undone.
         template, _ = read_notebook(spec.template_notebook)
+        mine = notebook_parameters(nb) if spec.parameters is not None else None
+        if mine is not None:  # a per-student notebook: its data cells hold its own parameters, not edits
+            template = render_parameters(template, mine)
         warnings += restore_locked_cells(nb, template)[1]
     timeout = cell_timeout_s if cell_timeout_s is not None else spec.limits.cell_timeout_s
     # check() calls in the notebook do nothing here, as in the grader's sandbox: running the notebook is the test.
