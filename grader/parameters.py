@@ -34,13 +34,10 @@ it to restore a student's data cells before their notebook runs).
 from __future__ import annotations
 
 import functools
-import importlib.util
 import math
-import sys
 import traceback
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
 from types import ModuleType
 from typing import Any
 
@@ -173,20 +170,6 @@ def _draw_range(spec: ParameterRange, rng: np.random.Generator) -> Any:
     return round(value, spec.decimals) if spec.decimals is not None else value
 
 
-def _load_module(path: Path, name: str) -> ModuleType:
-    spec = importlib.util.spec_from_file_location(name, path)
-    if spec is None or spec.loader is None:
-        raise ConfigError(f"cannot load {path}")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module  # dataclasses and pickling look modules up there
-    try:
-        spec.loader.exec_module(module)
-    except Exception as exc:
-        sys.modules.pop(name, None)
-        raise ConfigError(f"{path} failed to import: {type(exc).__name__}: {exc}") from exc
-    return module
-
-
 class ParameterSource:
     """Draws the per-student parameters of one assignment (grader side: it may use private files).
 
@@ -214,6 +197,8 @@ class ParameterSource:
             if spec.module is None:
                 raise ConfigError(f"{assignment.name}: the per-student parameters module "
                                   f"{assignment.private_dir / spec.module_name} is missing (named in [parameters])")
+            from grader.grading import _load_module  # noqa: PLC0415 - the one loader of a course's modules
+
             self.module = _load_module(spec.module, f"rlgrade_course.{assignment.name}.parameters")
             self._make = getattr(self.module, "make_variant", None)
             if not callable(self._make):

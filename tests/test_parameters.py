@@ -380,3 +380,22 @@ def test_validate_variants_on_the_solution(course: Course) -> None:
     items = parameter_sweep(course.load("vary"), 3)
     assert all(item.ok for item in items) and len(items) == 2
     assert json.dumps([i.details for i in items])
+
+
+def test_check_in_a_kernel_reads_the_parameters_of_its_notebook(course: Course, tmp_path: Path,
+                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    from grader.parameters import UnknownParameters
+    from grader.student import _kernel_parameters
+
+    spec = course.load("vary")
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("JPY_SESSION_NAME", raising=False)
+    assert isinstance(_kernel_parameters(spec, {}), UnknownParameters)  # no notebook here
+    alice, bob = tmp_path / "vary_alice.ipynb", tmp_path / "vary_bob.ipynb"
+    nbformat.write(own_notebook(course, "alice"), str(alice))
+    assert _kernel_parameters(spec, {}).as_dict() == ParameterSource(spec).draw("alice").as_dict()
+    nbformat.write(own_notebook(course, "bob"), str(bob))
+    assert isinstance(_kernel_parameters(spec, {}), UnknownParameters)  # which of the two?
+    monkeypatch.setenv("JPY_SESSION_NAME", str(bob))  # Jupyter names the kernel's notebook
+    assert _kernel_parameters(spec, {}).student == "bob"
+    assert _kernel_parameters(spec, {"__session__": str(alice)}).student == "bob"  # the environment comes first
