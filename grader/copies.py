@@ -10,10 +10,14 @@ knows their parameters, so it knows
   ``answers(parameters)``, such as ``G0_value``).
 
 A submission matches another student when its data cells are exactly the
-ones released to that student (not its own), or when a stored answer is not
-right for its own parameters but equals the answer for that student's. An
-answer shared by the parameters of more than ``max_holders`` students
-proves nothing (a small set of possible values) and is left out. Matches go
+ones released to that student (not its own), or when its stored answers are
+not right for its own parameters but equal the answers for that student's.
+One answer alone counts only if it is *distinctive*: the class's parameters
+give almost every student a value of their own (at least
+``DISTINCTIVE_SHARE`` distinct values per student). An integer answer such as
+a number of steps is not: a usual mistake (rounding down) lands on some
+classmate's right value by chance. An answer value shared by the parameters
+of more than ``max_holders`` students proves nothing and is left out. Matches go
 into the result (``parameters.matches``, for staff), a note for the student
 (which does not name the other student) and the class report.
 
@@ -40,6 +44,8 @@ __all__ = ["ClassParameters", "ParameterMatch", "class_parameters"]
 
 MAX_HOLDERS = 3
 """An answer value shared by more students' parameters than this is not evidence of copying."""
+DISTINCTIVE_SHARE = 0.9
+"""An answer whose distinct values number at least this share of the class is evidence on its own."""
 ANSWERS_NOTE = ("Copy check: {answers} {verb} right for another student's parameters, not for yours. If you "
                 "worked from someone else's notebook or numbers, redo {these} with your own numbers (the data cells "
                 "of your own notebook) and submit again.")
@@ -135,6 +141,7 @@ class ClassParameters:
             if "data cells" not in evidence[claimed]:
                 evidence[claimed].append("data cells")
         own = self.answers.get(student, {})
+        answers: dict[str, list[str]] = defaultdict(list)
         for name, value in sorted((record.get("answers") or {}).items()):
             if name in own and _close(value, own[name]):
                 continue
@@ -142,8 +149,16 @@ class ClassParameters:
                        if s != student and _close(value, self.answers[s].get(name))]
             if 0 < len(holders) <= self.max_holders:
                 for other in holders:
-                    evidence[other].append(name)
+                    answers[other].append(name)
+        for other, names in answers.items():
+            if "data cells" in evidence[other] or len(names) > 1 or self.distinctive(names[0]):
+                evidence[other].extend(names)
         return [ParameterMatch(student, other, tuple(found)) for other, found in sorted(evidence.items()) if found]
+
+    def distinctive(self, name: str) -> bool:
+        """True when the class's parameters give almost every student their own value of answer ``name``."""
+        values = sum(1 for key_name, _ in self._by_answer if key_name == name)
+        return bool(self.answers) and values >= DISTINCTIVE_SHARE * len(self.answers)
 
     def annotate(self, result: SubmissionResult) -> SubmissionResult:
         """``result`` with its matches recorded (``parameters.matches``) and a note for the student if any."""

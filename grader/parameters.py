@@ -409,11 +409,6 @@ def _size(value: Any) -> int:
     return 1
 
 
-def has_parameterised_cells(nb: Any) -> bool:
-    """True when the notebook has at least one cell rendered from per-student parameters."""
-    return bool(parameterised_cells(nb))
-
-
 class GraderParameters:
     """The per-student side of grading one assignment: what a submission is graded against.
 

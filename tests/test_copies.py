@@ -71,6 +71,29 @@ def test_an_answer_many_students_share_is_not_evidence(vary) -> None:
     assert holders == ["s0"]
 
 
+class _FewValues:
+    """A stand-in parameter source whose answer ``steps`` takes only 10 values (like a number of steps)."""
+
+    def draw(self, student: str):
+        from grader.parameters import Parameters
+
+        n = int(student[1:])
+        return Parameters({"n": n}, student=student)
+
+    def expected_answers(self, parameters) -> dict:
+        return {"steps": parameters["n"] % 10, "value": 0.5 + parameters["n"]}
+
+
+def test_a_common_value_alone_is_not_evidence_but_two_answers_are() -> None:
+    known = ClassParameters(_FewValues(), None, [f"s{i}" for i in range(40)], max_holders=10)
+    assert not known.distinctive("steps") and known.distinctive("value")
+    # s3's "steps" answer is wrong for s3 and right for s4, s14, ...: a rounding slip, not a copy.
+    assert known.matches("s3", {"answers": {"steps": 4, "value": 3.5}}) == []
+    # With a second answer of s4's as well, it points at s4.
+    (match,) = known.matches("s3", {"answers": {"steps": 4, "value": 4.5}})
+    assert (match.other, match.evidence) == ("s4", ("steps", "value"))
+
+
 def test_annotate_notes_the_result_without_naming_the_other_student(vary) -> None:
     known = class_parameters(vary, ["alice", "bob"])
     result = SubmissionResult("vary", "1", "bob", "bob.ipynb", "0" * 64, "graded",

@@ -176,13 +176,17 @@ def main(argv: list[str] | None = None) -> int:
         lines.append(f"| `wrong_answers` loses `{check}` | {args.students - wrong_kept[check]} / {args.students} |")
     lines += ["", "## Answers shared between students (copy detection)", "",
               "A stored answer points at another student only when it is right for that student's numbers and "
-              "wrong for one's own, and only if at most 3 students' numbers give it (`grader.copies`).", "",
-              "| answer | distinct values | students whose value another student's numbers also give | "
-              "of them, in groups of more than 3 (not evidence) |",
-              "|---|---|---|---|"]
+              "wrong for one's own, and only if at most 3 students' numbers give it; alone, only if it is "
+              "distinctive (distinct values for at least 90% of the class), else together with another answer "
+              "or the data cells (`grader.copies`).", "",
+              "| answer | distinct values | distinctive | students whose value another student's numbers also "
+              "give | of them, in groups of more than 3 (not evidence) |",
+              "|---|---|---|---|---|"]
     for name, counts in sorted(shared.items()):
         groups = [counts[v] for v in answers[name]]
-        lines.append(f"| `{name}` | {len(counts)} | {sum(g > 1 for g in groups)} | {sum(g > 3 for g in groups)} |")
+        distinctive = "yes" if len(counts) >= 0.9 * args.students else "no"
+        lines.append(f"| `{name}` | {len(counts)} | {distinctive} | {sum(g > 1 for g in groups)} | "
+                     f"{sum(g > 3 for g in groups)} |")
     if args.validate_seconds is not None:
         lines += ["", "## `rlgrade validate a1_math --variants 1000`", "",
                   f"Grades the solution, rendered with 1,000 students' parameters, in the sandbox: "
