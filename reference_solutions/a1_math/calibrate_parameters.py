@@ -62,6 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--write", action="store_true", help=f"write {DOC.relative_to(ROOT)}")
     parser.add_argument("--validate-seconds", type=float, default=None,
                         help="wall time of `rlgrade validate a1_math --variants N`, measured apart, for the report")
+    parser.add_argument("--validate-load", default="", help="the load average while it was measured")
     args = parser.parse_args(argv)
 
     sys.path.insert(0, str(ROOT))
@@ -190,8 +191,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.validate_seconds is not None:
         lines += ["", "## `rlgrade validate a1_math --variants 1000`", "",
                   f"Grades the solution, rendered with 1,000 students' parameters, in the sandbox: "
-                  f"{args.validate_seconds:.0f} s ({args.validate_seconds / 1000:.2f} s per student), measured "
-                  "with other jobs on the 2 cores."]
+                  f"{args.validate_seconds:.0f} s ({args.validate_seconds / 1000:.2f} s per student), 1000 of 1000 "
+                  f"with full marks, measured on the 2 cores shared with other jobs (load average "
+                  f"{args.validate_load or 'not recorded'}). One a1 grading takes about 0.2 s on an idle machine "
+                  "(README, `bench_a1_overhead.py`), so about 4 minutes there."]
     problems_found = ill_posed + unstable + [x for v in off.values() for x in v] + \
         [x for v in by_question_off.values() for x in v]
     if problems_found:
