@@ -144,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
         "| question | per-student numbers | range |",
         "|---|---|---|",
         "| 1b | the robot's episode `rewards_q1` and `gamma_q1` | 2 to 6 moves costing 1 or 2 each, then a reward of "
-        "5 to 20; gamma 0.80 to 0.97 |",
+        "5 to 20; gamma 0.800 to 0.970 |",
         "| 3b | `gamma_q3` | 0.900 to 0.995 (never within 0.01 of a whole number of steps) |",
         "| 5 (and question 6's robot check) | the cleaning robot's `P`, `R`, `pi` and `gamma` | drain 0.1 to 0.5, "
         "flatten 0.2 to 0.6, cleaning reward 1 to 3, rescue cost -3 to -10, pi 0.6 to 0.95 and 0.2 to 0.8, "

@@ -105,7 +105,7 @@ def _draw(rng: np.random.Generator) -> dict[str, Any]:
     pi_high, pi_low = _two(rng.uniform(0.6, 0.95)), _two(rng.uniform(0.2, 0.8))
     return {
         "rewards_q1": [-cost] * moves + [goal],
-        "gamma_q1": _two(rng.uniform(0.8, 0.97)),
+        "gamma_q1": round(float(rng.uniform(0.8, 0.97)), 3),  # 3 places: G_0 is then (almost) everyone's own
         "gamma_q3": round(float(rng.uniform(0.9, 0.995)), 3),
         "p_stay_high": _two(1 - p_drain), "p_drain": p_drain, "p_stay_low": _two(1 - p_flat), "p_flat": p_flat,
         "r_clean": float(rng.choice([1.0, 2.0, 3.0])), "r_rescue": -float(rng.integers(3, 11)),
