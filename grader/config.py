@@ -22,6 +22,8 @@ from grader.seeding import RESERVED_NAMES
 COURSE_ENV_VAR = "RLGRADE_COURSE"
 NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,63}$")
 VISIBILITIES = ("visible", "hidden")
+MANUAL_SCORINGS = ("positive", "negative")
+"""How a manual part is scored: ``positive`` from zero up (items add points), ``negative`` from full points down."""
 
 
 @dataclass(frozen=True)
@@ -82,6 +84,9 @@ class CheckSpec:
     """Checks that must have run first (their sandbox state is reused)."""
     kind: str = "unit"
     """``unit`` (exact, fast) or ``performance`` (grader-run training: `validate --seeds` sweeps these)."""
+    training: Any = field(default=None, compare=False)
+    """The training protocol a ``[checks.training]`` table declares (:mod:`grader.checks.rl.declare`):
+    the check then needs no function of its own."""
 
     @property
     def hidden(self) -> bool:
@@ -125,6 +130,43 @@ class ParametersSpec:
 
 
 @dataclass(frozen=True)
+class RubricItemSpec:
+    """One item of a manual part's initial rubric, as declared in ``assignment.toml``."""
+
+    description: str
+    """What the TA looks for ("explains why the coordinates alone are not Markov")."""
+    points: float
+    """Points the item adds (positive) or takes off (negative) when it applies."""
+
+
+@dataclass(frozen=True)
+class ManualPart:
+    """A part of a question graded by a TA: an answer cell and a rubric (``[[manual]]`` in ``assignment.toml``).
+
+    The answer cell is the cell of the solution notebook (and so of the template) whose metadata is
+    ``{"rlgrade": {"manual": NAME}}``. Its score is decided in the gradebook, not by a check.
+    """
+
+    name: str
+    """Unique among the assignment's checks and manual parts (shown to students)."""
+    question: str
+    """Id of the question it belongs to."""
+    points: float
+    """Points the part is worth."""
+    scoring: str = "positive"
+    """``positive``: from 0 up, the items' points are added; ``negative``: from ``points`` down."""
+    description: str = ""
+    """What the student is asked to write, in one line (shown to TAs and students)."""
+    rubric: tuple[RubricItemSpec, ...] = ()
+    """The initial rubric; once grading starts, the gradebook's copy (edited by TAs) is the one used."""
+
+    @property
+    def base(self) -> float:
+        """The score before any item applies: 0 (positive scoring) or the full points (negative scoring)."""
+        return 0.0 if self.scoring == "positive" else self.points
+
+
+@dataclass(frozen=True)
 class Assignment:
     """An assignment loaded from a course directory."""
 
@@ -150,6 +192,8 @@ class Assignment:
     parameters: ParametersSpec | None = None
     """Per-student parameters (``[parameters]``), or ``None``: every student gets the same numbers."""
     raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+    manual: tuple[ManualPart, ...] = ()
+    """Parts graded by TAs with a rubric (``[[manual]]``); their points count in ``max_score``."""
 
     @property
     def template_notebook(self) -> Path:
@@ -157,13 +201,33 @@ class Assignment:
 
     @property
     def max_score(self) -> float:
-        return float(sum(c.points for c in self.checks))
+        """Points of the automatic checks and of the manual parts together."""
+        return float(sum(c.points for c in self.checks) + sum(m.points for m in self.manual))
+
+    @property
+    def manual_points(self) -> float:
+        """Points decided by TAs."""
+        return float(sum(m.points for m in self.manual))
+
+    def manual_part(self, name: str) -> ManualPart:
+        for part in self.manual:
+            if part.name == name:
+                return part
+        known = ", ".join(m.name for m in self.manual) or "none"
+        raise UsageError(f"assignment {self.name} has no manual part named {name!r} (manual parts: {known})")
+
+    def graded_names(self) -> list[str]:
+        """Every check and manual part, in the order exports list them."""
+        return [c.name for c in self.checks] + [m.name for m in self.manual]
 
     def check(self, name: str) -> CheckSpec:
         for spec in self.checks:
             if spec.name == name:
                 return spec
-        raise UsageError(f"assignment {self.name} has no check named {name!r}")
+        hint = _did_you_mean(name, self.graded_names())
+        if any(m.name == name for m in self.manual):
+            hint = f" ({name!r} is a manual part, graded by TAs)"
+        raise UsageError(f"assignment {self.name} has no check named {name!r}{hint}")
 
     def questions_with_checks(self) -> list[tuple[Question, list[CheckSpec]]]:
         return [(q, [c for c in self.checks if c.question == q.id]) for q in self.questions]
@@ -245,15 +309,32 @@ def find_course_of_notebook(notebook: str | os.PathLike[str], explicit: str | os
     for candidate in (folder, *folder.parents):
         if (candidate / "assignments").is_dir() and any((candidate / "assignments").glob("*/assignment.toml")):
             return Course(candidate)
+    name = Path(notebook).name
+    missing = UsageError(
+        f"cannot find the checks of {name}: rlgrade looks for the `assignments/` folder that came with the "
+        "notebook (in the assignment's download, next to its README.md), in the notebook's folder or a folder "
+        f"above it. Keep {name} in the folder you downloaded, or pass --course FOLDER (the downloaded folder).")
     try:
-        return find_course()
+        course = find_course()
     except UsageError:
-        name = Path(notebook).name
-        raise UsageError(
-            f"cannot find the checks of {name}: rlgrade looks for the `assignments/` folder that came with the "
-            "notebook (in the assignment's download, next to its README.md), in the notebook's folder or a folder "
-            f"above it. Keep {name} in the folder you downloaded, or pass --course FOLDER (the downloaded folder)."
-        ) from None
+        raise missing from None
+    # The current folder or the installed course: only if it has this notebook's assignment.
+    if not _holds_notebook(course, Path(notebook)):
+        raise missing
+    return course
+
+
+def _holds_notebook(course: Course, notebook: Path) -> bool:
+    import json  # noqa: PLC0415
+
+    names = course.assignment_names()
+    try:
+        meta = json.loads(notebook.read_text(encoding="utf-8")).get("metadata", {})
+        if meta.get("rlgrade", {}).get("assignment") in names:
+            return True
+    except (OSError, ValueError, AttributeError):
+        pass
+    return any(notebook.stem.startswith(n) for n in names)
 
 
 def _req(table: dict[str, Any], key: str, typ: type | tuple[type, ...], where: str) -> Any:
@@ -329,10 +410,13 @@ def _limits(table: dict[str, Any], where: str) -> Limits:
     return Limits(**values)
 
 
-CHECK_KEYS = ("name", "question", "points", "visibility", "function", "timeout_s", "description", "after", "kind")
+CHECK_KEYS = ("name", "question", "points", "visibility", "function", "timeout_s", "description", "after", "kind",
+              "training")
 CHECK_KINDS = ("unit", "performance")
 QUESTION_KEYS = ("id", "title")
-FILE_KEYS = ("public_checks", "hidden_checks", "reference", "solution", "data")
+MANUAL_KEYS = ("name", "question", "points", "scoring", "description", "rubric")
+RUBRIC_KEYS = ("description", "points")
+FILE_KEYS = ("public_checks", "hidden_checks", "reference", "solution", "data", "rubrics")
 PARAMETER_KEYS = ("module", "ranges", "private")
 RANGE_KEYS = ("choices", "low", "high", "integer", "decimals")
 
@@ -445,6 +529,17 @@ def load_assignment(public_dir: Path, private_dir: Path) -> Assignment:
         if timeout is not None and (isinstance(timeout, bool) or not isinstance(timeout, (int, float))
                                     or not timeout > 0 or not math.isfinite(timeout)):
             raise ConfigError(f"{cw}: timeout_s must be a positive number, got {timeout!r}")
+        training = None
+        if "training" in c:
+            from grader.checks.rl.declare import protocol_from_table  # noqa: PLC0415 - only RL assignments need it
+
+            tw = f"{cw}: [checks.training]"
+            training = protocol_from_table(_table(c["training"], tw), tw)
+            if "function" in c:
+                raise ConfigError(f"{cw}: a check with a [checks.training] table runs that protocol; remove "
+                                  f"function = {c['function']!r} (or the table)")
+            if c.get("kind", "performance") != "performance":
+                raise ConfigError(f"{cw}: a check with a [checks.training] table is kind = \"performance\"")
         function = c.get("function", cname)
         if not isinstance(function, str) or not function.isidentifier():
             raise ConfigError(f"{cw}: function must be the name of a Python function, got {function!r}")
@@ -452,19 +547,17 @@ def load_assignment(public_dir: Path, private_dir: Path) -> Assignment:
         if not isinstance(description, str):
             raise ConfigError(f"{cw}: description must be a string, got {description!r}")
         after = _strings(c.get("after", []), f"{cw}: after")
-        kind = c.get("kind", "unit")
+        kind = c.get("kind", "performance" if training is not None else "unit")
         if kind not in CHECK_KINDS:
             raise ConfigError(f"{cw}: kind must be one of {CHECK_KINDS}, got {kind!r}")
         checks.append(CheckSpec(
             name=cname, question=question, points=float(points), visibility=visibility,
             function=function, timeout_s=float(timeout) if timeout else None,
-            description=description, after=after, kind=kind,
+            description=description, after=after, kind=kind, training=training,
         ))
     names = [c.name for c in checks]
     if _duplicates(names):
         raise ConfigError(f"{where}: duplicate check names: {', '.join(_duplicates(names))}")
-    if not checks:
-        raise ConfigError(f"{where}: an assignment needs at least one [[checks]] entry")
     for c in checks:
         for dep in c.after:
             if dep not in names:
@@ -472,7 +565,7 @@ def load_assignment(public_dir: Path, private_dir: Path) -> Assignment:
 
     files = _table(raw.get("files", {}), f"{where}: [files]")
     _no_unknown(files, FILE_KEYS, f"{where}: [files]")
-    for key in ("public_checks", "hidden_checks", "reference", "solution"):
+    for key in ("public_checks", "hidden_checks", "reference", "solution", "rubrics"):
         if key in files and not isinstance(files[key], str):
             raise ConfigError(f"{where}: files.{key} must be a file name, got {files[key]!r}")
     public_checks = public_dir / files.get("public_checks", "checks.py")
@@ -489,6 +582,9 @@ def load_assignment(public_dir: Path, private_dir: Path) -> Assignment:
             raise ConfigError(f"{where}: data file {rel!r} must be an existing file inside {public_dir}")
     if not public_checks.is_file():
         raise ConfigError(f"{where}: public checks module {public_checks} is missing")
+    manual = _manual_parts(raw, where, qids, names, private_dir / files.get("rubrics", "rubrics.toml"))
+    if not checks and not manual:
+        raise ConfigError(f"{where}: an assignment needs at least one [[checks]] entry (or a [[manual]] part)")
     preload = _strings(raw.get("preload", ["numpy"]), f"{where}: preload")
     parameters = _parameters(raw, private_dir, where)
 
@@ -499,5 +595,78 @@ def load_assignment(public_dir: Path, private_dir: Path) -> Assignment:
         hidden_checks_file=hidden.resolve() if hidden.is_file() else None,
         reference_file=reference.resolve() if reference.is_file() else None,
         solution_notebook=solution.resolve() if solution.is_file() else None,
-        data_files=data_files, preload=preload, parameters=parameters, raw=raw,
+        data_files=data_files, preload=preload, parameters=parameters, raw=raw, manual=manual,
     )
+
+
+def _private_rubrics(path: Path) -> dict[str, list[dict[str, Any]]]:
+    """``reference_solutions/NAME/rubrics.toml``: rubric items kept from students, ``[[PART]]`` tables per part.
+
+    A rubric often names the answers (which options are Markov, say), and ``assignment.toml`` is public:
+    it is released to students and mounted in the sandbox. Items here are added after the public ones.
+    """
+    if not path.is_file():
+        return {}
+    where = str(path)
+    try:
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{where}: cannot read: {exc}") from None
+    return {name: _tables(raw, name, where) for name in raw}
+
+
+def _manual_parts(raw: dict[str, Any], where: str, qids: list[str], check_names: list[str],
+                  rubrics_file: Path) -> tuple[ManualPart, ...]:
+    """The ``[[manual]]`` tables: parts graded by TAs, each with its initial rubric (``[[manual.rubric]]``, then
+    the private ``rubrics.toml``'s items)."""
+    private = _private_rubrics(rubrics_file) if raw.get("manual") else {}
+    declared = [m.get("name") for m in _tables(raw, "manual", where)]
+    stray = sorted(set(private) - set(declared))
+    if stray:
+        raise ConfigError(f"{rubrics_file}: rubric(s) for {', '.join(stray)}, which assignment.toml does not declare "
+                          f"as [[manual]] parts (it has: {', '.join(map(str, declared)) or 'none'})")
+    parts = []
+    for i, m in enumerate(_tables(raw, "manual", where)):
+        mw = f"{where}: manual[{i}]"
+        _no_unknown(m, MANUAL_KEYS, mw)
+        name = _req(m, "name", str, mw)
+        mw = f"{mw} ({name})"
+        if not NAME_RE.match(name):
+            raise ConfigError(f"{mw}: the name {name!r} must be an identifier")
+        if name in RESERVED_NAMES:
+            raise ConfigError(f"{mw}: {name!r} is reserved (it names a seed in every result); choose another name")
+        if name in check_names:
+            raise ConfigError(f"{mw}: {name!r} is already the name of a check; a manual part needs its own name")
+        question = _req(m, "question", str, mw)
+        if question not in qids:
+            raise ConfigError(f"{mw}: question {question!r} is not declared in [[questions]]"
+                              f"{_did_you_mean(question, qids)}")
+        points = _finite(_req(m, "points", (int, float), mw), "points", mw)
+        if points <= 0:
+            raise ConfigError(f"{mw}: points must be > 0, got {points!r}")
+        scoring = m.get("scoring", "positive")
+        if scoring not in MANUAL_SCORINGS:
+            raise ConfigError(f"{mw}: scoring must be \"positive\" (from 0 up: items add points) or \"negative\" "
+                              f"(from full points down: items take points off), got {scoring!r}")
+        description = m.get("description", "")
+        if not isinstance(description, str):
+            raise ConfigError(f"{mw}: description must be a string, got {description!r}")
+        items = []
+        sources = [(f"{mw}: rubric", t) for t in _tables(m, "rubric", mw)]
+        sources += [(f"{rubrics_file}: {name}", t) for t in private.get(name, [])]
+        for k, (origin, item) in enumerate(sources):
+            iw = f"{origin}[{k}]"
+            _no_unknown(item, RUBRIC_KEYS, iw)
+            text = _req(item, "description", str, iw).strip()
+            if not text:
+                raise ConfigError(f"{iw}: the description must say what the TA looks for")
+            value = float(_finite(_req(item, "points", (int, float), iw), "points", iw))
+            if abs(value) > points:
+                raise ConfigError(f"{iw}: an item of {value:g} points is worth more than the part ({points:g})")
+            items.append(RubricItemSpec(description=text, points=value))
+        parts.append(ManualPart(name=name, question=question, points=float(points), scoring=scoring,
+                                description=description, rubric=tuple(items)))
+    names = [p.name for p in parts]
+    if _duplicates(names):
+        raise ConfigError(f"{where}: duplicate manual part names: {', '.join(_duplicates(names))}")
+    return tuple(parts)

@@ -13,7 +13,9 @@ check (wrong answer, error, timeout, not run), the slowest submissions,
 submissions that could not be graded, similar pairs with their shared code
 side by side (and, for an assignment with per-student parameters, the
 submissions holding another student's numbers or answers,
-:mod:`grader.copies`), and late submissions. The same inputs give the same page, byte
+:mod:`grader.copies`), late submissions, and the written answers graded by TAs (per
+manual part: how many are graded, the mean score, and how often each rubric
+item was applied; regrade requests per check and part). The same inputs give the same page, byte
 for byte, except the one line ``<p class="generated">Generated at ...</p>``.
 """
 
@@ -45,7 +47,8 @@ from grader.similarity import Pair, find_similar, template_code
 if TYPE_CHECKING:
     from grader.copies import ParameterMatch
 
-__all__ = ["FAILURE_KINDS", "failure_kind", "render_class_report", "similarity_settings", "write_class_report"]
+__all__ = ["FAILURE_KINDS", "failure_kind", "manual_summary", "render_class_report", "similarity_settings",
+           "write_class_report"]
 
 FAILURE_KINDS = ("wrong answer", "error", "timeout", "not run")
 _MAX_TEXT = 4_000
@@ -99,7 +102,8 @@ def failure_kind(check: CheckResult) -> str:
 def render_class_report(assignment: Assignment, rows: Sequence[SubmissionResult],
                         similar_pairs: Sequence[Pair] = (), *,
                         grades: Mapping[str, Mapping[str, Any]] | None = None,
-                        generated_at: str | None = None,
+                        generated_at: str | None = None, manual: Sequence[Mapping[str, Any]] = (),
+                        regrades: Mapping[str, Mapping[str, int]] | None = None,
                         parameter_matches: Sequence[ParameterMatch] | None = None) -> str:
     """Render the class report as a self-contained HTML document.
 
@@ -114,6 +118,9 @@ def render_class_report(assignment: Assignment, rows: Sequence[SubmissionResult]
             when given, scores are final ones (overrides and late penalty
             applied) and the late section is shown.
         generated_at: the time shown on the "generated at" line; default now.
+        manual: per manual part, ``{"part", "points", "answers", "graded", "mean", "items"}`` with items
+            ``{"description", "points", "applied"}`` (from :func:`manual_summary`).
+        regrades: check or part name to the count of regrade requests per state.
     """
     results = sorted(rows, key=lambda r: (r.student.casefold(), r.student))
     grades = grades or {}
@@ -129,6 +136,7 @@ def render_class_report(assignment: Assignment, rows: Sequence[SubmissionResult]
         _failed(results),
         _similarity(similar_pairs),
         _parameter_matches(parameter_matches, rows),
+        _manual(manual, regrades or {}),
     ]
     if grades:
         parts.append(_late(grades))
@@ -172,11 +180,37 @@ def write_class_report(book: Gradebook, assignment: Assignment, out_dir: Path,
 
         known = class_parameters(assignment, sorted({*grades, *students}))
         matches = [m for r in rows for m in known.matches(r.student, r.parameters)] if known is not None else []
-    page = render_class_report(assignment, rows, pairs, grades=grades, generated_at=generated_at,
-                               parameter_matches=matches)
+    summary, regrades = manual_summary(book, assignment)
+    page = render_class_report(assignment, rows, pairs, grades=grades, generated_at=generated_at, manual=summary,
+                               regrades=regrades, parameter_matches=matches)
     path = Path(out_dir) / "report.html"
     write_bytes_atomic(path, page.encode("utf-8"))
     return path
+
+
+def manual_summary(book: Gradebook, assignment: Assignment) -> tuple[list[dict[str, Any]], dict[str, dict[str, int]]]:
+    """The manual parts' grading progress and rubric use, and the regrade requests per check or part."""
+    from grader.manual.store import ManualBook  # noqa: PLC0415
+
+    manual = ManualBook(book)
+    regrades: dict[str, dict[str, int]] = {}
+    for request in manual.requests(assignment=assignment.name):
+        counts = regrades.setdefault(request.target, {})
+        counts[request.state] = counts.get(request.state, 0) + 1
+    if not assignment.manual:
+        return [], regrades
+    manual.ensure(assignment)
+    out = []
+    for part in assignment.manual:
+        answers = manual.answers(assignment.name, part.name)
+        graded = [a for a in answers if a.status == "graded" and a.score is not None]
+        usage = manual.item_usage(assignment.name, part.name)
+        items = [{"description": i.description, "points": i.points, "applied": usage.get(i.id, 0)}
+                 for i in manual.rubric(assignment.name, part.name)]
+        out.append({"part": part.name, "points": part.points, "answers": len(answers), "graded": len(graded),
+                    "mean": statistics.fmean(a.score for a in graded if a.score is not None) if graded else None,
+                    "items": items})
+    return out, regrades
 
 
 def similarity_settings(assignment: Assignment) -> dict[str, Any]:
@@ -237,10 +271,12 @@ def _checks(assignment: Assignment, results: list[SubmissionResult]) -> str:
     if not results:
         return ""
     names = [c.name for c in assignment.checks]
-    names += list(dict.fromkeys(t.name for r in results for t in r.tests if t.name not in names))
+    names += list(dict.fromkeys(t.name for r in results for t in r.tests if t.name not in names and not t.manual))
     stats = {n: {"n": 0, "passed": 0, "points": 0.0, "max": 0.0, **dict.fromkeys(FAILURE_KINDS, 0)} for n in names}
     for r in results:
         for t in r.tests:
+            if t.manual:
+                continue  # written answers have their own section
             s = stats[t.name]
             s["n"] += 1
             s[failure_kind(t)] += 1
@@ -332,6 +368,40 @@ def _parameter_matches(matches: Sequence[ParameterMatch] | None, rows: Sequence[
             "right for another student's, is a reason to look. Answers that many students' numbers share are not "
             "counted.</p><table><thead><tr><th>Submission of</th><th>Holds the parameters of</th><th>Evidence</th>"
             f"<th>Its data cells</th></tr></thead><tbody>{body}</tbody></table>")
+
+
+def _manual(parts: Sequence[Mapping[str, Any]], regrades: Mapping[str, Mapping[str, int]]) -> str:
+    html_parts = []
+    if parts:
+        html_parts.append("<h2>Written answers, graded by TAs</h2><p class=\"muted\">How often each rubric item was "
+                          "applied, among the answers graded so far (an answer changed since its grading counts as "
+                          "not graded).</p>")
+    for part in parts:
+        graded, answers = int(part["graded"]), int(part["answers"])
+        mean = "" if part["mean"] is None else f", mean {_num(float(part['mean']))} / {_num(float(part['points']))}"
+        rows = "".join(
+            f'<tr><td>{_esc(i["description"])}</td><td class="num">{_signed(float(i["points"]))}</td>'
+            f'<td class="num">{int(i["applied"])}</td>'
+            f'<td class="num">{(100 * int(i["applied"]) / graded) if graded else 0:.0f}%</td></tr>'
+            for i in part["items"])
+        html_parts.append(
+            f'<h3>{_esc(part["part"])} <span class="muted">({graded} of {answers} graded{mean})</span></h3>'
+            "<table><thead><tr><th>Rubric item</th><th class=\"num\">Points</th><th class=\"num\">Applied</th>"
+            f"<th class=\"num\">Share of graded</th></tr></thead><tbody>"
+            f"{rows or '<tr><td colspan=4>No items.</td></tr>'}"
+            "</tbody></table>")
+    if regrades:
+        rows = "".join(f'<tr><td>{_esc(name)}</td><td class="num">{c.get("open", 0)}</td>'
+                       f'<td class="num">{c.get("accepted", 0)}</td><td class="num">{c.get("declined", 0)}</td></tr>'
+                       for name, c in sorted(regrades.items()))
+        html_parts.append("<h2>Regrade requests</h2><table><thead><tr><th>Check or part</th><th class=\"num\">Open"
+                          "</th><th class=\"num\">Accepted</th><th class=\"num\">Declined</th></tr></thead>"
+                          f"<tbody>{rows}</tbody></table>")
+    return "".join(html_parts)
+
+
+def _signed(x: float) -> str:
+    return ("+" if x > 0 else "\u2212" if x < 0 else "") + _num(abs(x))
 
 
 def _late(grades: Mapping[str, Mapping[str, Any]]) -> str:

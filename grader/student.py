@@ -64,6 +64,8 @@ def check_notebook(path: Path, course: Course, *, assignment: str | None = None,
         raise UsageError(f"no such notebook: {path}")
     spec = course.load(assignment or infer_assignment(path, course))
     only = public_checks(spec, question=question, skip_training=skip_training)
+    # Written answers are listed too (pending: a TA grades them), so a student sees their answer cell was found.
+    only |= {m.name for m in spec.manual if not question or question in (m.question, m.name)}
     with AssignmentGrader(spec, hidden=False, require_isolation=False, only=only) as grader:
         return grader.grade_file(path, path.stem, on_event=on_event)
 
@@ -149,7 +151,7 @@ def check_in_notebook(question: str | None = None, notebook: str | None = None, 
     if notebook is not None:
         result = check_notebook(Path(notebook), course or _course_default(), assignment=assignment,
                                 question=question)
-        return CheckReport(result.assignment, result.tests)
+        return CheckReport(result.assignment, [t for t in result.tests if not t.manual])
     try:
         from IPython import get_ipython  # noqa: PLC0415
 
@@ -168,7 +170,8 @@ def check_in_notebook(question: str | None = None, notebook: str | None = None, 
         if c.hidden or (question and question not in (c.question, c.name)):
             continue
         ctx = CheckContext(spec=c, student=proxy, seed=plan.check(c.name), assignment=spec.name,
-                           deadline=time.monotonic() + (c.timeout_s or spec.limits.check_timeout_s), variant=variant)
+                           deadline=time.monotonic() + (c.timeout_s or spec.limits.check_timeout_s),
+                           data_dir=spec.public_dir, variant=variant)
         results.append(run_check(c, checks.functions[c.name], ctx))
     if not results:
         raise UsageError(f"{spec.name} has no public checks for {question!r}")

@@ -33,8 +33,8 @@ import nbformat
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent.parent
 DOC = ROOT / "docs" / "calibration" / "a1_math.md"
-EXPECTED_TOTAL = {"full_marks": 100.0, "half_right": 52.0, "wrong_answers": 16.0, "broken": 87.0}
-"""The examples' scores (``examples/EXPECTED.md``)."""
+EXPECTED_TOTAL = {"full_marks": 96.0, "half_right": 51.0, "wrong_answers": 14.0, "broken": 83.0}
+"""The examples' scores from the checks (``examples/EXPECTED.md``; the written answer 4b waits for a TA)."""
 VARIANT_CHECKS = ("q1_value_correct", "q3_steps_correct", "q5_value_correct", "q6_edge_cases", "q7_simple")
 """Checks whose expected values come from the student's parameters."""
 
@@ -80,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     problems = source.module.problems  # type: ignore[union-attr]
     notebooks = {"solution": nbformat.read(assignment.solution_notebook, as_version=4)}
     notebooks |= {name: nbformat.read(HERE / "examples" / f"{name}.ipynb", as_version=4) for name in EXPECTED_TOTAL}
-    expected_total = {"solution": 100.0, **EXPECTED_TOTAL}
+    expected_total = {"solution": sum(c.points for c in assignment.checks), **EXPECTED_TOTAL}
 
     def grade(nb: nbformat.NotebookNode, parameters: Any, student: str) -> dict[str, float]:
         proxy = LocalStudent(_namespace(render_parameters(nb, parameters, student=student)))
