@@ -152,12 +152,13 @@ def test_two_students_two_variants_copying_flagged_regrades_identical(tmp_path: 
     out = tmp_path / "graded"
     BatchGrader(a1, out, workers=1).run(subs)
     results = {s: json.loads((out / "results" / f"{s}.json").read_text()) for s in ("alice", "bob", "carol")}
-    assert results["alice"]["score"] == results["bob"]["score"] == 100
+    automatic = sum(c.points for c in a1.checks)  # 96: the written answer 4b waits for a TA
+    assert results["alice"]["score"] == results["bob"]["score"] == automatic
     assert results["alice"]["notes"] == results["bob"]["notes"] == []
     carol = results["carol"]
-    lost = {t["name"] for t in carol["tests"] if t["score"] < t["max_score"]}
+    lost = {t["name"] for t in carol["tests"] if t["score"] < t["max_score"] and t["visibility"] != "manual"}
     assert lost == {"q1_value_correct", "q3_steps_correct", "q5_value_correct"}  # the answers from the numbers
-    assert carol["score"] == 100 - 7
+    assert carol["score"] == automatic - 7
     assert carol["parameters"]["data_cells"] == "another student's"
     assert carol["parameters"]["matches"] == [
         {"student": "alice", "evidence": ["data cells", "G0_value", "V_pi", "steps_to_99_percent"]}]

@@ -31,6 +31,12 @@ values = [1, 2,  # one
     assert tomllib.loads(out) == tomllib.loads(text)
 
 
+def test_the_parameters_module_is_not_named():
+    out = public_toml('[parameters]\nmodule = "secret_draws.py"\n[parameters.ranges]\ng = { choices = [1, 2] }\n')
+    assert tomllib.loads(out) == {"parameters": {"private": True, "ranges": {"g": {"choices": [1, 2]}}}}
+    assert "secret_draws" not in out
+
+
 def test_private_file_keys_are_dropped_and_the_rest_is_verified():
     text = '[files]\nhidden_checks = "h.py"  # private\nreference = "r.py"\ndata = ["d.csv"]\n'
     out = public_toml(text)
@@ -44,6 +50,9 @@ def test_private_file_keys_are_dropped_and_the_rest_is_verified():
 def test_every_course_config_has_a_public_version(name):
     original = (REPO / "assignments" / name / "assignment.toml").read_text()
     public = public_toml(original)
-    assert tomllib.loads(public) == tomllib.loads(original)  # no private [files] keys in the course
-    assert "reference_solutions" not in public and "hidden_checks.py" not in public
+    expected = tomllib.loads(original)  # no private [files] keys in the course
+    if "module" in expected.get("parameters", {}):  # the private module drawing per-student parameters is not named
+        expected["parameters"] = {**{k: v for k, v in expected["parameters"].items() if k != "module"}, "private": True}
+    assert tomllib.loads(public) == expected
+    assert "reference_solutions" not in public and "hidden_checks.py" not in public and "parameters.py" not in public
     assert public.count("#") == 1  # the header line, nothing of the instructor's
