@@ -582,9 +582,10 @@ def test_a_missing_name_points_at_the_cell_that_should_define_it(tmp_path):
     template = course.load("a1_math").template_notebook
     result = check_notebook(template, course, assignment="a1_math")
     messages = {t.name: t.output for t in result.tests}
-    assert "cell [7] (in question \"3. An infinite stream of constant rewards\")" in messages["q3_steps_is_int"]
-    assert "cell [8] (in question \"4. Which states are Markov?\")" in messages["q4_format"]
-    assert "cell [11] (in question \"5. The Bellman expectation equation\")" in messages["q5_value_shape"]
+    # (Question 3b's data cell, gamma_q3, is code cell [7].)
+    assert "cell [8] (in question \"3. An infinite stream of constant rewards\")" in messages["q3_steps_is_int"]
+    assert "cell [9] (in question \"4. Which states are Markov?\")" in messages["q4_format"]
+    assert "cell [12] (in question \"5. The Bellman expectation equation\")" in messages["q5_value_shape"]
     assert "cell [4] (in question \"1. The discounted return\")" in messages["q1_value_is_number"]  # G0_value's
 
 
