@@ -288,10 +288,11 @@ def parameter_sweep(assignment: Assignment, n_students: int, *, require_isolatio
             nb = render_parameters(solution, parameters, student=student)
             result = grader.grade_bytes(nbformat.writes(nb).encode("utf-8"), f"solution rendered for {student}",
                                         student)
-            if not (result.status == "graded" and result.score == result.max_score):
+            automatic = round(result.max_score - result.pending_points, 6)  # manual parts wait for TAs
+            if not (result.status == "graded" and result.score == automatic):
                 failures.append(ValidationItem(
                     f"solution with the parameters of {student} ({parameters.id})", False,
-                    f"{result.score:g}/{result.max_score:g}; not passed: {_not_passed(result)}"
+                    f"{result.score:g}/{automatic:g}; not passed: {_not_passed(result)}"
                     + (f"; {result.error}" if result.error else "") + f"; parameters: {parameters.as_dict()}"))
             if console is not None and ((k + 1) % 50 == 0 or k + 1 == n_students):
                 console.print(f"  parameters of {k + 1}/{n_students} students graded, "  # type: ignore[attr-defined]

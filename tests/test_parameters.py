@@ -399,3 +399,12 @@ def test_check_in_a_kernel_reads_the_parameters_of_its_notebook(course: Course, 
     monkeypatch.setenv("JPY_SESSION_NAME", str(bob))  # Jupyter names the kernel's notebook
     assert _kernel_parameters(spec, {}).student == "bob"
     assert _kernel_parameters(spec, {"__session__": str(alice)}).student == "bob"  # the environment comes first
+
+
+@pytest.mark.slow
+def test_validate_variants_on_a1_with_its_written_part() -> None:
+    """a1's written answer 4b waits for a TA: full marks are its automatic points, for every student's numbers."""
+    from grader.validate import parameter_sweep
+
+    summary, deterministic = parameter_sweep(Course(Path(__file__).resolve().parent.parent).load("a1_math"), 2)
+    assert summary.ok and deterministic.ok, summary.details
