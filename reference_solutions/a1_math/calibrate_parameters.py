@@ -169,7 +169,8 @@ def main(argv: list[str] | None = None) -> int:
         return args.students if name in ("solution", "wrong_answers") else min(args.students, args.all_examples)
 
     for name, total in expected_total.items():
-        lines.append(f"| `{name}` gets {total:g} | {tried(name) - len(off[name])} / {tried(name)} |")
+        what = " (every automatic point: the written answer 4b waits for a TA)" if name == "solution" else ""
+        lines.append(f"| `{name}` gets {total:g}{what} | {tried(name) - len(off[name])} / {tried(name)} |")
     for name in EXPECTED_TOTAL:
         lines.append(f"| `{name}`: same points in every question on every variant | "
                      f"{tried(name) - len(by_question_off[name])} / {tried(name)} |")
