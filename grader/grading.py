@@ -205,6 +205,8 @@ class _Run:
         self.outcomes: dict[int, CellOutcome] = {}
         self.raw_output: list[str] = []
         self.death_notes: list[str] = []
+        self.variant: Any = None
+        """The student's per-student parameters (``ctx.variant`` of every check)."""
 
     @property
     def regrade(self) -> bool:
@@ -330,6 +332,10 @@ class AssignmentGrader:
         self.files = {rel: (assignment.public_dir / rel).read_bytes() for rel in assignment.data_files}
         self.environment = environment_info()
         self.template = _load_template(assignment)
+        from grader.parameters import GraderParameters  # noqa: PLC0415
+
+        self.per_student = GraderParameters(assignment, self.template, trusted=hidden)
+        """Per-student parameters: drawn from the student id here, read from the notebook for public checks."""
 
     @property
     def host(self) -> Any:
@@ -377,19 +383,26 @@ class AssignmentGrader:
             nb, notes = read_notebook_bytes(data, name=Path(path_label).name)
         except NotebookError as exc:
             return self._failed(student, path_label, sha, exc.message, started)
-        if self.template is not None:
-            # Instructor cells (setup, tests) run as published, whatever the student did to them.
-            nb, lock_notes = restore_locked_cells(nb, self.template)
-            notes = notes + lock_notes
         plan = SeedPlan(self.assignment.seed, self.assignment.name, student)
+        # The student's own parameters; their data cells are restored from them like any locked cell.
+        prepared = self.per_student.prepare(nb, student)
+        if self.per_student.active:
+            plan.parameters()
+        notes = notes + prepared.notes
+        if prepared.submission is not None:
+            nb = prepared.submission
+        if prepared.restore_from is not None:
+            # Instructor cells (setup, tests) run as published, whatever the student did to them.
+            nb, lock_notes = restore_locked_cells(nb, prepared.restore_from)
+            notes = notes + lock_notes
         files = {**self.files, SUBMISSION_FILE: data}
-        run, tests = self._grade_once(nb, files, plan, final=False, on_event=on_event)
+        run, tests = self._grade_once(nb, files, plan, prepared, final=False, on_event=on_event)
         if run.regrade:
             # A wall-clock cap ran out before its CPU time did: the machine may have been too busy.
             notes = [*notes, _infrastructure_timeout_note(run)]
             if on_event is not None:
                 on_event("regrade", {"reason": notes[-1]})
-            run, tests = self._grade_once(nb, files, plan, final=True, on_event=on_event)
+            run, tests = self._grade_once(nb, files, plan, prepared, final=True, on_event=on_event)
         executed = _executed(nb, run)
         tests += self._manual_results(executed)
         result = SubmissionResult(
@@ -399,13 +412,19 @@ class AssignmentGrader:
             cells=[run.outcomes[c.index].run for c in run.cells if c.index in run.outcomes],
             notes=notes + _cell_notes(run), duration_s=time.monotonic() - started, graded_at=_now(),
             executed_notebook=executed, raw_output="".join(run.raw_output)[-65536:],
+            parameters=prepared.record or None,
         )
         return result
 
-    def _grade_once(self, nb: Any, files: dict[str, bytes], plan: SeedPlan, *, final: bool,
+    def _grade_once(self, nb: Any, files: dict[str, bytes], plan: SeedPlan, prepared: Any, *, final: bool,
                     on_event: OnEvent | None) -> tuple[_Run, list[CheckResult]]:
-        """Run the notebook and its checks in a fresh sandbox; the first grading stops where a cap runs out."""
+        """Run the notebook and its checks in a fresh sandbox; the first grading stops where a cap runs out.
+
+        ``prepared`` (:class:`grader.parameters.PreparedSubmission`): the student's per-student parameters,
+        which the checks see, and the record in which the notebook's stored answers are kept.
+        """
         run = _Run(self, code_cells(nb), files, plan, cell_questions(nb, self.assignment.questions), final=final)
+        run.variant = prepared.parameters
         tests: list[CheckResult] = []
         try:
             try:
@@ -419,6 +438,8 @@ class AssignmentGrader:
                 return run, tests
             if on_event is not None:
                 on_event("executed", {"cells": len(run.outcomes)})
+            if prepared.record and (proxy := run.student()) is not None:
+                prepared.record["answers"] = self.per_student.answers(proxy)
             for spec in self.assignment.checks:
                 if spec.name in self.checks.functions:
                     tests.append(self._run_check(run, spec))
@@ -471,7 +492,7 @@ class AssignmentGrader:
         proxy.budget = budget
         ctx = CheckContext(spec=spec, student=proxy, seed=seed, assignment=self.assignment.name,
                            budget=budget, reference_module=self.checks.reference if spec.hidden else None,
-                           data_dir=self.assignment.public_dir)
+                           data_dir=self.assignment.public_dir, variant=run.variant)
         result = run_check(spec, self.checks.functions[spec.name], ctx)
         if result.status == "error" and not (run.box and run.box.alive):
             run.death_notes.append(result.output)

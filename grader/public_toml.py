@@ -24,6 +24,9 @@ __all__ = ["PRIVATE_FILE_KEYS", "public_toml", "strip_comments"]
 
 PRIVATE_FILE_KEYS = ("hidden_checks", "reference", "solution", "rubrics")
 """Keys of ``[files]`` that name files of the private folder."""
+PRIVATE_PARAMETERS_LINE = "private = true\n"
+"""What replaces ``[parameters] module = "..."``: the per-student parameters are drawn by a private module
+(the bundle reads each student's from their notebook; see ``grader.parameters``)."""
 
 
 def strip_comments(text: str) -> str:
@@ -97,6 +100,9 @@ def _drop_private_keys(text: str) -> str:
         key = stripped.split("=", 1)[0].strip() if "=" in stripped else ""
         if table == "files" and key in PRIVATE_FILE_KEYS:
             continue
+        if table == "parameters" and key == "module":
+            lines.append(PRIVATE_PARAMETERS_LINE)
+            continue
         lines.append(line)
     return "".join(lines)
 
@@ -119,6 +125,9 @@ def public_toml(text: str) -> str:
             files.pop(key, None)
         if not files:
             expected.pop("files")
+    parameters = expected.get("parameters")
+    if isinstance(parameters, dict) and parameters.pop("module", None) is not None:
+        parameters["private"] = True
     try:
         got = tomllib.loads(public)
     except tomllib.TOMLDecodeError as exc:
