@@ -179,13 +179,26 @@ def _authoring_root(args: argparse.Namespace) -> Path:
 
 
 def cmd_new(args: argparse.Namespace) -> int:
-    from grader.scaffold import new_assignment  # noqa: PLC0415
+    from grader.scaffold import KINDS, new_assignment  # noqa: PLC0415
 
     root = _authoring_root(args)
-    path = new_assignment(root, args.name)
-    console.print(f"Created {path} and {root / 'reference_solutions' / args.name}. Next: edit the solution "
-                  f"notebook, then `rlgrade --course {root} validate {args.name}`.")
+    path = new_assignment(root, args.name, args.kind)
+    console.print(escape(f"Created {path} and {root / 'reference_solutions' / args.name} ({args.kind}). Next: edit "
+                         f"the solution notebook, then `rlgrade --course {root} validate {args.name}`. "
+                         + KINDS[args.kind].next_step).rstrip())
     return 0
+
+
+def _kind_names() -> list[str]:
+    from grader.scaffold import KINDS  # noqa: PLC0415
+
+    return list(KINDS)
+
+
+def _kinds_help() -> str:
+    from grader.scaffold import KINDS  # noqa: PLC0415
+
+    return "kinds:\n" + "\n".join(f"  {k.name:16} {k.summary}" for k in KINDS.values())
 
 
 def cmd_import_nbgrader(args: argparse.Namespace) -> int:
@@ -410,8 +423,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mutants-function", action="append", metavar="NAME", help="mutate only this function")
     p.set_defaults(func=cmd_validate)
 
-    p = sub.add_parser("new", help="scaffold a new assignment that validates out of the box")
+    p = sub.add_parser("new", help="scaffold a new assignment that validates out of the box",
+                       formatter_class=argparse.RawDescriptionHelpFormatter, epilog=_kinds_help())
     p.add_argument("name")
+    p.add_argument("--kind", default="basic", choices=_kind_names(), help="what to scaffold (default: basic)")
     p.set_defaults(func=cmd_new)
 
     p = sub.add_parser("import-nbgrader", help="turn an nbgrader source notebook into an rlgrade assignment")

@@ -1,0 +1,72 @@
+"""What one kind of scaffolded assignment is made of: the texts of its files and its solution notebook's cells.
+
+A kind's texts are the files as an instructor would write them, with three fields filled in when an
+assignment is scaffolded: ``{name}`` (the assignment), ``{seed}`` (its base seed) and ``{kind}``. Only
+these are replaced, so the texts keep their own braces (dicts, f-strings) as they are.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import nbformat
+from nbformat.v4 import new_code_cell, new_markdown_cell
+
+__all__ = ["Kind", "check_cell", "code", "fill", "markdown"]
+
+
+@dataclass(frozen=True)
+class Kind:
+    """One kind of assignment ``rlgrade new --kind`` can scaffold."""
+
+    name: str
+    """As ``--kind`` names it: ``basic``, ``tabular-rl``, ``policy-gradient``."""
+    summary: str
+    """One line for ``rlgrade new --help``."""
+    toml: str
+    """``assignments/NAME/assignment.toml``."""
+    checks: str
+    """``assignments/NAME/checks.py``: the public checks."""
+    hidden_checks: str
+    """``reference_solutions/NAME/hidden_checks.py``."""
+    reference: str
+    """``reference_solutions/NAME/reference.py``."""
+    cells: Callable[[str], list[nbformat.NotebookNode]]
+    """The solution notebook's cells after the author's notes, for an assignment name."""
+    notes: str = ""
+    """Lines added to the author's notes: what is particular to this kind."""
+    next_step: str = ""
+    """A sentence ``rlgrade new`` prints after the usual "edit, then validate"."""
+
+
+def fill(text: str, **fields: object) -> str:
+    """``text`` with each ``{field}`` replaced by its value; every other brace stays as it is.
+
+    >>> fill("def f(): return {'a': 1}  # {name}", name="a4")
+    "def f(): return {'a': 1}  # a4"
+    """
+    for key, value in fields.items():
+        text = text.replace("{" + key + "}", str(value))
+    return text
+
+
+def markdown(cell_id: str, text: str) -> nbformat.NotebookNode:
+    """A markdown cell of the solution notebook."""
+    return new_markdown_cell(text.strip("\n"), id=cell_id)
+
+
+def code(cell_id: str, source: str, *, locked: bool = False, skip: bool = False) -> nbformat.NotebookNode:
+    """A code cell: ``locked`` restores the original before grading, ``skip`` is never run by the grader."""
+    metadata: dict[str, object] = {}
+    if locked:
+        metadata["rlgrade"] = {"locked": True}
+    if skip:
+        metadata["tags"] = ["skip-grading"]
+    return new_code_cell(source.strip("\n"), id=cell_id, metadata=metadata)
+
+
+def check_cell(cell_id: str, question: str, title: str) -> nbformat.NotebookNode:
+    """The cell a student runs to see the public checks of one question (never graded)."""
+    return code(cell_id, f"# Run the public checks of question {title} (this cell is not graded).\n"
+                         f'from grader import check\n\ncheck("{question}")', skip=True)
