@@ -154,8 +154,10 @@ def cmd_validate(args: argparse.Namespace) -> int:
     if args.mutants:
         from grader.mutants import mutation_report  # noqa: PLC0415
 
+        sources = {"auto": None, "both": ("reference", "notebook")}.get(args.mutate, (args.mutate,))
         mutants = mutation_report(assignment, max_mutants=args.max_mutants, time_budget_s=args.mutants_budget,
-                                  max_check_seconds=args.max_check_seconds, functions=args.mutants_function)
+                                  max_check_seconds=args.max_check_seconds, functions=args.mutants_function,
+                                  sources=sources, training=not args.no_training)
         for line in mutants.describe():
             console.print(escape(str(line)))
     table = Table(title=f"Validation of {assignment.name}")
@@ -415,12 +417,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=int, metavar="N",
                    help="also run the reference's performance checks over N seeds: pass rate and margins")
     p.add_argument("--mutants", action="store_true",
-                   help="also grade automatic mutants of the reference and report those no check caught")
-    p.add_argument("--max-mutants", type=int, default=None, metavar="N")
-    p.add_argument("--mutants-budget", type=float, default=300.0, metavar="SECONDS")
+                   help="also grade automatic mutants of the reference (and of the solution notebook's answers) and "
+                        "report those no check caught, and those only a training check caught")
+    p.add_argument("--max-mutants", type=int, default=None, metavar="N", help="stop after this many mutants")
+    p.add_argument("--mutants-budget", type=float, default=300.0, metavar="SECONDS",
+                   help="total time for the mutants, training checks included (default: 300)")
     p.add_argument("--max-check-seconds", type=float, default=30.0, metavar="SECONDS",
-                   help="skip, for mutants, checks slower than this (RL training)")
-    p.add_argument("--mutants-function", action="append", metavar="NAME", help="mutate only this function")
+                   help="budget of one check run: checks slower than this on the unmutated code are left out "
+                        "(default: 30)")
+    p.add_argument("--mutants-function", action="append", metavar="NAME",
+                   help="mutate only this function (a top-level name, Class.method or a method name); repeatable")
+    p.add_argument("--mutate", choices=("auto", "reference", "notebook", "both"), default="auto",
+                   help="what to mutate: reference.py, the solution notebook's answers, or both (auto: both when "
+                        "the assignment has training checks, else reference.py)")
+    p.add_argument("--no-training", action="store_true",
+                   help="judge mutants with the unit checks only (training checks are the slow part)")
     p.set_defaults(func=cmd_validate)
 
     p = sub.add_parser("new", help="scaffold a new assignment that validates out of the box",

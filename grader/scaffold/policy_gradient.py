@@ -151,6 +151,7 @@ import torch
 from grader.checks import CheckContext, as_number
 from grader.wire import Ref
 
+# Grader code sent to the student's side with ctx.student.harness (never an answer).
 HARNESS = \'\'\'
 import torch
 
@@ -161,7 +162,6 @@ def policy_network(make_policy_network, weights):
     net.load_state_dict({key: torch.as_tensor(value) for key, value in weights.items()})
     return net
 \'\'\'
-"""Grader-written code sent to the student's side (it must hold no answer)."""
 
 
 def _random_weights(ctx: CheckContext, net: torch.nn.Module) -> dict[str, Any]:

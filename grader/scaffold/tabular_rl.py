@@ -53,7 +53,7 @@ question = "q1_update"
 points = 3
 visibility = "visible"
 function = "check_q1_update_stream"
-description = "six transitions fed to update (alpha 0.5, discount 0.9), Q compared after each"
+description = "six transitions fed to update (alpha 0.5, discount 0.9), Q compared after each; get_value and get_best_action on the result"
 
 [[checks]]
 name = "q1_random_streams"
@@ -94,9 +94,10 @@ max_env_steps = 20_000       # about 6x what the solution uses (at most 3,100); 
 _CHECKS = '''\
 """Public checks of {name}: students can read them and run them with `rlgrade check`.
 
-The unit check feeds a fixed stream of transitions to the student's ``QLearningAgent`` and compares
-its Q-values with values written out below (worked out from the update rule by hand). Public checks
-never compute an answer: `rlgrade release` refuses public code that is equivalent to the solution's.
+The unit check feeds a fixed stream of transitions to the student's ``QLearningAgent``, compares its
+Q-values with values written out below (worked out from the update rule by hand), then asks
+``get_value`` and ``get_best_action`` about the table it learnt. Public checks never compute an
+answer: `rlgrade release` refuses public code that is equivalent to the solution's.
 
 The performance check ``q2_frozenlake`` has no Python: assignment.toml declares it ([checks.training]).
 """
@@ -122,6 +123,10 @@ EXPECTED = [0.5, 0.225, 0.75, -0.39875, 0.45, 0.25]
 maximum over *all* legal actions of state 2, whose only updated value is negative."""
 FINAL = {(0, 1): 0.45, (1, 2): 0.75, (1, 3): 0.25, (2, 0): -0.39875}
 """The table after the stream; every other ``Q(s, a)`` of states 0 to 2 is still 0."""
+VALUES = {0: 0.45, 1: 0.75, 2: 0.0}
+"""``get_value`` of the final table: state 2's best legal action is one never updated."""
+BEST = {0: [1], 1: [2], 2: [1, 2, 3]}
+"""The actions ``get_best_action`` may return from the final table (state 2 has a three-way tie)."""
 
 
 def _q(agent: RemoteObject, s: int, a: int) -> float:
@@ -129,7 +134,7 @@ def _q(agent: RemoteObject, s: int, a: int) -> float:
 
 
 def check_q1_update_stream(ctx: CheckContext) -> None:
-    """Six transitions fed to ``update``; ``Q(s, a)`` compared after each, then the whole table."""
+    """Six transitions fed to ``update``; ``Q(s, a)`` compared after each, then the table, its values and argmax."""
     ctx.student.harness(HARNESS)
     agent = ctx.student.new("QLearningAgent", alpha=ALPHA, epsilon=0.0, discount=DISCOUNT,
                             get_legal_actions=harness_ref("four_actions"))
@@ -148,6 +153,18 @@ def check_q1_update_stream(ctx: CheckContext) -> None:
             if not math.isclose(got, expected, rel_tol=1e-9, abs_tol=1e-12):
                 raise CheckFailed(f"After the whole stream {STREAM}, Q({s}, {a}) should be {expected:g}, got {got:g}: "
                                   "update(s, a, r, s') changes Q(s, a) only.")
+    table = {s: [FINAL.get((s, a), 0.0) for a in range(4)] for s in range(3)}
+    for s, expected in VALUES.items():
+        got = as_number(agent.call("get_value", s), what=f"get_value({s})")
+        if not math.isclose(got, expected, rel_tol=1e-9, abs_tol=1e-12):
+            raise CheckFailed(f"With Q({s}, .) = {table[s]}, get_value({s}) should be {expected:g} (the largest Q-value "
+                              f"over all four legal actions), got {got:g}.")
+    for s, allowed in BEST.items():
+        got = agent.call("get_best_action", s)
+        if got not in allowed:
+            raise CheckFailed(f"With Q({s}, .) = {table[s]}, get_best_action({s}) should be "
+                              + (f"action {allowed[0]}" if len(allowed) == 1 else f"one of {allowed} (a tie)")
+                              + f", got {got!r}.")
 '''
 
 _HIDDEN = '''\
@@ -165,27 +182,29 @@ import numpy as np
 
 from grader.checks import CheckContext, as_number
 
+# Grader code sent to the student's side with ctx.student.harness (never an answer).
 HARNESS = \'\'\'
-def legal_actions(n_actions):
-    """A get_legal_actions for an agent with n_actions actions in every state."""
+def legal_actions(n_actions, terminal):
+    """A get_legal_actions with n_actions actions in every state but `terminal`, which has none."""
     actions = list(range(n_actions))
-    return lambda state: actions
+    return lambda state: [] if state == terminal else actions
 \'\'\'
-"""Grader-written code sent to the student's side (it must hold no answer)."""
 
 
 def check_q1_random_streams(ctx: CheckContext) -> None:
-    """Five random streams of 30 transitions (random sizes, alpha and discount): Q against the reference."""
+    """Five random streams of 30 transitions (random sizes, alpha and discount, a terminal state): Q vs the reference."""
     ctx.student.harness(HARNESS)
     for case in range(1, 6):
         n_states, n_actions = int(ctx.rng.integers(2, 6)), int(ctx.rng.integers(2, 5))
         alpha, discount = float(ctx.rng.uniform(0.1, 1.0)), float(ctx.rng.uniform(0.0, 0.99))
-        legal = ctx.student.new("harness:legal_actions", n_actions)
+        terminal = n_states  # reached by some transitions, never left: it has no legal action, so V = 0 there
+        legal = ctx.student.new("harness:legal_actions", n_actions, terminal)
         agent = ctx.student.new("QLearningAgent", alpha=alpha, epsilon=0.0, discount=discount,
                                 get_legal_actions=legal.ref)
-        reference = ctx.reference.QLearningAgent(alpha, 0.0, discount, lambda state, n=n_actions: range(n))
+        reference = ctx.reference.QLearningAgent(alpha, 0.0, discount,
+                                                 lambda state, n=n_actions, t=terminal: [] if state == t else range(n))
         for _ in range(30):
-            s, a, s2 = (int(x) for x in ctx.rng.integers(0, (n_states, n_actions, n_states)))
+            s, a, s2 = (int(x) for x in ctx.rng.integers(0, (n_states, n_actions, n_states + 1)))
             r = round(float(ctx.rng.normal()), 3)
             agent.call("update", s, a, r, s2)
             reference.update(s, a, r, s2)
@@ -234,8 +253,7 @@ class QLearningAgent:
 
     def get_value(self, state: Any) -> float:
         """``V(s) = max_a Q(s, a)`` over the legal actions (0 when there are none)."""
-        actions = list(self.get_legal_actions(state))
-        return max((self.get_qvalue(state, a) for a in actions), default=0.0)
+        return max((self.get_qvalue(state, a) for a in self.get_legal_actions(state)), default=0.0)
 
     def update(self, state: Any, action: Any, reward: float, next_state: Any) -> None:
         """``Q(s, a) <- (1 - alpha) Q(s, a) + alpha (r + discount * V(s'))``."""
@@ -282,10 +300,11 @@ Write its four methods:
   (`random.choice` among the best ones): at the start every value is $0$, and an agent that always
   takes the first of equal actions walks into the lake's left wall for ever;
 * `get_action(state)`: epsilon-greedy: with probability `self.epsilon` a legal action drawn uniformly at
-  random (`random.random()`, `random.choice`), otherwise `get_best_action(state)`.
+  random (`random.random()`, `random.choice`), otherwise `get_best_action(state)`; `None` when the state
+  has no legal actions.
 
-The public check feeds six transitions to `update` and compares your $Q$-values after each.
-`get_best_action` and `get_action` are graded in question 2, by training.
+The public check feeds six transitions to `update`, compares your $Q$-values after each, then asks
+`get_value` and `get_best_action` about the table. `get_action` is graded in question 2, by training.
 """
 
 _AGENT = '''
@@ -340,11 +359,14 @@ class QLearningAgent:
         ### END SOLUTION
 
     def get_action(self, state):
-        """Epsilon-greedy: with probability epsilon a random legal action, otherwise get_best_action(state)."""
+        """Epsilon-greedy: with probability epsilon a random legal action, otherwise get_best_action(state).
+
+        None if there are no legal actions.
+        """
         possible_actions = list(self.get_legal_actions(state))
+        ### BEGIN SOLUTION
         if not possible_actions:
             return None
-        ### BEGIN SOLUTION
         if random.random() < self.epsilon:
             return random.choice(possible_actions)
         return self.get_best_action(state)
