@@ -200,3 +200,68 @@ def test_budget_and_missing_reference(tmp_path):
     (tmp_path / "reference_solutions" / "m" / "reference.py").unlink()
     with pytest.raises(UsageError, match=r"no reference\.py"):
         mutation_report(course.load("m"), time_budget_s=10)
+
+
+# --------------------------------------------------------------------- an RL assignment: the notebook's answers
+
+
+@pytest.fixture(scope="module")
+def lake(tmp_path_factory):
+    from grader.scaffold import new_assignment
+
+    root = tmp_path_factory.mktemp("lake") / "course"
+    new_assignment(root, "m_lake", "tabular-rl")
+    return Course(root).load("m_lake")
+
+
+@pytest.fixture(scope="module")
+def lake_report(lake):
+    return mutation_report(lake, sources=("notebook",), time_budget_s=120)
+
+
+def by_description(report) -> dict[str, object]:
+    return {r.mutation.describe(): r for r in report.results}
+
+
+def test_the_notebook_s_answer_regions_are_mutated_and_nothing_else(lake_report):
+    assert lake_report.sources == ["solution notebook"] and lake_report.results
+    assert {r.mutation.where for r in lake_report.results} == {"notebook cell [2]"}
+    # get_value and get_best_action open with a given `if not possible_actions: return ...`; get_action's
+    # check of it is part of the answer.
+    guards = [r.mutation.function for r in lake_report.results if r.mutation.before == "not possible_actions"]
+    assert guards == ["QLearningAgent.get_action"]
+    assert {r.mutation.function for r in lake_report.results} == {
+        "QLearningAgent.get_value", "QLearningAgent.update", "QLearningAgent.get_best_action",
+        "QLearningAgent.get_action"}
+
+
+def test_a_mutant_only_the_training_check_catches_is_reported_as_such(lake_report):
+    results = by_description(lake_report)
+    only_training = results["QLearningAgent.get_action (notebook cell [2]), line 58: `not possible_actions` -> "
+                            "`possible_actions`"]
+    assert only_training.status == "killed" and only_training.by_training
+    assert only_training.killed_by == ("q2_frozenlake",) and "q1_update_stream" not in only_training.checks_run
+    assert lake_report.training_only == [only_training]
+    # The unit checks catch what they can see, without a training run.
+    argmin = results["QLearningAgent.get_best_action (notebook cell [2]), line 47: `max(q)` -> `min(q)`"]
+    assert argmin.status == "killed" and not argmin.by_training and "q2_frozenlake" not in argmin.checks_run
+    # What survives the unit checks *and* training: a change that makes no difference.
+    assert [r.mutation.describe() for r in lake_report.survivors] == [
+        "QLearningAgent.get_action (notebook cell [2]), line 60: `random.random() < self.epsilon` -> "
+        "`random.random() <= self.epsilon`"]
+    assert lake_report.survivors[0].checks_run == ("q2_frozenlake",)
+    text = "\n".join(lake_report.describe())
+    assert "Caught only by a training check" in text and "[killed by q2_frozenlake]" in text
+    assert "training check q2_frozenlake (on the solution notebook): run on 2 mutant(s)" in text
+
+
+def test_training_checks_beyond_the_budget_leave_mutants_unjudged_not_uncovered(lake):
+    report = mutation_report(lake, sources=("notebook",), functions=["get_action"], max_check_seconds=0.3,
+                             time_budget_s=60)
+    assert {r.mutation.function for r in report.results} == {"QLearningAgent.get_action"}  # a method's name
+    assert {r.status for r in report.results} == {"unjudged"}
+    assert report.unjudged == report.results and all(r.unjudged == ("q2_frozenlake",) for r in report.results)
+    assert "takes more than 0.3 s" in report.skipped_checks["q2_frozenlake (on the solution notebook)"]
+    no_training = mutation_report(lake, sources=("notebook",), functions=["get_action"], training=False)
+    assert {r.status for r in no_training.results} == {"no-coverage"}
+    assert "--no-training" in no_training.skipped_checks["q2_frozenlake"]

@@ -143,9 +143,12 @@ class MutationReport:
         lines += ["  " + ", ".join(f"{n} {s}" for s, n in counts.items() if n),
                   f"  mutation score: {score:.0%} of {len(self.graded)} graded mutants caught"
                   if score is not None else "  mutation score: n/a (no mutant reached a check)"]
-        for q in self.per_question():
-            shown = f"{q.score:.0%}" if q.score is not None else "n/a"
-            lines.append(f"  {q.question}: {shown} ({q.detected} of {q.mutants} caught by its checks)")
+        scores = self.per_question()
+        for q in scores:
+            if q.score is not None:
+                lines.append(f"  {q.question}: {q.score:.0%} ({q.detected} of {q.mutants} caught by its checks)")
+        if any(q.score is None for q in scores):
+            lines.append("  no mutant reached the checks of: " + ", ".join(q.question for q in scores if q.score is None))
         for name, seconds in self.training_baselines.items():
             lines.append(f"  training check {name}: run on {self.training_runs.get(name, 0)} mutant(s) "
                          f"({seconds:.1f} s on the unmutated code)")

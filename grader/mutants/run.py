@@ -166,13 +166,19 @@ class _Session:
             return None
         return _Baseline(result, time.monotonic() - started, frozenset(covered))
 
-    def start(self, specs: Sequence[CheckSpec]) -> None:
-        """Build the unmutated names and trace every unit check on them."""
+    def start(self, specs: Sequence[CheckSpec], stop_at: float) -> None:
+        """Build the unmutated names and trace every unit check on them (as long as the budget lasts)."""
         self.baseline_ns = self.namespace()
         self.report.notes += [f"on the unmutated {self.source.label}: {p}" for p in self.source.problems]
         for spec in specs:
-            seconds = self.max_check_seconds
-            baseline = self.trace(spec, seconds, f"takes more than {seconds:g} s on the unmutated {self.source.label}")
+            left = stop_at - time.monotonic()
+            if left <= 0:
+                self.report.skipped_checks[self.key(spec.name)] = "not run: the time budget was used up"
+                continue
+            seconds = min(self.max_check_seconds if self.max_check_seconds is not None else math.inf, left)
+            why = f"takes more than {seconds:g} s on the unmutated {self.source.label}" \
+                if seconds == self.max_check_seconds else "the time budget ran out while it ran"
+            baseline = self.trace(spec, seconds, why)
             if baseline is not None:
                 self.baselines[spec.name] = baseline
 
@@ -244,6 +250,9 @@ class _Session:
             t0 = time.monotonic()
             baseline = self.training_baseline(spec, stop_at)
             traced_s += time.monotonic() - t0
+            if baseline is None and self.key(spec.name) in self.report.skipped_checks:
+                unjudged.append(spec.name)  # too slow to trace: it may well run the mutated code
+                continue
             if baseline is None or here not in baseline.functions:
                 continue
             reaching.append(spec.name)
@@ -272,7 +281,7 @@ class _Session:
             return MutantResult(mutation, "survived", questions, (), tuple(ran), duration, unjudged=tuple(unjudged))
         if unjudged:
             return MutantResult(mutation, "unjudged", questions, (), (), duration, unjudged=tuple(unjudged),
-                                detail="only training checks run it, and the budget was used up")
+                                detail="only training checks may run it, and they did not fit the budget")
         return self._uncovered(mutation, question_of)
 
     def _uncovered(self, mutation: Any, question_of: dict[str, str]) -> MutantResult:
@@ -355,7 +364,7 @@ def mutation_report(assignment: Assignment, *, max_mutants: int | None = None, t
             notebook_source(assignment.solution_notebook, assignment.public_dir)
         session = _Session(assignment, checks, plan, source, report, max_check_seconds,
                            training_specs if training else [], check_sources=check_sources)
-        session.start(unit_specs)
+        session.start(unit_specs, started + time_budget_s)
         sessions.append(session)
         report.sources.append(source.label)
 
