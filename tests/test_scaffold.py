@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import io
 import runpy
-from typing import Any
+from contextlib import redirect_stdout
 from pathlib import Path
 
 import nbformat
@@ -187,11 +188,18 @@ def test_each_rl_scaffold_releases_through_its_leak_check(rl_course, tmp_path):
         assert report.leaks == [] and (report.out_dir / f"{name}.ipynb").is_file()
 
 
-def grade_all(assignment, notebooks: dict[str, Path]) -> dict[str, Any]:
+def validated_then_graded(course: Path, name: str, right: dict[str, str], wrong: dict[str, str], tmp_path: Path):
+    """Validate the assignment, grade a right and a wrong submission (the right one must get full marks)."""
     from grader.grading import AssignmentGrader
 
+    assignment = Course(course).load(name)
+    report = validate_assignment(assignment)
+    assert report.ok, [(i.name, i.details) for i in report.items if not i.ok]
     with AssignmentGrader(assignment, forbidden=()) as grader:
-        return {student: grader.grade_file(path, student) for student, path in notebooks.items()}
+        results = {student: grader.grade_file(answered(course, name, answers, tmp_path / f"{student}.ipynb"), student)
+                   for student, answers in (("right", right), ("wrong", wrong))}
+    assert results["right"].score == results["right"].max_score == 10, [(t.name, t.output) for t in results["right"].tests]
+    return results["wrong"]
 
 
 def assert_names_only(message: str, function: str) -> None:
@@ -201,39 +209,41 @@ def assert_names_only(message: str, function: str) -> None:
 
 @pytest.mark.slow
 def test_tabular_rl_scaffold_validates_and_grades_a_right_and_a_wrong_agent(rl_course, tmp_path):
-    assignment = Course(rl_course).load("a8_lake")
-    report = validate_assignment(assignment)
-    assert report.ok, [(i.name, i.details) for i in report.items if not i.ok]
     wrong = LAKE_AGENT.replace("return actions[np.random.randint(len(actions))]",
                                "return random.choice(self.get_legal_actions)")  # forgot to call it
-    results = grade_all(assignment, {"right": answered(rl_course, "a8_lake", {"q1-answer": LAKE_AGENT},
-                                                       tmp_path / "right.ipynb"),
-                                     "wrong": answered(rl_course, "a8_lake", {"q1-answer": wrong},
-                                                       tmp_path / "wrong.ipynb")})
-    assert results["right"].score == results["right"].max_score == 10, [
-        (t.name, t.output) for t in results["right"].tests]
-    scores = {t.name: t.score for t in results["wrong"].tests}
-    assert scores == {"q1_update_stream": 3, "q1_random_streams": 2, "q2_frozenlake": 0}
-    training = next(t for t in results["wrong"].tests if t.name == "q2_frozenlake")
+    result = validated_then_graded(rl_course, "a8_lake", {"q1-answer": LAKE_AGENT}, {"q1-answer": wrong}, tmp_path)
+    assert {t.name: t.score for t in result.tests} == {"q1_update_stream": 3, "q1_random_streams": 2, "q2_frozenlake": 0}
+    training = next(t for t in result.tests if t.name == "q2_frozenlake")
     assert training.status == "failed" and "episode 1" in training.output
     assert_names_only(training.output, "get_action")
 
 
 @pytest.mark.slow
 def test_policy_gradient_scaffold_validates_and_grades_a_right_and_a_wrong_policy(rl_course, tmp_path):
-    assignment = Course(rl_course).load("a8_pole")
-    report = validate_assignment(assignment)
-    assert report.ok, [(i.name, i.details) for i in report.items if not i.ok]
     wrong = dict(POLE_ANSWERS, **{"q3-answer": POLE_ANSWERS["q3-answer"].split("def sample_actions")[0] + '''
 def sample_actions(probs):
     return np.random.choice(2, p=probs)  # one draw for the whole batch: p must be one row
 '''})
-    results = grade_all(assignment, {"right": answered(rl_course, "a8_pole", POLE_ANSWERS, tmp_path / "right.ipynb"),
-                                     "wrong": answered(rl_course, "a8_pole", wrong, tmp_path / "wrong.ipynb")})
-    assert results["right"].score == results["right"].max_score == 10, [
-        (t.name, t.output) for t in results["right"].tests]
-    scores = {t.name: t.score for t in results["wrong"].tests}
-    assert scores == {"q1_course_example": 2, "q2_loss_random": 3, "q3_cartpole": 0}
-    training = next(t for t in results["wrong"].tests if t.name == "q3_cartpole")
+    result = validated_then_graded(rl_course, "a8_pole", POLE_ANSWERS, wrong, tmp_path)
+    assert {t.name: t.score for t in result.tests} == {"q1_course_example": 2, "q2_loss_random": 3, "q3_cartpole": 0}
+    training = next(t for t in result.tests if t.name == "q3_cartpole")
     assert training.status == "failed" and "episodes 1 to 10" in training.output
     assert_names_only(training.output, "sample_actions")
+
+
+def test_new_scaffolds_the_kind_asked_for_on_the_command_line(tmp_path):
+    import grader.cli as cli
+    from test_cli import rlgrade
+
+    code, out, _ = rlgrade("--course", str(tmp_path), "new", "a7_lake", "--kind", "tabular-rl")
+    assert code == 0 and "(tabular-rl)" in out and "[checks.training]" in out
+    assert "protocol = \"tabular_td\"" in (tmp_path / "assignments/a7_lake/assignment.toml").read_text()
+    with pytest.raises(SystemExit):  # argparse: the usage line and the three kinds to choose from
+        rlgrade("--course", str(tmp_path), "new", "a7_other", "--kind", "dqn")
+    with pytest.raises(UsageError, match="unknown kind 'dqn'; choose one of: basic, tabular-rl, policy-gradient"):
+        new_assignment(tmp_path, "a7_other", "dqn")
+    assert not (tmp_path / "assignments/a7_other").exists()
+    help_text = io.StringIO()
+    with redirect_stdout(help_text), pytest.raises(SystemExit):
+        cli.main(["new", "--help"])
+    assert "policy-gradient  REINFORCE" in help_text.getvalue() and "tabular-rl       a Q-learning" in help_text.getvalue()

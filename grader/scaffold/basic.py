@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import nbformat
 
-from grader.scaffold.kind import Kind, check_cell, code, markdown
+from grader.scaffold.kind import Kind, check_cell, code, intro, markdown
 
 __all__ = ["BASIC"]
 
@@ -125,14 +125,6 @@ def discounted_return(rewards: Sequence[float], gamma: float) -> float:
     return float(np.dot(weights, np.asarray(rewards, dtype=float)))
 '''
 
-_INTRO = """
-# {name}
-
-Write your answers where a cell says `# YOUR CODE HERE`, and delete the `raise NotImplementedError()`
-line below it. Keep the names and arguments of the functions: the grader calls them by name. Before you
-submit, restart the kernel and run all cells: the grader runs the notebook from top to bottom.
-"""
-
 _QUESTION = r"""
 ## 1. The discounted return (3 points)
 
@@ -156,7 +148,7 @@ def discounted_return(rewards, gamma):
 
 def _cells(name: str) -> list[nbformat.NotebookNode]:
     return [
-        markdown("intro", _INTRO.replace("{name}", name)),
+        intro(name),
         code("imports", "import numpy as np", locked=True),
         markdown("q1-text", _QUESTION),
         code("q1-answer", _ANSWER),

@@ -13,7 +13,18 @@ from dataclasses import dataclass
 import nbformat
 from nbformat.v4 import new_code_cell, new_markdown_cell
 
-__all__ = ["Kind", "check_cell", "code", "fill", "markdown"]
+__all__ = ["HIDDEN_DOCSTRING", "Kind", "check_cell", "code", "fill", "intro", "markdown"]
+
+HIDDEN_DOCSTRING = '''\
+"""Hidden checks of {name}: private, they run only when grading and never reach students.
+
+Hidden checks may compare with the reference implementation, ``ctx.reference`` (reference.py
+beside this file). ``ctx.expect_close`` names the input that failed but not the expected value.
+Draw random inputs from ``ctx.rng``: it is seeded per check and per student, so a regrade draws
+the same inputs.
+"""
+'''
+"""The opening of an RL kind's ``hidden_checks.py``."""
 
 
 @dataclass(frozen=True)
@@ -70,3 +81,14 @@ def check_cell(cell_id: str, question: str, title: str) -> nbformat.NotebookNode
     """The cell a student runs to see the public checks of one question (never graded)."""
     return code(cell_id, f"# Run the public checks of question {title} (this cell is not graded).\n"
                          f'from grader import check\n\ncheck("{question}")', skip=True)
+
+
+def intro(title: str, names: str = "the functions") -> nbformat.NotebookNode:
+    """The notebook's first cell: its title and how to answer (``names``: what the grader calls by name)."""
+    return markdown("intro", f"""
+# {title}
+
+Write your answers where a cell says `# YOUR CODE HERE`, and delete the `raise NotImplementedError()`
+line below it. Keep the names and arguments of {names}: the grader calls them by name. Before you
+submit, restart the kernel and run all cells: the grader runs the notebook from top to bottom.
+""")

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import nbformat
 
-from grader.scaffold.kind import Kind, check_cell, code, markdown
+from grader.scaffold.kind import HIDDEN_DOCSTRING, Kind, check_cell, code, intro, markdown
 
 __all__ = ["POLICY_GRADIENT"]
 
@@ -132,14 +132,7 @@ def check_q1_course_example(ctx: CheckContext) -> None:
         ctx.expect_close(got, expected, what=what)
 '''
 
-_HIDDEN = '''\
-"""Hidden checks of {name}: private, they run only when grading and never reach students.
-
-Hidden checks may compare with the reference implementation, ``ctx.reference`` (reference.py
-beside this file). ``ctx.expect_close`` names the input that failed but not the expected value.
-Draw random inputs from ``ctx.rng``: it is seeded per check and per student, so a regrade draws
-the same inputs.
-"""
+_HIDDEN = HIDDEN_DOCSTRING + '''
 
 from __future__ import annotations
 
@@ -255,14 +248,6 @@ def sample_actions(probs: np.ndarray) -> np.ndarray:
     rows = np.asarray(probs, dtype=np.float64)
     return np.array([np.random.choice(row.size, p=row / row.sum()) for row in rows])
 '''
-
-_INTRO = """
-# {name}: REINFORCE on CartPole
-
-Write your answers where a cell says `# YOUR CODE HERE`, and delete the `raise NotImplementedError()`
-line below it. Keep the names and arguments of the functions: the grader calls them by name. Before you
-submit, restart the kernel and run all cells: the grader runs the notebook from top to bottom.
-"""
 
 _IMPORTS = '''
 import gymnasium as gym
@@ -427,7 +412,7 @@ _NOTES = """\
 
 def _cells(name: str) -> list[nbformat.NotebookNode]:
     return [
-        markdown("intro", _INTRO.replace("{name}", name)),
+        intro(f"{name}: REINFORCE on CartPole"),
         code("imports", _IMPORTS, locked=True),
         markdown("network-text", _NETWORK_TEXT),
         code("network", _NETWORK, locked=True),

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import nbformat
 
-from grader.scaffold.kind import Kind, check_cell, code, markdown
+from grader.scaffold.kind import HIDDEN_DOCSTRING, Kind, check_cell, code, intro, markdown
 
 __all__ = ["TABULAR_RL"]
 
@@ -167,14 +167,7 @@ def check_q1_update_stream(ctx: CheckContext) -> None:
                               + f", got {got!r}.")
 '''
 
-_HIDDEN = '''\
-"""Hidden checks of {name}: private, they run only when grading and never reach students.
-
-Hidden checks may compare with the reference implementation, ``ctx.reference`` (reference.py
-beside this file). ``ctx.expect_close`` names the input that failed but not the expected value.
-Draw random inputs from ``ctx.rng``: it is seeded per check and per student, so a regrade draws
-the same inputs.
-"""
+_HIDDEN = HIDDEN_DOCSTRING + '''
 
 from __future__ import annotations
 
@@ -277,14 +270,6 @@ class QLearningAgent:
             return random.choice(actions)  # noqa: S311
         return self.get_best_action(state)
 '''
-
-_INTRO = """
-# {name}: Q-learning on FrozenLake
-
-Write your answers where a cell says `# YOUR CODE HERE`, and delete the `raise NotImplementedError()`
-line below it. Keep the names and arguments of the class and its methods: the grader calls them by name.
-Before you submit, restart the kernel and run all cells: the grader runs the notebook from top to bottom.
-"""
 
 _Q1 = r"""
 ## 1. The Q-learning agent (5 points)
@@ -423,7 +408,7 @@ _NOTES = """\
 
 def _cells(name: str) -> list[nbformat.NotebookNode]:
     return [
-        markdown("intro", _INTRO.replace("{name}", name)),
+        intro(f"{name}: Q-learning on FrozenLake", "the class and its methods"),
         code("imports", "import random\nfrom collections import defaultdict\n\nimport gymnasium as gym\n"
                         "import numpy as np", locked=True),
         markdown("q1-text", _Q1),
