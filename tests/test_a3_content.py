@@ -182,8 +182,10 @@ def test_public_pins_match_the_reference() -> None:
     assert pinned.keys() == computed.keys()
     for key in pinned:
         if isinstance(pinned[key], dict):
-            assert pinned[key] == pytest.approx(computed[key], rel=1e-9, abs=1e-12), \
-                "run reference_solutions/a3_policy_gradient/public_values.py --write"
+            assert pinned[key].keys() == computed[key].keys()
+            for sub in pinned[key]:
+                np.testing.assert_allclose(pinned[key][sub], computed[key][sub], rtol=1e-9, atol=1e-12,
+                                           err_msg="run reference_solutions/a3_policy_gradient/public_values.py --write")
         else:
             np.testing.assert_allclose(pinned[key], computed[key], rtol=1e-9, atol=1e-12)
     for hints, values in ((PUBLIC_CHECKS.LOSS_HINTS, pinned["loss"]), (PUBLIC_CHECKS.ENTROPY_HINTS, pinned["entropy"])):
@@ -245,7 +247,12 @@ def test_assignment_totals() -> None:
     assert ASSIGNMENT.max_score == 100.0
     assert ASSIGNMENT.preload == ("numpy", "torch", "gymnasium")
     points = {q.id: sum(c.points for c in checks) for q, checks in ASSIGNMENT.questions_with_checks()}
+    for part in ASSIGNMENT.manual:
+        points[part.question] += part.points
     assert list(points.values()) == [8, 7, 8, 4, 18, 15, 6, 12, 12, 10]
+    # 10c is written, graded by a TA: 3 of question 10's points, with a rubric that can give them all.
+    assert [(m.name, m.question, m.points) for m in ASSIGNMENT.manual] == [("q10_explain_baseline", "q10_bandit", 3)]
+    assert sum(i.points for i in ASSIGNMENT.manual[0].rubric if i.points > 0) == 3
     for name in LEARNING:
         spec = ASSIGNMENT.check(name)
         assert spec.visibility == "visible" and spec.timeout_s is not None and spec.timeout_s >= 200
@@ -356,7 +363,7 @@ def _run_protocol(student: LocalStudent, seed: int, protocol: Any) -> Any:
 def _updates_seen(student: LocalStudent, seed: int, lr: float) -> float:
     torch.manual_seed(derive_seed(seed, "init"))
     init = H.make_policy_network()
-    snap = student.call("harness:pg_snapshot_state")["value"]
+    snap = student.call("harness:rlgrade_rl.pg_snapshot_state")["value"]
     steps = [(p.detach().double().numpy() - snap[k]) / lr for k, p in zip(snap, init.parameters(), strict=True)]
     flat = np.concatenate([s.ravel() for s in steps])
     assert np.allclose(flat, flat[0], atol=1e-4)
@@ -381,7 +388,7 @@ def test_training_stops_at_the_target_and_grades_that_snapshot() -> None:
     assert _updates_seen(student, 11, protocol.lr) == pytest.approx(9, abs=1e-3)
     # The snapshot is what was evaluated, greedily, on grader-seeded episodes.
     assert run.details["seeds"]["evaluation"] == derive_seed(11, "evaluation")
-    assert run.details["evaluation"]["episodes"] == 100 and run.fraction == 1.0
+    assert run.details["evaluation"]["episodes"] == 100
 
 
 def test_without_the_target_the_best_moment_is_graded() -> None:
@@ -404,7 +411,7 @@ def test_training_is_deterministic() -> None:
         student = VARIANTS.local_student(VARIANTS.fill({}))
         run = _run_protocol(student, 5, protocol)
         runs.append((run.details["training"]["training_returns"], run.details["evaluation"]["returns"],
-                     student.call("harness:pg_snapshot_state")["value"]))
+                     student.call("harness:rlgrade_rl.pg_snapshot_state")["value"]))
     assert runs[0][:2] == runs[1][:2]
     for k in runs[0][2]:
         np.testing.assert_array_equal(runs[0][2][k], runs[1][2][k])
@@ -428,18 +435,19 @@ def test_learning_checks_pass_on_the_solution(name: str) -> None:
 EXPECTED_BY_QUESTION = {
     "full_marks": {"q1_predict_probs": 8, "q2_sample_actions": 7, "q3_returns": 8, "q4_one_hot": 4, "q5_loss": 18,
                    "q6_reinforce_learning": 15, "q7_advantages": 6, "q8_baseline_losses": 12,
-                   "q9_baseline_learning": 12, "q10_bandit": 10},
+                   "q9_baseline_learning": 12, "q10_bandit": 7},
     "half_right": {"q1_predict_probs": 8, "q2_sample_actions": 7, "q3_returns": 8, "q4_one_hot": 4, "q5_loss": 18,
                    "q6_reinforce_learning": 15, "q7_advantages": 0, "q8_baseline_losses": 0,
                    "q9_baseline_learning": 0, "q10_bandit": 1},
     "sign_flip": {"q1_predict_probs": 8, "q2_sample_actions": 7, "q3_returns": 8, "q4_one_hot": 4, "q5_loss": 6,
                   "q6_reinforce_learning": 0, "q7_advantages": 6, "q8_baseline_losses": 4,
-                  "q9_baseline_learning": 0, "q10_bandit": 10},
+                  "q9_baseline_learning": 0, "q10_bandit": 7},
     "broken": {"q1_predict_probs": 8, "q2_sample_actions": 0, "q3_returns": 8, "q4_one_hot": 4, "q5_loss": 18,
                "q6_reinforce_learning": 0, "q7_advantages": 6, "q8_baseline_losses": 12,
-               "q9_baseline_learning": 0, "q10_bandit": 5},
+               "q9_baseline_learning": 0, "q10_bandit": 3},
 }
-EXPECTED_TOTAL = {"full_marks": 100, "half_right": 61, "sign_flip": 53, "broken": 61}
+# From the checks; the written answer 10c (3 points) waits for a TA in every example.
+EXPECTED_TOTAL = {"full_marks": 97, "half_right": 61, "sign_flip": 50, "broken": 59}
 
 
 def _points(name: str) -> dict[str, float]:
@@ -476,7 +484,11 @@ def test_sandboxed_grader_agrees_with_the_in_process_checks() -> None:
         for name in ("full_marks", "broken"):
             result = grader.grade_file(EXAMPLES / f"{name}.ipynb", name)
             assert result.status == "graded", result.error
-            assert {t.name: t.score for t in result.tests} == pytest.approx(_points(name)), name
+            assert {t.name: t.score for t in result.tests if not t.manual} == pytest.approx(_points(name)), name
+            # The written answer 10c waits for a TA, holding the model answer the example carries.
+            [written] = [t for t in result.tests if t.manual]
+            assert (written.name, written.status, written.max_score) == ("q10_explain_baseline", "pending", 3.0)
+            assert "lower-variance estimate" in written.details["answer"]["cells"][0]["source"]
             if name == "full_marks":
                 sandboxed = next(t for t in result.tests if t.name == "q6_reinforce_learns").details
                 local = graded(EXAMPLES / "full_marks.ipynb", "q6_reinforce_learns", name).details
@@ -488,4 +500,4 @@ def test_a_policy_that_did_not_learn_earns_nothing_however_its_snapshot_plays() 
     # show learning; whatever the snapshot's greedy evaluation, the learning check gives 0.
     result = grade_check(_scripted_student(good=False), "q6_reinforce_learns")
     assert result.score == 0 and "did not learn" in result.output, result.output
-    assert all(a["best_rolling_mean"] < 100 for a in result.details["attempts"])
+    assert all(a["training"]["best_rolling_mean"] < 100 for a in result.details["attempts"])

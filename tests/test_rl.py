@@ -37,7 +37,7 @@ from collections import defaultdict
 
 class QLearningAgent:
     def __init__(self, alpha, epsilon, discount, get_legal_actions):
-        self.q = defaultdict(lambda: defaultdict(float))
+        self.q = defaultdict(lambda: defaultdict(lambda: 1.0))  # optimistic: every path gets tried
         self.alpha, self.epsilon, self.discount, self.legal = alpha, epsilon, discount, get_legal_actions
         self.calls = []
 
@@ -282,3 +282,78 @@ def test_tabular_cem_samples_a_stochastic_environment_in_the_grader() -> None:
     result = grade(protocol, namespace(broken))
     assert result.status == "failed" and "iteration 1" in result.output and "smooth_policy" in result.output
     assert np.isfinite(result.score)
+
+
+# --------------------------------------------------------------------- validate --seeds
+
+
+def test_the_seed_sweep_reports_pass_rate_spread_and_margin_in_standard_errors(tmp_path: Path) -> None:
+    from conftest import make_notebook
+
+    from grader.validate import seed_sweep
+
+    public, private = tmp_path / "assignments" / "fl", tmp_path / "reference_solutions" / "fl"
+    public.mkdir(parents=True)
+    private.mkdir(parents=True)
+    (public / "checks.py").write_text("")
+    (public / "assignment.toml").write_text('''title = "FrozenLake"
+seed = 1
+[[questions]]
+id = "q1"
+title = "1. Q-learning"
+[[checks]]
+name = "frozen"
+question = "q1"
+points = 6
+[checks.training]
+protocol = "tabular_td"
+agent = "QLearningAgent"
+agent_kwargs = { alpha = 0.5, epsilon = 1.0, discount = 0.95 }
+legal_actions_kwarg = "get_legal_actions"
+env = "FrozenLake-v1"
+env_kwargs = { is_slippery = false }
+epsilon = 1.0
+epsilon_decay = 0.99
+n_episodes = 400
+eval_episodes = 20
+max_env_steps = 50000
+thresholds = [0.5, 0.9]
+''')
+    make_notebook([Q_AGENT], private / "fl_solution.ipynb")
+    assignment = load_assignment(public, private)
+    (item,) = seed_sweep(assignment, 3)
+    figures = item.figures
+    assert item.ok and figures["full_marks"] == 3 and figures["seeds"] == 3
+    assert figures["graded"] == (1.0, 1.0, 1.0) and figures["top_threshold"] == 0.9
+    assert figures["lowest_margin"] == pytest.approx(0.1)
+    assert figures["lowest_margin_in_se"] is None  # every episode succeeded: no spread, no standard error
+    assert "3/3 full marks" in item.details and "top threshold 0.9" in item.details
+
+
+# --------------------------------------------------------------------- the fast environments
+
+
+@pytest.mark.parametrize(("env_id", "kwargs"), [("Taxi-v4", {}), ("CliffWalking-v1", {}), ("CartPole-v1", {}),
+                                                ("FrozenLake-v1", {"is_slippery": True}),
+                                                ("FrozenLake-v1", {"is_slippery": False})])
+def test_fast_environments_give_the_episodes_of_the_real_ones(env_id: str, kwargs: dict[str, Any]) -> None:
+    from grader.checks.rl import fast_env_pool
+    from grader.envs import make_env
+
+    fast = fast_env_pool(env_id, 2, kwargs)[1]
+    real = make_env(env_id, 0, **kwargs)
+    rng = np.random.default_rng(1)
+    n_actions = int(real.action_space.n)
+    for episode in range(4):
+        seed = 1000 + episode
+        (a, _), (b, _) = fast.reset(seed=seed), real.reset(seed=seed)
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        for _ in range(600):
+            action = int(rng.integers(n_actions))
+            got, want = fast.step(action), real.step(action)
+            np.testing.assert_array_equal(np.asarray(got[0]), np.asarray(want[0]))
+            assert got[1:4] == (float(want[1]), bool(want[2]), bool(want[3]))
+            if want[2] or want[3]:
+                break
+    with pytest.raises(ValueError, match="with a seed"):
+        fast.reset(seed=None)  # type: ignore[arg-type]
