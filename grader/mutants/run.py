@@ -3,10 +3,11 @@
 Each mutant plays the student: the checks run against its names through
 :class:`grader.local.LocalStudent` (hidden checks still compare with the
 *original* reference). Only the checks that run the mutated function grade a
-mutant, as seen by tracing the checks on the unmutated code: unit checks first
-(all of them traced once at the start); then, for a mutant every unit check
-let through, the training (performance) checks that run it, each traced on
-the unmutated code the first time one is needed. A declared training protocol
+mutant, as seen by running the checks on the unmutated code instrumented
+(every function records that it ran): unit checks first (all of them once, at
+the start); then, for a mutant every unit check let through, the training
+(performance) checks that run it, each run on the unmutated code the first
+time one is needed. A declared training protocol
 only calls the names it requires, so one that cannot reach the mutated code is
 never run for it. Three bounds keep it finite: a total time budget, a budget
 per check run (``max_check_seconds``) and a cap on the number of mutants.
@@ -19,7 +20,6 @@ import contextlib
 import inspect
 import math
 import signal
-import sys
 import threading
 import time
 from collections.abc import Iterator, Sequence
@@ -78,25 +78,6 @@ def _alarm(seconds: float | None) -> Iterator[None]:
             signal.setitimer(signal.ITIMER_REAL, max(old_delay - (time.monotonic() - started), 0.001), old_interval)
 
 
-@contextlib.contextmanager
-def _tracing(source: Source, covered: set[tuple[str, str]]) -> Iterator[None]:
-    """Record the functions of ``source`` that run, as ``(filename, Class.method)`` (calls only: cheap)."""
-    filenames = {piece.filename for piece in source.pieces}
-
-    def tracer(frame: FrameType, event: str, arg: Any) -> None:
-        code = frame.f_code
-        if event == "call" and code.co_filename in filenames:
-            # Qualified as the mutations name them: `outer.<locals>.inner` is `outer.inner`.
-            covered.add((code.co_filename, code.co_qualname.replace("<locals>.", "")))
-
-    previous = sys.gettrace()
-    sys.settrace(tracer)
-    try:
-        yield
-    finally:
-        sys.settrace(previous)
-
-
 @dataclass
 class _Baseline:
     result: CheckResult
@@ -126,6 +107,8 @@ class _Session:
     trained: dict[str, _Baseline | None] = field(default_factory=dict)
     """Training checks traced so far (``None``: left out)."""
     baseline_ns: dict[str, Any] = field(default_factory=dict)
+    """The unmutated names, instrumented: each function adds itself to :attr:`covered` when it runs."""
+    covered: set[tuple[str, str]] = field(default_factory=set)
     check_sources: dict[str, str] = field(default_factory=dict)
     """Check name -> its function's source (to attribute uncovered mutants to questions)."""
 
@@ -133,9 +116,9 @@ class _Session:
         """How the report names a check of this source (the notebook's are told apart from the reference's)."""
         return f"{check} (on the {self.source.label})" if self.source.is_notebook else check
 
-    def namespace(self, replaced: dict[int, ast.Module] | None = None) -> dict[str, Any]:
+    def namespace(self, replaced: dict[int, ast.Module] | None = None, **kwargs: Any) -> dict[str, Any]:
         LocalStudent({}).seed(self.plan.notebook())  # the grader seeds before the notebook runs, so do we
-        return self.source.namespace(replaced)
+        return self.source.namespace(replaced, **kwargs)
 
     def run(self, spec: CheckSpec, namespace: dict[str, Any]) -> CheckResult:
         """One check with the namespace as the student, hidden checks comparing with the original reference."""
@@ -150,11 +133,11 @@ class _Session:
             return run_check(spec, self.checks.functions[spec.name], ctx)
 
     def trace(self, spec: CheckSpec, limit: float | None, why_slow: str) -> _Baseline | None:
-        """Run ``spec`` on the unmutated code, traced; ``None`` (and the reason recorded) when it cannot judge."""
-        covered: set[tuple[str, str]] = set()
+        """Run ``spec`` on the unmutated code, seeing what it runs; ``None`` (the reason recorded) if it cannot judge."""
+        self.covered.clear()
         started = time.monotonic()
         try:
-            with _alarm(limit), _tracing(self.source, covered):
+            with _alarm(limit):
                 result = self.run(spec, self.baseline_ns)
         except _Timeout:
             self.report.skipped_checks[self.key(spec.name)] = why_slow
@@ -164,11 +147,11 @@ class _Session:
             self.report.baseline_failures[self.key(spec.name)] = f"fails on the unmutated {self.source.label} " \
                                                                  f"({why[:160]})"
             return None
-        return _Baseline(result, time.monotonic() - started, frozenset(covered))
+        return _Baseline(result, time.monotonic() - started, frozenset(self.covered))
 
     def start(self, specs: Sequence[CheckSpec], stop_at: float) -> None:
         """Build the unmutated names and trace every unit check on them (as long as the budget lasts)."""
-        self.baseline_ns = self.namespace()
+        self.baseline_ns = self.namespace(covered=self.covered)
         self.report.notes += [f"on the unmutated {self.source.label}: {p}" for p in self.source.problems]
         for spec in specs:
             left = stop_at - time.monotonic()

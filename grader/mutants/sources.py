@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import ast
 import contextlib
+import copy
 import io
 import sys
 import warnings
@@ -63,8 +64,12 @@ class Source:
     def is_notebook(self) -> bool:
         return not self.module_name
 
-    def namespace(self, replaced: dict[int, ast.Module] | None = None) -> dict[str, Any]:
+    def namespace(self, replaced: dict[int, ast.Module] | None = None, *,
+                  covered: set[tuple[str, str]] | None = None) -> dict[str, Any]:
         """Run every piece (``replaced`` maps a piece's key to the tree to run instead) and return the names.
+
+        With ``covered``, every function of the source adds ``(filename, Class.method)`` to that set when it
+        runs (the code is instrumented, which costs far less than tracing every call of the process).
 
         Raises:
             Exception: Whatever a module raises when it is imported (a notebook cell's error is recorded in
@@ -72,15 +77,19 @@ class Source:
         """
         replaced = replaced or {}
         self.problems = []
+        extra = {} if covered is None else {_COVER: covered}
+
+        def code(piece: Piece) -> Any:
+            tree = replaced.get(piece.key, piece.tree)
+            return compile(tree if covered is None else _instrumented(tree, piece.filename), piece.filename, "exec")
+
         if not self.is_notebook:
-            piece = self.pieces[0]
-            return _exec_module(compile(replaced.get(piece.key, piece.tree), piece.filename, "exec"), self.path,
-                                self.module_name)
-        ns: dict[str, Any] = {"__name__": "__notebook__"}
+            return _exec_module(code(self.pieces[0]), self.path, self.module_name, extra)
+        ns: dict[str, Any] = {"__name__": "__notebook__", **extra}
         with _quiet(), contextlib.chdir(self.workdir or Path.cwd()):
             for piece in self.pieces:
                 try:
-                    exec(compile(replaced.get(piece.key, piece.tree), piece.filename, "exec"), ns)  # noqa: S102
+                    exec(code(piece), ns)  # noqa: S102 - the instructor's solution notebook, maybe mutated
                 except Exception as exc:  # noqa: BLE001 - a raising cell is what the kernel records, then goes on
                     self.problems.append(f"{piece.where} raised {type(exc).__name__}: {exc}"[:300])
         return ns
@@ -112,6 +121,45 @@ class Source:
         return {unit for name in seen for unit in defines.get(name, ())}
 
 
+_COVER = "__rlgrade_covered__"
+"""The global through which instrumented functions say that they ran."""
+
+
+class _Instrument(ast.NodeTransformer):
+    """Make every function of a tree add ``(filename, qualified name)`` to the set ``_COVER`` when it runs.
+
+    Names are qualified as the mutations name them: ``Class.method``, ``outer.inner``.
+    """
+
+    def __init__(self, filename: str) -> None:
+        self.filename = filename
+        self.scope: list[str] = []
+
+    def visit_ClassDef(self, node: ast.ClassDef) -> ast.AST:
+        self.scope.append(node.name)
+        self.generic_visit(node)
+        self.scope.pop()
+        return node
+
+    def visit_FunctionDef(self, node: ast.FunctionDef | ast.AsyncFunctionDef) -> ast.AST:
+        self.scope.append(node.name)
+        self.generic_visit(node)
+        mark = ast.Expr(ast.Call(ast.Attribute(ast.Name(_COVER, ast.Load()), "add", ast.Load()),
+                                 [ast.Constant((self.filename, ".".join(self.scope)))], []))
+        self.scope.pop()
+        first = node.body[0] if node.body else None
+        docstring = isinstance(first, ast.Expr) and isinstance(first.value, ast.Constant) \
+            and isinstance(first.value.value, str)
+        node.body.insert(1 if docstring else 0, mark)
+        return node
+
+    visit_AsyncFunctionDef = visit_FunctionDef  # the visitor protocol's name for it
+
+
+def _instrumented(tree: ast.Module, filename: str) -> ast.Module:
+    return ast.fix_missing_locations(_Instrument(filename).visit(copy.deepcopy(tree)))
+
+
 def _defined_names(node: ast.stmt) -> list[str]:
     if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
         return [node.name]
@@ -129,10 +177,11 @@ def _quiet() -> Any:
         yield
 
 
-def _exec_module(code: Any, filename: str, name: str) -> dict[str, Any]:
+def _exec_module(code: Any, filename: str, name: str, extra: dict[str, Any]) -> dict[str, Any]:
     """Run a (mutated) module; it is registered as ``name`` while it runs, as dataclasses need."""
     module = ModuleType(name)
     module.__file__ = filename
+    module.__dict__.update(extra)
     sys.modules[name] = module
     try:
         with _quiet():
