@@ -198,7 +198,8 @@ def validated_then_graded(course: Path, name: str, right: dict[str, str], wrong:
     with AssignmentGrader(assignment, forbidden=()) as grader:
         results = {student: grader.grade_file(answered(course, name, answers, tmp_path / f"{student}.ipynb"), student)
                    for student, answers in (("right", right), ("wrong", wrong))}
-    assert results["right"].score == results["right"].max_score == 10, [(t.name, t.output) for t in results["right"].tests]
+    right = results["right"]
+    assert right.score == right.max_score == 10, [(t.name, t.output) for t in right.tests]
     return results["wrong"]
 
 
@@ -212,7 +213,8 @@ def test_tabular_rl_scaffold_validates_and_grades_a_right_and_a_wrong_agent(rl_c
     wrong = LAKE_AGENT.replace("return actions[np.random.randint(len(actions))]",
                                "return random.choice(self.get_legal_actions)")  # forgot to call it
     result = validated_then_graded(rl_course, "a8_lake", {"q1-answer": LAKE_AGENT}, {"q1-answer": wrong}, tmp_path)
-    assert {t.name: t.score for t in result.tests} == {"q1_update_stream": 3, "q1_random_streams": 2, "q2_frozenlake": 0}
+    scores = {t.name: t.score for t in result.tests}
+    assert scores == {"q1_update_stream": 3, "q1_random_streams": 2, "q2_frozenlake": 0}
     training = next(t for t in result.tests if t.name == "q2_frozenlake")
     assert training.status == "failed" and "episode 1" in training.output
     assert_names_only(training.output, "get_action")
@@ -232,8 +234,9 @@ def sample_actions(probs):
 
 
 def test_new_scaffolds_the_kind_asked_for_on_the_command_line(tmp_path):
-    import grader.cli as cli
     from test_cli import rlgrade
+
+    import grader.cli as cli
 
     code, out, _ = rlgrade("--course", str(tmp_path), "new", "a7_lake", "--kind", "tabular-rl")
     assert code == 0 and "(tabular-rl)" in out and "[checks.training]" in out
@@ -246,4 +249,5 @@ def test_new_scaffolds_the_kind_asked_for_on_the_command_line(tmp_path):
     help_text = io.StringIO()
     with redirect_stdout(help_text), pytest.raises(SystemExit):
         cli.main(["new", "--help"])
-    assert "policy-gradient  REINFORCE" in help_text.getvalue() and "tabular-rl       a Q-learning" in help_text.getvalue()
+    assert "policy-gradient  REINFORCE" in help_text.getvalue()
+    assert "tabular-rl       a Q-learning" in help_text.getvalue()

@@ -1,4 +1,4 @@
-"""The report of ``rlgrade validate --mutants``: every mutant's fate, scores per question, what only training catches."""
+"""The report of ``rlgrade validate --mutants``: each mutant's fate, scores per question, what only training catches."""
 
 from __future__ import annotations
 
@@ -148,7 +148,8 @@ class MutationReport:
             if q.score is not None:
                 lines.append(f"  {q.question}: {q.score:.0%} ({q.detected} of {q.mutants} caught by its checks)")
         if any(q.score is None for q in scores):
-            lines.append("  no mutant reached the checks of: " + ", ".join(q.question for q in scores if q.score is None))
+            lines.append("  no mutant reached the checks of: "
+                         + ", ".join(q.question for q in scores if q.score is None))
         for name, seconds in self.training_baselines.items():
             lines.append(f"  training check {name}: run on {self.training_runs.get(name, 0)} mutant(s) "
                          f"({seconds:.1f} s on the unmutated code)")

@@ -133,7 +133,7 @@ class _Session:
             return run_check(spec, self.checks.functions[spec.name], ctx)
 
     def trace(self, spec: CheckSpec, limit: float | None, why_slow: str) -> _Baseline | None:
-        """Run ``spec`` on the unmutated code, seeing what it runs; ``None`` (the reason recorded) if it cannot judge."""
+        """Run ``spec`` on the unmutated code, noting what it runs; ``None`` (reason recorded) if it cannot judge."""
         self.covered.clear()
         started = time.monotonic()
         try:
@@ -221,9 +221,10 @@ class _Session:
         if killed:
             return MutantResult(mutation, "killed", tuple(dict.fromkeys(question_of[n] for n in unit_checks)),
                                 tuple(killed), tuple(ran), time.monotonic() - started)
-        return self._train(mutation, namespace, trainings, unit_checks, ran, here, started, stop_at, question_of)
+        return self._train(mutation, namespace, trainings=trainings, unit_checks=unit_checks, ran=ran, here=here,
+                           started=started, stop_at=stop_at, question_of=question_of)
 
-    def _train(self, mutation: Any, namespace: dict[str, Any], trainings: list[CheckSpec], unit_checks: list[str],
+    def _train(self, mutation: Any, namespace: dict[str, Any], *, trainings: list[CheckSpec], unit_checks: list[str],
                ran: list[str], here: tuple[str, str], started: float, stop_at: float,
                question_of: dict[str, str]) -> MutantResult:
         """The training checks that run the mutated code, on a mutant every unit check let through."""

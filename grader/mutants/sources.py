@@ -90,7 +90,7 @@ class Source:
             for piece in self.pieces:
                 try:
                     exec(code(piece), ns)  # noqa: S102 - the instructor's solution notebook, maybe mutated
-                except Exception as exc:  # noqa: BLE001 - a raising cell is what the kernel records, then goes on
+                except Exception as exc:  # a raising cell is what the kernel records, then it goes on
                     self.problems.append(f"{piece.where} raised {type(exc).__name__}: {exc}"[:300])
         return ns
 

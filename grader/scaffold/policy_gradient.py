@@ -77,7 +77,7 @@ points = 5
 visibility = "visible"       # students see the learning curve and the evaluation in their feedback
 kind = "performance"
 timeout_s = 120              # both attempts together; the solution needs a few seconds per attempt
-description = "the grader trains the policy with compute_loss on CartPole-v1 to a rolling mean of 100; greedy evaluation of that network"
+description = "the grader trains the policy with compute_loss on CartPole-v1 to a rolling mean of 100; greedy mean"
 
 [checks.training]
 protocol = "reinforce"
@@ -176,7 +176,8 @@ def check_q2_loss_random(ctx: CheckContext) -> None:
         rewards = ctx.rng.choice([0.0, 1.0, 2.0], size=length).astype(np.float32)
         gamma, entropy_coef = float(ctx.rng.uniform(0.8, 1.0)), float(ctx.rng.choice([0.0, 0.01, 0.1]))
         net = ctx.student.new("harness:policy_network", Ref("make_policy_network"), weights)
-        what = f"compute_loss on random episode {case} ({length} steps, gamma {gamma:.3f}, entropy_coef {entropy_coef:g})"
+        what = (f"compute_loss on random episode {case} ({length} steps, gamma {gamma:.3f}, "
+                f"entropy_coef {entropy_coef:g})")
         got = as_number(ctx.student.call("compute_loss", net.ref, states, actions, rewards, gamma=gamma,
                                          entropy_coef=entropy_coef), what=what)
         want = ctx.reference.compute_loss(reference_net, states, actions, rewards, gamma=gamma,

@@ -53,7 +53,7 @@ question = "q1_update"
 points = 3
 visibility = "visible"
 function = "check_q1_update_stream"
-description = "six transitions fed to update (alpha 0.5, discount 0.9), Q compared after each; get_value and get_best_action on the result"
+description = "six transitions fed to update, Q compared after each; then get_value and get_best_action"
 
 [[checks]]
 name = "q1_random_streams"
@@ -70,7 +70,7 @@ points = 5
 visibility = "visible"       # students see the learning curve and the evaluation in their feedback
 kind = "performance"
 timeout_s = 60               # both attempts together; the solution needs a few seconds
-description = "the grader trains QLearningAgent on FrozenLake-v1 (4x4, no slipping); its greedy policy must reach the goal"
+description = "the grader trains QLearningAgent on FrozenLake-v1 (4x4, no slipping); its greedy policy must win"
 
 [checks.training]
 protocol = "tabular_td"
@@ -79,7 +79,7 @@ agent_kwargs = { alpha = 0.5, epsilon = 1.0, discount = 0.99 }
 legal_actions_kwarg = "get_legal_actions"       # the grader passes `state -> [0, 1, 2, 3]`
 env = "FrozenLake-v1"
 env_kwargs = { is_slippery = false }            # deterministic: the greedy policy reaches the goal or it does not
-n_episodes = 400             # the solution learnt the lake in 40 of 40 seeds with 400, 13 of 16 with 200, 6 of 12 with 100
+n_episodes = 400             # the solution learnt the lake in 40 of 40 seeds; with 200, 13 of 16; with 100, 6 of 12
 epsilon = 1.0                # set on the agent before every action: 0.99 ** (episodes finished), at least 0.05
 epsilon_decay = 0.99
 epsilon_min = 0.05
@@ -157,8 +157,8 @@ def check_q1_update_stream(ctx: CheckContext) -> None:
     for s, expected in VALUES.items():
         got = as_number(agent.call("get_value", s), what=f"get_value({s})")
         if not math.isclose(got, expected, rel_tol=1e-9, abs_tol=1e-12):
-            raise CheckFailed(f"With Q({s}, .) = {table[s]}, get_value({s}) should be {expected:g} (the largest Q-value "
-                              f"over all four legal actions), got {got:g}.")
+            raise CheckFailed(f"With Q({s}, .) = {table[s]}, get_value({s}) should be {expected:g} (the largest "
+                              f"Q-value over all four legal actions), got {got:g}.")
     for s, allowed in BEST.items():
         got = agent.call("get_best_action", s)
         if got not in allowed:
@@ -185,7 +185,7 @@ def legal_actions(n_actions, terminal):
 
 
 def check_q1_random_streams(ctx: CheckContext) -> None:
-    """Five random streams of 30 transitions (random sizes, alpha and discount, a terminal state): Q vs the reference."""
+    """Five random streams of 30 transitions (random sizes, alpha, discount; a terminal state), vs the reference."""
     ctx.student.harness(HARNESS)
     for case in range(1, 6):
         n_states, n_actions = int(ctx.rng.integers(2, 6)), int(ctx.rng.integers(2, 5))
@@ -204,8 +204,9 @@ def check_q1_random_streams(ctx: CheckContext) -> None:
         got = [[as_number(agent.call("get_qvalue", s, a), what="get_qvalue") for a in range(n_actions)]
                for s in range(n_states)]
         want = [[reference.get_qvalue(s, a) for a in range(n_actions)] for s in range(n_states)]
-        ctx.expect_close(np.array(got), np.array(want), what=f"the Q-values after random stream {case} (30 "
-                         f"transitions, {n_states} states, {n_actions} actions, alpha {alpha:.3f}, discount {discount:.3f})")
+        ctx.expect_close(np.array(got), np.array(want),
+                         what=f"the Q-values after random stream {case} (30 transitions, {n_states} states, "
+                              f"{n_actions} actions, alpha {alpha:.3f}, discount {discount:.3f})")
         agent.release()
         legal.release()
 '''
