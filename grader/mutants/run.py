@@ -111,6 +111,8 @@ class _Session:
     covered: set[tuple[str, str]] = field(default_factory=set)
     check_sources: dict[str, str] = field(default_factory=dict)
     """Check name -> its function's source (to attribute uncovered mutants to questions)."""
+    reach: dict[str, set[tuple[str, str]]] = field(default_factory=dict)
+    """Declared training check -> the top-level definitions its protocol can reach."""
 
     def key(self, check: str) -> str:
         """How the report names a check of this source (the notebook's are told apart from the reference's)."""
@@ -168,8 +170,10 @@ class _Session:
     def could_train(self, spec: CheckSpec, unit: tuple[str, str]) -> bool:
         """Whether a training check may run a top-level definition (a declared protocol only calls what it needs)."""
         if spec.training is None:
-            return True  # a training check written in Python: only tracing can tell
-        return unit in self.source.reachable(tuple(spec.training.required()))
+            return True  # a training check written in Python: only running it can tell
+        if spec.name not in self.reach:
+            self.reach[spec.name] = self.source.reachable(tuple(spec.training.required()))
+        return unit in self.reach[spec.name]
 
     def training_baseline(self, spec: CheckSpec, stop_at: float) -> _Baseline | None:
         if spec.name not in self.trained:
