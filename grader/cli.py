@@ -291,6 +291,8 @@ def cmd_check(args: argparse.Namespace) -> int:
         if kind == "executed":
             console.print(f"{escape(path.name)} ({escape(assignment)}): ran {data['cells']} code cell(s) from top to "
                           f"bottom; its public checks{' (without the training checks)' if args.skip_training else ''}:")
+        elif kind == "regrade":
+            console.print("  [yellow]the machine was too busy for the time limits: checking again from the start[/]")
         elif kind == "check":
             took = f" ({data.duration_s:.1f} s)" if data.duration_s >= 1.0 else ""
             console.print(f"  {marks.get(data.status, data.status)} {escape(data.name)}  "
@@ -382,6 +384,27 @@ def cmd_override(args: argparse.Namespace) -> int:
             write_grades_csv(book, assignment, Path(args.out) / "grades.csv")
     console.print(f"Override recorded: {escape(args.student)} {escape(args.check)} = {args.score:g} "
                   f"by {escape(author)} ({escape(args.reason)}); it applies in every export.")
+    return 0
+
+
+def cmd_backup(args: argparse.Namespace) -> int:
+    from grader.backup import backup  # noqa: PLC0415
+
+    info = backup(Path(args.db), args.out)  # a str: a trailing / (a folder) must survive
+    console.print(f"Backed up {escape(args.db)} to {escape(info.summary())}.")
+    return 0
+
+
+def cmd_restore(args: argparse.Namespace) -> int:
+    from grader.backup import restore  # noqa: PLC0415
+
+    info, kept = restore(Path(args.backup), Path(args.db))
+    console.print(f"Restored {escape(args.db)} from {escape(info.summary())}.")
+    if kept is not None:
+        console.print(f"What {escape(args.db)} held before is kept in {escape(str(kept))}.")
+    if info.counts.get("queued or running uploads"):
+        console.print("Uploads that were waiting or being graded when the backup was taken are graded when the "
+                      "portal starts.")
     return 0
 
 
@@ -582,6 +605,16 @@ def build_parser() -> argparse.ArgumentParser:
                 "questions lose points); 8 refused, nothing written (the notebook's process died, or it belongs to "
                 "another assignment); 4 not a notebook; 2 a wrong name or path.")
     p.set_defaults(func=cmd_submit)
+
+    p = sub.add_parser("backup", help="copy a gradebook (with the portal's tables) while it is in use")
+    p.add_argument("db", metavar="DB", help="the gradebook file (the portal's --db)")
+    p.add_argument("out", metavar="OUT", help="the backup file, or a folder for DB-YYYYmmdd-HHMMSS.db")
+    p.set_defaults(func=cmd_backup)
+
+    p = sub.add_parser("restore", help="put a backup back in place of a gradebook (stop the portal first)")
+    p.add_argument("backup", metavar="BACKUP", help="a file written by rlgrade backup")
+    p.add_argument("db", metavar="DB", help="the gradebook file to replace (its old content is kept beside it)")
+    p.set_defaults(func=cmd_restore)
 
     from grader.portal.cli import add_parsers  # noqa: PLC0415
 
