@@ -256,12 +256,13 @@ def test_a_mutant_only_the_training_check_catches_is_reported_as_such(lake_repor
 
 
 def test_training_checks_beyond_the_budget_leave_mutants_unjudged_not_uncovered(lake):
-    report = mutation_report(lake, sources=("notebook",), functions=["get_action"], max_check_seconds=0.3,
+    # One millisecond per check run: no training run fits (the unit checks do not run get_action anyway).
+    report = mutation_report(lake, sources=("notebook",), functions=["get_action"], max_check_seconds=0.001,
                              time_budget_s=60)
     assert {r.mutation.function for r in report.results} == {"QLearningAgent.get_action"}  # a method's name
     assert {r.status for r in report.results} == {"unjudged"}
     assert report.unjudged == report.results and all(r.unjudged == ("q2_frozenlake",) for r in report.results)
-    assert "takes more than 0.3 s" in report.skipped_checks["q2_frozenlake (on the solution notebook)"]
+    assert "takes more than 0.001 s" in report.skipped_checks["q2_frozenlake (on the solution notebook)"]
     no_training = mutation_report(lake, sources=("notebook",), functions=["get_action"], training=False)
     assert {r.status for r in no_training.results} == {"no-coverage"}
     assert "--no-training" in no_training.skipped_checks["q2_frozenlake"]
