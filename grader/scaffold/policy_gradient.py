@@ -99,8 +99,9 @@ eval_episodes = 20           # the network at the target, played greedily in new
 thresholds = [40.0, 80.0]    # greedy mean return; each threshold met earns an equal share of the points
 # Calibrated with the solution over 30 seeds, one attempt each: 29 reached the target after 120 to 450
 # episodes (5,900 to 21,000 environment steps) and then scored 136 to 377; one collapsed early (25), which
-# the retry with another seed covers. With max_episodes = 300, 2 of 20 fell short. A sign error in the
-# loss scores about 9. CartPole's own bar (475) needs thousands of episodes: see docs/authoring.md.
+# the retry with another seed covers (a second sweep, other seeds: 29 of 30 again, the retry scoring 99).
+# With max_episodes = 300, 2 of 20 fell short. The loss with its sign flipped: 0 points in 3 of 3 (greedy 9 to 16).
+# CartPole's own bar (475) needs thousands of episodes: see docs/authoring.md.
 """
 
 _CHECKS = '''\
