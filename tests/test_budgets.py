@@ -386,21 +386,25 @@ def test_a2_grades_the_same_on_a_machine_oversubscribed_three_times() -> None:
     quiet, cpu, quiet_wall = grade(assignment)
     assert quiet.score == sum(c.points for c in assignment.checks if c.name in only), _per_check(quiet)
     tight = dataclasses.replace(
-        assignment, checks=tuple(dataclasses.replace(c, timeout_s=round(2 * cpu[c.name] + 1, 2))
+        assignment, checks=tuple(dataclasses.replace(c, timeout_s=round(1.25 * cpu[c.name] + 0.25, 2))
                                  if c.name in only else c for c in assignment.checks),
         # The cap is not what this test is about, and the machine running it may carry other load on top of ours.
         limits=dataclasses.replace(assignment.limits, wall_cap_factor=100.0))
-    burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    # Each burner in a session of its own: Linux's autogroup scheduler shares the CPU between sessions first,
+    # so burners in the test's own session would slow the grader but leave the sandbox (a session of its own)
+    # a whole core.
+    burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"], start_new_session=True)
                for _ in range(3 * len(os.sched_getaffinity(0)))]
     try:
-        loaded, _, loaded_wall = grade(tight)
+        loaded, loaded_cpu, loaded_wall = grade(tight)
     finally:
         for proc in burners:
             proc.kill()
             proc.wait()
     per_check = {k: round(v, 2) for k, v in sorted(cpu.items())}
     print(f"\na2 full marks, agent and expected SARSA checks: {quiet_wall:.1f} s quiet, {loaded_wall:.1f} s with "
-          f"{len(burners)} CPU-bound processes; CPU seconds per check: {per_check}")
+          f"{len(burners)} CPU-bound processes; CPU seconds per check: {per_check}, loaded: "
+          f"{ {k: round(v, 2) for k, v in sorted(loaded_cpu.items())} }")
     assert _per_check(loaded) == _per_check(quiet)
     assert loaded.notes == quiet.notes  # no infrastructure timeout either
     training = [t for t in loaded.tests if tight.check(t.name).kind == "performance"]

@@ -103,14 +103,14 @@ def _fmt(x: float | None, digits: int = 2) -> str:
 
 
 def _protocol_rows(course: V.Course) -> list[str]:
-    rows = ["| check | points | protocol | env-step budget | wall-clock budget | thresholds (a third each) |",
+    rows = ["| check | points | protocol | env-step budget | time budget (CPU) | thresholds (a third each) |",
             "|---|---|---|---|---|---|"]
     for name, p in course.protocols.items():
         spec = course.spec(name)
         fields = {k: v for k, v in asdict(p).items() if k not in ("thresholds", "max_env_steps", "attempts")}
         text = ", ".join(f"{k}={v}" for k, v in fields.items())
         rows.append(f"| `{name}` | {spec.points:g} | {text} | {p.max_env_steps:,} | {spec.timeout_s:g} s "
-                    f"(both attempts) | {', '.join(f'{t:g}' for t in p.thresholds)} |")
+                    f"of CPU (both attempts) | {', '.join(f'{t:g}' for t in p.thresholds)} |")
     return rows
 
 
@@ -201,8 +201,10 @@ protocol is the cheapest one that still separates right from wrong with a margin
 protocol's own bound (every episode at the step limit) and cannot be exceeded; for Q-learning and
 EV-SARSA, whose episode count is fixed but whose episodes last as long as the agent takes to reach the
 goal, it is about 4 times what the reference uses at most, so an agent that never learns to reach the
-goal is stopped early (a `timeout`, without a second attempt). The wall-clock budget is the check's
-`timeout_s`, for both attempts together.
+goal is stopped early (a `timeout`, without a second attempt). The time budget is the check's
+`timeout_s` in CPU seconds (the sandbox's processes and the grader's own thread, so a busy machine does
+not change a verdict), for both attempts together, with a wall-clock safety cap of `wall_cap_factor`
+times it.
 """
 
 

@@ -103,11 +103,13 @@ def test_sigkill_mid_queue_then_restart_grades_each_submission_once(portal_cours
             browser = Browser(server.base)
             browser.sign_in(tokens[who])
             path = tmp_path / f"{who}-{i}.ipynb"
-            make_notebook([f"import subprocess, time\nsubprocess.Popen(['sleep', '{MARKER}'])\ntime.sleep(0.6)  # {i}",
+            make_notebook([f"import subprocess, time\nsubprocess.Popen(['sleep', '{MARKER}'])\ntime.sleep(1.0)  # {i}",
                            "def add(a, b):\n    return a + b", f"ANSWER = {42 if i % 2 == 0 else i}"], path)
             ids.append(submission_id(browser.upload("/assignments/demo/submit", path.name, path.read_bytes())))
-        _wait(lambda: _states(db).get("graded", 0) >= 1 and _states(db).get("running", 0) == 1, 60,
-              "one submission graded and the next one running")
+        # The server sizes its workers for the machine (two here): wait until one is graded, one is running
+        # and one is still queued, so that the kill lands mid-queue whatever the worker count.
+        _wait(lambda: all(_states(db).get(state, 0) >= 1 for state in ("graded", "running", "queued")), 60,
+              "one submission graded, one running and one queued")
         children = server.children()
         assert children, "the server has no grading worker"
     finally:
