@@ -2,9 +2,9 @@
 
 Presentation only, like :mod:`grader.feedback`: everything comes from stored
 results, gradebook rows and similarity pairs; nothing here decides a score.
-The page needs no network and no JavaScript (inline CSS, charts as ``data:``
-PNGs drawn with matplotlib's Agg canvas, no pyplot state) and carries a
-Content-Security-Policy that forbids scripts. Student ids, error messages and
+The page needs no network and no JavaScript (inline CSS, charts as inline SVG
+from :mod:`grader.svgcharts`) and carries a Content-Security-Policy that
+forbids scripts. Student ids, error messages and
 code all come from students, so every string goes through :func:`html.escape`.
 
 Sections: summary (submissions, mean, median, highest and lowest score),
@@ -21,10 +21,8 @@ for byte, except the one line ``<p class="generated">Generated at ...</p>``.
 
 from __future__ import annotations
 
-import base64
 import datetime as dt
 import html
-import io
 import re
 import statistics
 from collections.abc import Mapping, Sequence
@@ -32,10 +30,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
-from matplotlib.ticker import MaxNLocator
 
+from grader import svgcharts
 from grader.config import Assignment
 from grader.errors import ConfigError
 from grader.exports import final_score
@@ -428,39 +424,13 @@ def _histogram(scores: list[float], best: float) -> str:
     integral = float(top).is_integer() and top <= 30
     edges = np.arange(-0.5, top + 1.0, 1.0) if integral else np.linspace(0.0, top, 11)
     counts, edges = np.histogram(np.clip(scores, 0.0, top), bins=edges)
-    fig = Figure(figsize=(7.0, 2.8), dpi=100)
-    ax = fig.add_subplot()
-    ax.bar(edges[:-1], counts, width=np.diff(edges), align="edge", color="#1a7f37", edgecolor="white")
-    ax.set_xlabel("score")
-    ax.set_ylabel("submissions")
-    ax.yaxis.set_major_locator(MaxNLocator(integer=True))
-    ax.spines[["top", "right"]].set_visible(False)
-    fig.tight_layout()
-    return _png(fig, "Histogram of the scores")
+    return svgcharts.histogram([int(c) for c in counts], [float(e) for e in edges], label="Histogram of the scores",
+                               xlabel="score", ylabel="submissions", integral=integral)
 
 
 def _bars(names: list[str], rates: list[float]) -> str:
-    height = max(1.6, 0.32 * len(names) + 0.8)
-    fig = Figure(figsize=(7.0, height), dpi=100)
-    ax = fig.add_subplot()
-    positions = np.arange(len(names))
-    ax.barh(positions, [100 * r for r in rates], color="#0969da")
-    ax.set_yticks(positions, labels=names)
-    ax.invert_yaxis()
-    ax.set_xlim(0, 100)
-    ax.set_xlabel("pass rate (%)")
-    ax.spines[["top", "right"]].set_visible(False)
-    fig.tight_layout()
-    return _png(fig, "Pass rate per check")
-
-
-def _png(fig: Figure, alt: str) -> str:
-    buffer = io.BytesIO()
-    FigureCanvasAgg(fig)
-    # No "Software" entry: the bytes then depend only on the data, not on the matplotlib version.
-    fig.savefig(buffer, format="png", metadata={"Software": None})
-    data = base64.b64encode(buffer.getvalue()).decode("ascii")
-    return f'<figure><img src="data:image/png;base64,{data}" alt="{_esc(alt)}"></figure>'
+    return svgcharts.horizontal_bars(names, [100 * r for r in rates], label="Pass rate per check",
+                                     xlabel="pass rate (%)")
 
 
 # --------------------------------------------------------------------- helpers

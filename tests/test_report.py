@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import base64
 import dataclasses
 import re
 from html.parser import HTMLParser
@@ -92,13 +91,15 @@ def test_report_escapes_everything_and_runs_nothing(demo):
     assert "&lt;script&gt;alert(&quot;pwned&quot;)&lt;/script&gt;" in page
     found = tags(page)
     assert not [t for t, _ in found if t in ("script", "iframe", "object", "embed", "link", "base", "form")]
-    images = [a for t, a in found if t == "img"]
-    assert len(images) == 2
-    for attrs in images:
-        src = attrs["src"] or ""
-        assert src.startswith("data:image/png;base64,")
-        assert base64.b64decode(src.split(",", 1)[1]).startswith(b"\x89PNG\r\n\x1a\n")
-        assert set(attrs) == {"src", "alt"}
+    assert not [a for t, a in found if t == "img"]  # the charts are inline SVG: nothing fetched, nothing decoded
+    charts = re.findall(r"<svg\b.*?</svg>", page, flags=re.S)
+    assert len(charts) == 2
+    for chart in charts:
+        inside = tags(chart)
+        assert {t for t, _ in inside} <= {"svg", "title", "line", "rect", "text"}, {t for t, _ in inside}
+        attributes = {name for _, attrs in inside for name in attrs}
+        assert not [a for a in attributes if a.startswith("on") or "href" in a or a in ("src", "style")]
+        assert tags(chart)[0][1]["role"] == "img" and tags(chart)[0][1]["aria-label"]
     assert any(t == "meta" and "script-src" not in (a.get("content") or "") and "default-src 'none'" in
                (a.get("content") or "") for t, a in found)
 
@@ -138,7 +139,7 @@ def test_report_is_deterministic(demo):
 def test_empty_report(demo):
     page = render_class_report(demo, [], [])
     assert "No submissions have been graded yet" in page
-    assert "<img" not in page
+    assert "<img" not in page and "<svg" not in page
 
 
 def test_write_class_report_from_a_gradebook(tmp_path: Path, demo):
