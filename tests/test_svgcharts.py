@@ -1,0 +1,56 @@
+"""The class report's inline SVG charts: shapes where the data says, escaped labels, the same bytes every time."""
+
+from __future__ import annotations
+
+import re
+
+from grader import svgcharts
+
+
+def _rects(svg: str) -> list[dict[str, float]]:
+    return [{k: float(v) for k, v in re.findall(r'(\w+)="([-\d.]+)"', attrs)}
+            for attrs in re.findall(r"<rect ([^>]*)>", svg)]
+
+
+def test_histogram_bars_are_proportional_and_empty_bins_draw_nothing() -> None:
+    svg = svgcharts.histogram([2, 0, 1, 4], [-0.5, 0.5, 1.5, 2.5, 3.5], label="scores", xlabel="score",
+                              ylabel="submissions", integral=True)
+    bars = _rects(svg)
+    assert len(bars) == 3  # the empty bin has no bar
+    heights = [b["height"] for b in bars]
+    assert abs(heights[0] / heights[2] - 0.5) < 0.01 and abs(heights[1] / heights[2] - 0.25) < 0.01
+    widths = {round(b["width"], 1) for b in bars}
+    assert len(widths) == 1  # equal bins, equal widths
+    # One labelled tick per whole score, and the count axis in whole numbers.
+    labels = re.findall(r">([-\d.]+)</text>", svg)
+    assert {"0", "1", "2", "3"} <= set(labels)
+    assert "0.5" not in labels
+
+
+def test_horizontal_bars_clip_to_the_axis_and_escape_names() -> None:
+    names = ['<script>alert("x")</script>', "ok", "a" * 80]
+    svg = svgcharts.horizontal_bars(names, [150.0, 50.0, -3.0], label="pass & rate", xlabel="pass rate (%)")
+    assert "<script>" not in svg and "&lt;script&gt;" in svg and 'aria-label="pass &amp; rate"' in svg
+    full, half, none = _rects(svg)
+    assert none["width"] == 0 and abs(half["width"] * 2 - full["width"]) < 0.02
+    assert "a" * 80 in svg  # the whole name in the bar's tooltip, a shortened one as its label
+    assert ">" + "a" * 43 + "…</text>" in svg
+
+
+def test_same_data_same_bytes() -> None:
+    def draw() -> str:
+        return svgcharts.histogram([1, 3], [0.0, 50.0, 100.0], label="s", xlabel="score", ylabel="n")
+
+    assert draw() == draw()
+    assert svgcharts.histogram([0], [0.0, 1.0], label="s", xlabel="x", ylabel="y").count("<rect") == 0
+
+
+def test_a_batch_and_its_report_import_no_plotting_or_ml_library() -> None:
+    """Starting ``rlgrade grade`` must not pay for matplotlib, torch or gymnasium (they load where used)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, grader.cli, grader.batch, grader.report, grader.feedback; "
+            "print(sorted(m for m in ('matplotlib', 'torch', 'gymnasium') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120)
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr
