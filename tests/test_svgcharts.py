@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import re
+import subprocess
+import sys
 
 from grader import svgcharts
 
@@ -47,9 +49,6 @@ def test_same_data_same_bytes() -> None:
 
 def test_a_batch_and_its_report_import_no_plotting_or_ml_library() -> None:
     """Starting ``rlgrade grade`` must not pay for matplotlib, torch or gymnasium (they load where used)."""
-    import subprocess
-    import sys
-
     code = ("import sys, grader.cli, grader.batch, grader.report, grader.feedback; "
             "print(sorted(m for m in ('matplotlib', 'torch', 'gymnasium') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120)
