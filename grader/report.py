@@ -73,7 +73,7 @@ pre { background: #f6f8fa; border: 1px solid var(--line); border-radius: .3rem; 
       margin: .3rem 0; }
 .side { display: grid; grid-template-columns: 1fr 1fr; gap: .75rem; }
 .pair { border-left: 3px solid var(--err); padding-left: .75rem; margin: 1.25rem 0; }
-img { max-width: 100%; height: auto; }
+img, figure svg { max-width: 100%; height: auto; }
 @media print { body { margin: 0; max-width: none; } .pair, tr, pre, figure { break-inside: avoid; } }
 """
 
