@@ -335,8 +335,9 @@ def lockstep_sessions(ctx: Any, envs: list[Any], seeds: Sequence[int], act: Call
     returns = np.zeros(n)
     active = list(range(n))
     while active:
-        batch = np.stack([np.asarray(obs[i], dtype=np.float32) for i in active])
-        chosen = act(batch)
+        # One conversion for the whole batch (the same float32 values as converting each row).
+        batch = np.asarray(np.stack([obs[i] for i in active]), dtype=np.float32)
+        chosen = np.asarray(act(batch)).tolist()
         budget.spend(len(active))
         still = []
         for j, i in enumerate(active):
