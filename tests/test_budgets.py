@@ -253,7 +253,10 @@ def one_crowded_cpu(competitors: int = 3) -> Iterator[None]:
     """Pin this thread (and so a sandbox host started inside) to one CPU shared with CPU-bound processes."""
     mine = os.sched_getaffinity(0)
     cpu = min(mine)
-    burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(competitors)]
+    # Sessions of their own: Linux's autogroup scheduler shares a CPU between sessions first, and the sandbox is
+    # a session of its own, so burners in the test's session would leave it half the CPU whatever their number.
+    burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"], start_new_session=True)
+               for _ in range(competitors)]
     try:
         for proc in burners:
             os.sched_setaffinity(proc.pid, {cpu})
