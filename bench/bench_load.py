@@ -98,7 +98,10 @@ def main() -> None:
     only = {c.name for c in assignment.checks if c.question in questions} if questions else None
     quiet, quiet_s = grade(assignment, example, only)
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.factor * cores)]
+    # Each burner in a session of its own: the autogroup scheduler shares the CPU between sessions first, and the
+    # sandbox is a session of its own, so burners in this one would hardly slow it.
+    burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"], start_new_session=True)
+               for _ in range(args.factor * cores)]
     try:
         loaded, loaded_s = grade(assignment, example, only)
     finally:
