@@ -25,7 +25,7 @@ from typing import Any
 
 import pytest
 
-from conftest import REPO, build_course, make_notebook
+from conftest import NOBODY, REPO, build_course, make_notebook
 from grader import budgets
 from grader.budgets import Budget, CpuMeter
 from grader.config import Assignment, Course
@@ -281,13 +281,16 @@ def test_a_cell_slow_only_because_the_machine_is_busy_does_not_time_out(tmp_path
     assert result.score == 4.0 and result.notes == []
 
 
-def test_the_sandbox_cpu_time_is_read_when_the_grader_is_not_root() -> None:
+def test_the_sandbox_cpu_time_is_read_when_the_grader_is_not_root(request: pytest.FixtureRequest) -> None:
     if os.geteuid() != 0:
         user: list[str] = []
-    elif subprocess.run(["which", "setpriv"], capture_output=True, check=False).returncode == 0:
-        user = ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups"]
+        python, root = sys.executable, REPO
     else:
-        pytest.skip("setpriv is needed to run the grader as an unprivileged user")
+        # An interpreter and a copy of the code uid NOBODY can read, also from a clone in a private folder
+        # (the fixture skips, saying what to do, where that is impossible).
+        nobody = request.getfixturevalue("unprivileged_python")
+        user = ["setpriv", f"--reuid={NOBODY}", f"--regid={NOBODY}", "--clear-groups"]
+        python, root = nobody.python, nobody.root
     base = Path(tempfile.mkdtemp(prefix="rlgrade-nonroot-", dir="/tmp"))  # pytest's folders are root's alone
     course_with_limits(base / "course", cell_timeout=1, wall_cap_factor=60)
     make_notebook(["while True:\n    pass", RIGHT_ADD, ANSWER], base / "subs" / "loop.ipynb")
@@ -298,9 +301,9 @@ def test_the_sandbox_cpu_time_is_read_when_the_grader_is_not_root() -> None:
               "with AssignmentGrader(Course(Path(sys.argv[1])).load('demo'), forbidden=(Path(sys.argv[2]).parent,)) "
               "as g:\n    print(g.grade_file(Path(sys.argv[2])).cells[0].error)\n")
     args = [str(base / "course"), str(base / "subs" / "loop.ipynb")]
-    env = {"PATH": os.environ["PATH"], "PYTHONPATH": str(REPO), "HOME": str(base)}
+    env = {"PATH": os.environ["PATH"], "PYTHONPATH": str(root), "HOME": str(base)}
     try:
-        proc = subprocess.run([*user, sys.executable, "-c", script, *args], capture_output=True, text=True,
+        proc = subprocess.run([*user, python, "-c", script, *args], capture_output=True, text=True,
                               timeout=300, cwd=base, check=False, env=env)
     finally:
         shutil.rmtree(base, ignore_errors=True)
