@@ -139,7 +139,6 @@ class BatchGrader:
         started = time.monotonic()
         summary = BatchSummary()
         policy = late_policy(self.assignment)  # a bad [late] table fails before any grading
-        _import_in_background(_OUTPUT_MODULES)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         forbidden = self.forbidden + tuple(sorted({s.path.resolve().parent for s in submissions}))
         with Gradebook(self.db_path, timeout_s=self.db_timeout_s / 3, retries=2) as book:
@@ -158,22 +157,30 @@ class BatchGrader:
                         on_event("skip", sub, None)
                 else:
                     todo.append(sub)
-            # Per-student parameters: who in the class holds whose numbers (grader.copies).
-            copies = class_parameters(self.assignment, sorted({s.student for s in submissions}
-                                                              | set(book.students(self.assignment.name)))) if todo else None
-            for sub, result in self._grade_all(todo, forbidden, on_event):
-                if copies is not None:
-                    result = copies.annotate(result)
-                result = self._store(book, sub, result, policy)
-                if result.status == "failed":
-                    summary.failed += 1
-                elif any(t.status in ("error", "timeout") for t in result.tests):
-                    summary.errored += 1
-                else:
-                    summary.graded += 1
-                summary.results.append((sub.student, result.score, result.max_score, result.status))
-                if on_event:
-                    on_event("done", sub, result)
+            pool = self._pool(todo, forbidden)
+            try:
+                # After the pool has started: its workers are forked from a process with no other thread.
+                _import_in_background(_OUTPUT_MODULES)
+                # Per-student parameters: who in the class holds whose numbers (grader.copies).
+                copies = class_parameters(self.assignment, sorted({s.student for s in submissions}
+                                                                  | set(book.students(self.assignment.name)))
+                                          ) if todo else None
+                for sub, result in self._grade_all(todo, pool, on_event):
+                    if copies is not None:
+                        result = copies.annotate(result)
+                    result = self._store(book, sub, result, policy)
+                    if result.status == "failed":
+                        summary.failed += 1
+                    elif any(t.status in ("error", "timeout") for t in result.tests):
+                        summary.errored += 1
+                    else:
+                        summary.graded += 1
+                    summary.results.append((sub.student, result.score, result.max_score, result.status))
+                    if on_event:
+                        on_event("done", sub, result)
+            finally:
+                if pool is not None:
+                    pool.close()
             summary.report_path = self.write_outputs(book)
         summary.wall_s = time.monotonic() - started
         return summary
@@ -190,7 +197,18 @@ class BatchGrader:
         code = collect_solution_code(current, template)
         return write_class_report(book, self.assignment, self.out_dir, code)
 
-    def _grade_all(self, todo: list[Submission], forbidden: tuple[Path, ...],
+    def _pool(self, todo: list[Submission], forbidden: tuple[Path, ...]) -> Any:
+        """The local worker pool, its workers already starting; ``None`` on Dask or with nothing to grade."""
+        if not todo or self.dask is not None:
+            return None
+        from grader.pool import WorkerPool  # noqa: PLC0415
+
+        pool = WorkerPool(self.assignment, min(self.workers, len(todo)), forbidden, self.require_isolation,
+                          watchdog_margin_s=self.watchdog_margin_s)
+        pool.start(len(todo))
+        return pool
+
+    def _grade_all(self, todo: list[Submission], pool: Any,
                    on_event: Callable[..., None] | None) -> Iterator[tuple[Submission, SubmissionResult]]:
         if not todo:
             return
@@ -199,15 +217,11 @@ class BatchGrader:
         if on_event:
             for sub in todo:
                 on_event("start", sub, None)
-        if self.dask is not None:
+        if pool is None:
             from grader.distributed import run_on_dask  # noqa: PLC0415
 
             results = run_on_dask(self.dask, self.assignment, tasks, require_isolation=self.require_isolation)
         else:
-            from grader.pool import WorkerPool  # noqa: PLC0415
-
-            pool = WorkerPool(self.assignment, min(self.workers, len(todo)), forbidden, self.require_isolation,
-                              watchdog_margin_s=self.watchdog_margin_s)
             results = pool.run(tasks)
         for key, result in results:
             yield by_key[key], result

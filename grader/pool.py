@@ -9,12 +9,22 @@ is killed and replaced, and its submission gets an ``error`` result instead
 of stopping the batch. Results travel between
 the parent and its own workers (both trusted grader processes); nothing here
 touches student data except through the grader.
+
+On Linux a worker is forked from the batch process when that process runs a
+single thread (the batch starts its pool before any thread of its own): it
+starts with the grader already imported, a quarter of a second sooner than a
+fresh interpreter. Elsewhere, or beside other threads (a fork copies locks
+another thread may hold), workers are spawned. Either way the sandbox host a
+worker starts is a fresh interpreter: no grader memory reaches student code.
 """
 
 from __future__ import annotations
 
 import multiprocessing
 import multiprocessing.connection as mpc
+import os
+import sys
+import threading
 import time
 import traceback
 from collections import deque
@@ -32,7 +42,6 @@ START_TIMEOUT_S = 180.0
 
 def _worker_main(conn: mpc.Connection, assignment: Assignment, forbidden: tuple[Path, ...],
                  require_isolation: bool, parent_pid: int) -> None:
-    import os  # noqa: PLC0415
     import signal  # noqa: PLC0415
 
     from grader.grading import AssignmentGrader  # noqa: PLC0415
@@ -80,6 +89,13 @@ def infrastructure_failure(assignment: Assignment, student: str, path: str, sha2
     return result
 
 
+def start_method() -> str:
+    """``fork`` on Linux when this process runs one thread only, else ``spawn`` (see the module's docstring)."""
+    if sys.platform == "linux" and threading.active_count() == 1:
+        return "fork"
+    return "spawn"
+
+
 @dataclass
 class _Slot:
     process: multiprocessing.process.BaseProcess
@@ -100,15 +116,21 @@ class WorkerPool:
         self.require_isolation = require_isolation
         margin = WATCHDOG_MARGIN_S if watchdog_margin_s is None else watchdog_margin_s
         self.task_timeout = assignment.limits.grading_wall_s + margin
-        self._ctx = multiprocessing.get_context("spawn")
         self._slots: list[_Slot] = []
 
-    def _start(self) -> _Slot:
-        parent, child = self._ctx.Pipe()
-        import os  # noqa: PLC0415
+    def start(self, count: int) -> None:
+        """Start ``count`` workers now (they warm while the caller does other work); :meth:`run` uses them."""
+        if not self._slots:
+            self._slots = [self._start() for _ in range(max(1, min(self.workers, count)))]
 
-        proc = self._ctx.Process(target=_worker_main, args=(child, self.assignment, self.forbidden,
-                                                             self.require_isolation, os.getpid()), daemon=True)
+    def _start(self) -> _Slot:
+        ctx = multiprocessing.get_context(start_method())
+        if ctx.get_start_method() == "fork":
+            import grader.grading  # noqa: F401, PLC0415 - imported once here, inherited by every fork
+
+        parent, child = ctx.Pipe()
+        proc = ctx.Process(target=_worker_main, args=(child, self.assignment, self.forbidden,
+                                                      self.require_isolation, os.getpid()), daemon=True)
         proc.start()
         child.close()
         return _Slot(proc, parent, deadline=time.monotonic() + START_TIMEOUT_S)
@@ -128,15 +150,12 @@ class WorkerPool:
 
         queue = deque(tasks)
         meta = {t[0]: t for t in tasks}
-        self._slots = [self._start() for _ in range(min(self.workers, len(tasks)))]
         try:
+            if tasks:
+                self.start(len(tasks))
             while queue or any(s.task for s in self._slots):
-                for slot in self._slots:
-                    if slot.ready and slot.task is None and queue:
-                        key, path, student, _sha = queue.popleft()
-                        slot.task = (key, path, student)
-                        slot.deadline = time.monotonic() + self.task_timeout
-                        slot.conn.send(slot.task)
+                self._dispatch(queue)
+                finished: list[tuple[Any, SubmissionResult]] = []
                 conns = [s.conn for s in self._slots]
                 for conn in mpc.wait(conns, timeout=1.0):
                     slot = next(s for s in self._slots if s.conn is conn)
@@ -149,32 +168,54 @@ class WorkerPool:
                     elif kind == "fatal":
                         raise SandboxError(str(payload))
                     elif kind == "done":
-                        key, result = payload
                         slot.task = None
-                        yield key, result
+                        finished.append(payload)
                     elif kind == "crash":
                         key, tb = payload
                         slot.task = None
                         _, path, student, sha = meta[key]
-                        yield key, infrastructure_failure(self.assignment, student, path, sha,
-                                                          f"internal error: {tb.strip().splitlines()[-1]}")
+                        finished.append((key, infrastructure_failure(
+                            self.assignment, student, path, sha, f"internal error: {tb.strip().splitlines()[-1]}")))
                     else:
-                        yield from self._replace(slot, meta, "the grading worker died")
+                        finished.extend(self._replace(slot, meta, "the grading worker died"))
                 now = time.monotonic()
                 for slot in list(self._slots):
                     if now > slot.deadline and (slot.task is not None or not slot.ready):
                         if not slot.ready:
                             raise SandboxError("a grading worker did not start")
-                        yield from self._replace(slot, meta, f"grading hung for more than {self.task_timeout:.0f} s")
+                        finished.extend(self._replace(slot, meta,
+                                                      f"grading hung for more than {self.task_timeout:.0f} s"))
+                # The next submissions go out before the caller stores these results, so that no worker
+                # waits while the batch writes feedback pages and the gradebook.
+                self._dispatch(queue)
+                yield from finished
         finally:
-            for slot in self._slots:
-                try:
-                    slot.conn.send(None)
-                except (OSError, BrokenPipeError):
-                    pass
-            for slot in self._slots:
-                slot.process.join(10)
-                self._stop(slot)
+            self.close()
+
+    def close(self) -> None:
+        """Stop every worker (asked first, killed after 10 s); :meth:`run` does it when it ends."""
+        slots, self._slots = self._slots, []
+        for slot in slots:
+            try:
+                slot.conn.send(None)
+            except (OSError, BrokenPipeError):
+                pass
+        for slot in slots:
+            slot.process.join(10)
+            self._stop(slot)
+
+    @property
+    def busy(self) -> int:
+        """How many workers are grading a submission now."""
+        return sum(1 for s in self._slots if s.task is not None)
+
+    def _dispatch(self, queue: deque[tuple[Any, str, str, str]]) -> None:
+        for slot in self._slots:
+            if slot.ready and slot.task is None and queue:
+                key, path, student, _sha = queue.popleft()
+                slot.task = (key, path, student)
+                slot.deadline = time.monotonic() + self.task_timeout
+                slot.conn.send(slot.task)
 
     def _replace(self, slot: _Slot, meta: dict[Any, Any], why: str) -> Iterator[tuple[Any, SubmissionResult]]:
         task = slot.task

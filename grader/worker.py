@@ -370,7 +370,8 @@ def _make_shell(sink: _OutputSink) -> Any:
             pass
 
         def write_format_data(self, format_dict: Any, md_dict: Any = None) -> None:
-            sink.rich({"output_type": "execute_result", "execution_count": self.shell.execution_count,
+            # prompt_count: the number of the cell running now (IPython counts the next one from its start).
+            sink.rich({"output_type": "execute_result", "execution_count": self.prompt_count,
                        "data": _plain_data(dict(format_dict)), "metadata": dict(md_dict or {})})
 
         def finish_displayhook(self) -> None:
@@ -442,7 +443,14 @@ def warm_up() -> None:
     import IPython.core.interactiveshell  # noqa: F401, PLC0415
 
     sink = _OutputSink(64 * 1024)
-    _PREPARED = (sink, _make_shell(sink))
+    shell = _make_shell(sink)
+    # The first cell a shell runs imports its logger and debugger and builds the display formatters' type
+    # tables: 12 ms of every submission's first cell, paid here once. Silent and without history, this
+    # run leaves no trace a submission could see (user namespace, execution count, history, outputs).
+    shell.display_formatter.format(0)
+    shell.run_cell("pass", store_history=False, silent=True)
+    sink.reset()
+    _PREPARED = (sink, shell)
 
 
 def run_worker(channel_fd: int, max_output_bytes: int) -> None:

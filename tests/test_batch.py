@@ -5,6 +5,8 @@ from __future__ import annotations
 import csv
 import json
 import sqlite3
+import sys
+import threading
 from pathlib import Path
 
 import pytest
@@ -232,3 +234,64 @@ def test_submit_zips_are_graded_as_their_students_with_the_intakes_notes(tmp_pat
     assert scores(summary) == {"student42": (4.0, "graded"), "demo-eve": (0.0, "failed")}
     eve = json.loads((out / "results" / "demo-eve.json").read_text())
     assert any("does not match its manifest" in note for note in eve["notes"])
+
+
+# --------------------------------------------------------------------- worker pool
+
+def test_batch_workers_are_forked_from_the_batch_before_it_starts_a_thread(
+        tmp_path: Path, assignment: Assignment, subs: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The pool starts before the batch's own thread (output imports), so on Linux its workers are forked."""
+    import grader.pool  # noqa: PLC0415
+
+    if threading.active_count() > 1:
+        pytest.skip(f"another test left {threading.active_count() - 1} thread(s) running in this process")
+    methods: list[str] = []
+    real = grader.pool.start_method
+
+    def recording() -> str:
+        methods.append(real())
+        return methods[-1]
+
+    monkeypatch.setattr(grader.pool, "start_method", recording)
+    summary = BatchGrader(assignment, tmp_path / "out", workers=2).run(collect_submissions([subs]))
+    assert scores(summary) == EXPECTED
+    assert methods == ["fork" if sys.platform == "linux" else "spawn"] * 2
+
+
+def test_workers_are_spawned_beside_another_thread() -> None:
+    from grader.pool import start_method  # noqa: PLC0415
+
+    stop = threading.Event()
+    other = threading.Thread(target=stop.wait)
+    other.start()
+    try:
+        assert start_method() == "spawn"
+    finally:
+        stop.set()
+        other.join()
+
+
+def test_spawned_workers_grade_as_forked_ones(tmp_path: Path, assignment: Assignment, subs: Path,
+                                              first_run: tuple[Path, BatchSummary, list],
+                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    import grader.pool  # noqa: PLC0415
+
+    monkeypatch.setattr(grader.pool, "start_method", lambda: "spawn")
+    spawned = BatchGrader(assignment, tmp_path / "out", workers=2).run(collect_submissions([subs]))
+    assert scores(spawned) == scores(first_run[1]) == EXPECTED
+    for student in EXPECTED:
+        a = json.loads((first_run[0] / "results" / f"{student}.json").read_text())
+        b = json.loads((tmp_path / "out" / "results" / f"{student}.json").read_text())
+        assert [(t["name"], t["score"], t["output"]) for t in a["tests"]] == \
+               [(t["name"], t["score"], t["output"]) for t in b["tests"]]
+        assert a["seeds"] == b["seeds"]
+
+
+def test_the_next_submission_goes_out_before_a_result_is_handed_over(assignment: Assignment, subs: Path) -> None:
+    """While the batch stores one result (feedback page, gradebook), the worker already grades the next."""
+    from grader.pool import WorkerPool  # noqa: PLC0415
+
+    files = sorted(subs.glob("*.ipynb"))[:3]
+    pool = WorkerPool(assignment, 1, forbidden=(subs.resolve(),), require_isolation=True)
+    busy = [pool.busy for _key, _result in pool.run([(i, str(f), f.stem, "") for i, f in enumerate(files)])]
+    assert busy == [1, 1, 0]

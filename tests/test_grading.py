@@ -181,6 +181,21 @@ def test_executed_notebook_holds_this_runs_outputs(grader: AssignmentGrader, sub
     assert "hello from the grader run" in json.dumps(nb.cells[0].outputs)
 
 
+def test_the_first_cell_finds_a_fresh_shell_after_the_zygotes_warm_up(grader: AssignmentGrader, subs: Path) -> None:
+    """The zygote runs a silent cell before forking (grader.worker.warm_up): no trace of it reaches a submission."""
+    probe = ("import sys\n"
+             "print(len(In), [k for k in globals() if k.startswith('_') and k[1:].isdigit()], repr(_),"
+             " 'numpy.random' in sys.modules)\n"
+             "6 * 7")
+    result = grade(grader, subs, "fresh_shell", [probe, RIGHT_ADD, ANSWER])
+    nb = nbformat.from_dict(result.executed_notebook)
+    outputs = nb.cells[0].outputs
+    assert [o.get("text") for o in outputs if o.output_type == "stream"] == ["2 [] '' True\n"]
+    assert [(o.execution_count, o.data["text/plain"]) for o in outputs if o.output_type == "execute_result"] == \
+           [(1, "42")]
+    assert nb.cells[0].execution_count == 1
+
+
 @pytest.mark.parametrize("which", ["solution", "half right"])
 def test_grading_twice_gives_comparable_equal_results(grader: AssignmentGrader, assignment: Assignment, subs: Path,
                                                       which: str) -> None:

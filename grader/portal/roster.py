@@ -27,12 +27,12 @@ from typing import TextIO
 
 from grader.errors import UsageError
 from grader.notebook import sanitize_student_id
+from grader.portal import DEFAULT_BASE_URL
 from grader.portal.store import PortalStore
 
 __all__ = ["DEFAULT_BASE_URL", "Issued", "add_staff", "import_roster", "read_roster", "reset_token",
            "roster_add_staff", "roster_import", "roster_list", "roster_reset", "sign_in_link"]
 
-DEFAULT_BASE_URL = "http://127.0.0.1:8000"
 _ID_HEADERS = {"student id", "student_id", "studentid", "id", "student", "sis user id", "sis_user_id", "login",
                "login id", "username", "user"}
 _NAME_HEADERS = {"name", "full name", "full_name", "student name", "display name"}

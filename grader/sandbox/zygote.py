@@ -22,6 +22,7 @@ process cannot open what does not exist in its filesystem.
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import resource
@@ -284,6 +285,9 @@ def _preload(modules: list[str]) -> dict[str, str]:
             loaded[name] = getattr(mod, "__version__", "")
         except Exception as exc:  # noqa: BLE001 - report, do not die
             loaded[name] = f"failed: {type(exc).__name__}: {exc}"
+    if "numpy" in sys.modules:
+        # numpy imports numpy.random on first use (16 ms), and every sandbox seeds it before any cell runs.
+        import numpy.random  # noqa: F401, PLC0415
     torch = sys.modules.get("torch")
     if torch is not None:
         torch.set_num_threads(1)
@@ -323,6 +327,10 @@ def zygote_main(cfg: dict[str, Any], control: socket.socket) -> None:
         os.environ["TMPDIR"] = cfg["tmpdir"]
         tempfile.tempdir = cfg["tmpdir"]
     info["preloaded"] = _preload(cfg["preload"])
+    # Objects made so far stay shared with every sandbox: frozen, the collector in a sandbox never walks
+    # them, so it does not write to (and copy) their pages.
+    gc.collect()
+    gc.freeze()
     send_message(control, info)
     children: dict[int, str] = {}
     # Wake up as soon as a child exits (SIGCHLD through a self-pipe), not on a polling tick.

@@ -19,9 +19,7 @@ from __future__ import annotations
 import hashlib
 import shutil
 from pathlib import Path
-
-import nbformat
-from nbformat.v4 import new_markdown_cell, new_notebook
+from typing import TYPE_CHECKING
 
 from grader.config import NAME_RE, load_assignment
 from grader.errors import UsageError
@@ -29,7 +27,9 @@ from grader.scaffold.basic import BASIC
 from grader.scaffold.kind import Kind, fill
 from grader.scaffold.policy_gradient import POLICY_GRADIENT
 from grader.scaffold.tabular_rl import TABULAR_RL
-from grader.transforms.strip_solutions import SOLUTION_ONLY_TAG, write_template
+
+if TYPE_CHECKING:  # imported where notebooks are made: `rlgrade --help` lists the kinds without them
+    import nbformat
 
 __all__ = ["KINDS", "Kind", "new_assignment"]
 
@@ -65,6 +65,10 @@ _AUTHOR_NOTES = """\
 
 
 def _solution_notebook(kind: Kind, name: str) -> nbformat.NotebookNode:
+    from nbformat.v4 import new_markdown_cell, new_notebook  # noqa: PLC0415
+
+    from grader.transforms.strip_solutions import SOLUTION_ONLY_TAG  # noqa: PLC0415
+
     nb = new_notebook()
     nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
     nb.metadata["rlgrade"] = {"assignment": name}
@@ -93,6 +97,10 @@ def new_assignment(course_root: Path, name: str, kind: str = "basic") -> Path:
     Raises:
         UsageError: If the name or the kind is not valid, or the assignment already exists.
     """
+    import nbformat  # noqa: PLC0415
+
+    from grader.transforms.strip_solutions import write_template  # noqa: PLC0415
+
     course_root = Path(course_root)
     if not NAME_RE.match(name):
         raise UsageError(f"assignment name {name!r} must start with a letter and hold only letters, digits "

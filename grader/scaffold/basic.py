@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
-import nbformat
+from typing import TYPE_CHECKING
 
 from grader.scaffold.kind import Kind, check_cell, code, intro, markdown
+
+if TYPE_CHECKING:  # nbformat is imported when a notebook is made, not for `rlgrade --help`
+    import nbformat
 
 __all__ = ["BASIC"]
 

@@ -9,9 +9,10 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import nbformat
-from nbformat.v4 import new_code_cell, new_markdown_cell
+if TYPE_CHECKING:  # nbformat is imported when a notebook is made, not for `rlgrade --help`
+    import nbformat
 
 __all__ = ["HIDDEN_DOCSTRING", "Kind", "check_cell", "code", "fill", "intro", "markdown"]
 
@@ -64,6 +65,8 @@ def fill(text: str, **fields: object) -> str:
 
 def markdown(cell_id: str, text: str) -> nbformat.NotebookNode:
     """A markdown cell of the solution notebook."""
+    from nbformat.v4 import new_markdown_cell  # noqa: PLC0415
+
     return new_markdown_cell(text.strip("\n"), id=cell_id)
 
 
@@ -74,6 +77,8 @@ def code(cell_id: str, source: str, *, locked: bool = False, skip: bool = False)
         metadata["rlgrade"] = {"locked": True}
     if skip:
         metadata["tags"] = ["skip-grading"]
+    from nbformat.v4 import new_code_cell  # noqa: PLC0415
+
     return new_code_cell(source.strip("\n"), id=cell_id, metadata=metadata)
 
 

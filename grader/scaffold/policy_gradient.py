@@ -10,9 +10,12 @@ a low rolling-mean target and plays the network it had then, greedily.
 
 from __future__ import annotations
 
-import nbformat
+from typing import TYPE_CHECKING
 
 from grader.scaffold.kind import HIDDEN_DOCSTRING, Kind, check_cell, code, intro, markdown
+
+if TYPE_CHECKING:  # nbformat is imported when a notebook is made, not for `rlgrade --help`
+    import nbformat
 
 __all__ = ["POLICY_GRADIENT"]
 

@@ -9,9 +9,12 @@ Q-values and plays their greedy policy itself.
 
 from __future__ import annotations
 
-import nbformat
+from typing import TYPE_CHECKING
 
 from grader.scaffold.kind import HIDDEN_DOCSTRING, Kind, check_cell, code, intro, markdown
+
+if TYPE_CHECKING:  # nbformat is imported when a notebook is made, not for `rlgrade --help`
+    import nbformat
 
 __all__ = ["TABULAR_RL"]
 
