@@ -14,7 +14,6 @@ half-recorded.
 from __future__ import annotations
 
 import dataclasses
-
 import os
 import time
 from collections.abc import Callable, Iterator
@@ -66,26 +65,6 @@ def collect_submissions(paths: list[Path], student: str | None = None) -> list[S
 
 
 # --------------------------------------------------------------------- parent side
-
-_OUTPUT_MODULES = ("grader.report", "grader.similarity", "grader.exports")
-"""What :meth:`BatchGrader.write_outputs` needs at the end: the class report pulls in matplotlib, about as
-long to import as grading twenty small notebooks, so it is imported while the workers grade."""
-
-
-def _import_in_background(modules: tuple[str, ...]) -> None:
-    """Import ``modules`` in a daemon thread (the parent only waits for results meanwhile)."""
-    import importlib  # noqa: PLC0415
-    import threading  # noqa: PLC0415
-
-    def load() -> None:
-        for name in modules:
-            try:
-                importlib.import_module(name)
-            except Exception:  # noqa: BLE001, S112 - the import at the end reports any problem properly
-                continue
-
-    threading.Thread(target=load, name="rlgrade-warm-outputs", daemon=True).start()
-
 
 @dataclass
 class BatchSummary:
@@ -159,8 +138,6 @@ class BatchGrader:
                     todo.append(sub)
             pool = self._pool(todo, forbidden)
             try:
-                # After the pool has started: its workers are forked from a process with no other thread.
-                _import_in_background(_OUTPUT_MODULES)
                 # Per-student parameters: who in the class holds whose numbers (grader.copies).
                 copies = class_parameters(self.assignment, sorted({s.student for s in submissions}
                                                                   | set(book.students(self.assignment.name)))

@@ -41,7 +41,7 @@ START_TIMEOUT_S = 180.0
 
 
 def _worker_main(conn: mpc.Connection, assignment: Assignment, forbidden: tuple[Path, ...],
-                 require_isolation: bool, parent_pid: int) -> None:
+                 require_isolation: bool, parent_pid: int, prepared: Any = None) -> None:
     import signal  # noqa: PLC0415
 
     from grader.grading import AssignmentGrader  # noqa: PLC0415
@@ -53,7 +53,7 @@ def _worker_main(conn: mpc.Connection, assignment: Assignment, forbidden: tuple[
         return
 
     try:
-        grader = AssignmentGrader(assignment, forbidden=forbidden, require_isolation=require_isolation)
+        grader = prepared or AssignmentGrader(assignment, forbidden=forbidden, require_isolation=require_isolation)
         _ = grader.host
     except Exception as exc:  # noqa: BLE001 - reported to the parent, which stops the batch with it
         conn.send(("fatal", f"{type(exc).__name__}: {exc}"))
@@ -117,6 +117,7 @@ class WorkerPool:
         margin = WATCHDOG_MARGIN_S if watchdog_margin_s is None else watchdog_margin_s
         self.task_timeout = assignment.limits.grading_wall_s + margin
         self._slots: list[_Slot] = []
+        self._prepared: Any = None
 
     def start(self, count: int) -> None:
         """Start ``count`` workers now (they warm while the caller does other work); :meth:`run` uses them."""
@@ -125,12 +126,10 @@ class WorkerPool:
 
     def _start(self) -> _Slot:
         ctx = multiprocessing.get_context(start_method())
-        if ctx.get_start_method() == "fork":
-            import grader.grading  # noqa: F401, PLC0415 - imported once here, inherited by every fork
-
+        prepared = self._prepare() if ctx.get_start_method() == "fork" else None
         parent, child = ctx.Pipe()
         proc = ctx.Process(target=_worker_main, args=(child, self.assignment, self.forbidden,
-                                                      self.require_isolation, os.getpid()), daemon=True)
+                                                      self.require_isolation, os.getpid(), prepared), daemon=True)
         proc.start()
         child.close()
         return _Slot(proc, parent, deadline=time.monotonic() + START_TIMEOUT_S)
@@ -203,6 +202,22 @@ class WorkerPool:
         for slot in slots:
             slot.process.join(10)
             self._stop(slot)
+
+    def _prepare(self) -> Any:
+        """For forked workers: a grader set up once here (checks loaded, template read and validated, isolation
+        probed) that every fork inherits. Its sandbox host is started by each worker, as a fresh interpreter."""
+        if self._prepared is None:
+            from grader.grading import AssignmentGrader  # noqa: PLC0415
+            from grader.sandbox.host import linux_sandbox_missing, probe_isolation  # noqa: PLC0415
+
+            try:
+                self._prepared = AssignmentGrader(self.assignment, forbidden=self.forbidden,
+                                                  require_isolation=self.require_isolation)
+            except Exception:  # noqa: BLE001 - each worker then fails the same way and reports it (fatal)
+                return None
+            if not linux_sandbox_missing():
+                probe_isolation()
+        return self._prepared
 
     @property
     def busy(self) -> int:
