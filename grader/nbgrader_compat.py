@@ -34,6 +34,7 @@ in the grader process, are the trusted kind.
 
 from __future__ import annotations
 
+import ast
 import copy
 import hashlib
 import json
@@ -395,7 +396,8 @@ def import_nbgrader(source: Path, name: str, course_root: Path, *, overwrite: bo
         template_path = public_dir / f"{name}.ipynb"
         write_template(solution_path, template_path)
         written.append(template_path)
-        _write_text(public_dir / "assignment.toml", _toml(name, title, source, tests, manual), written)
+        _write_text(public_dir / "assignment.toml",
+                    _toml(name, title, source, tests, manual, preload=_preloadable_imports(solution_nb)), written)
         visible = [t for t in tests if not t.hidden]
         hidden = [t for t in tests if t.hidden]
         _write_text(public_dir / "checks.py", _checks_module(name, source, visible, public=True), written)
@@ -568,7 +570,32 @@ def _toml_str(text: str) -> str:
     return json.dumps(text, ensure_ascii=False)
 
 
-def _toml(name: str, title: str, source: Path, tests: Sequence[_TestCell], manual: Sequence[_ManualCell] = ()) -> str:
+PRELOADABLE = ("numpy", "scipy", "pandas", "matplotlib", "sklearn", "torch", "gymnasium")
+"""Libraries worth importing once in the sandbox's zygote (tenths of a second each) when a notebook uses them."""
+
+
+def _preloadable_imports(nb: Any) -> list[str]:
+    """The :data:`PRELOADABLE` libraries the notebook's code cells import, in that order."""
+    from IPython.core.inputtransformer2 import TransformerManager  # noqa: PLC0415 - magics to Python
+
+    found: set[str] = set()
+    for cell in nb.cells:
+        if cell.cell_type != "code":
+            continue
+        try:
+            tree = ast.parse(TransformerManager().transform_cell(_source(cell)))
+        except (SyntaxError, ValueError):
+            continue  # not Python: a library imported there is only not preloaded
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                found.update(alias.name.split(".")[0] for alias in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+                found.add(node.module.split(".")[0])
+    return [name for name in PRELOADABLE if name in found]
+
+
+def _toml(name: str, title: str, source: Path, tests: Sequence[_TestCell], manual: Sequence[_ManualCell] = (),
+          *, preload: Sequence[str] = ("numpy",)) -> str:
     seed = int(hashlib.sha256(name.encode()).hexdigest()[:7], 16)
     lines = [
         f"# Imported from the nbgrader notebook {source.name} by `rlgrade import-nbgrader`.",
@@ -579,7 +606,9 @@ def _toml(name: str, title: str, source: Path, tests: Sequence[_TestCell], manua
         f"title = {_toml_str(title)}",
         'version = "1"',
         f"seed = {seed}",
-        'preload = ["numpy"]',
+        "# Imported once before any submission runs (each then starts warm): the libraries the notebook imports.",
+        "# random, numpy and torch are seeded either way, also when a cell imports them itself.",
+        f"preload = {json.dumps(list(preload))}",
         "",
         "[limits]",
         "cell_timeout_s = 60",

@@ -327,14 +327,69 @@ _Missing = targets.MissingTarget
 
 
 def seed_everything(seed: int) -> None:
-    """Seed Python's ``random``, numpy's global RNG and torch (if imported)."""
+    """Seed Python's ``random``, numpy's global RNG and torch, now or, if not imported yet, when they are.
+
+    A library the zygote did not preload is imported by a cell later: :class:`_SeedOnImport` seeds it
+    with this seed the moment its import ends, so a submission draws the same numbers whether or not
+    the assignment preloads the library.
+    """
+    _SeedOnImport.seed = seed
     random.seed(seed)
-    np = sys.modules.get("numpy")
-    if np is not None:
-        np.random.seed(seed % (2**32))
+    mtrand = sys.modules.get("numpy.random.mtrand")
+    if mtrand is not None:
+        _seed_numpy(mtrand, seed)
     torch = sys.modules.get("torch")
-    if torch is not None:
-        torch.manual_seed(seed)
+    if torch is not None and hasattr(torch, "manual_seed"):
+        _seed_torch(torch, seed)
+    if _SeedOnImport not in sys.meta_path and not (mtrand and torch):
+        sys.meta_path.insert(0, _SeedOnImport)  # type: ignore[arg-type]
+
+
+def _seed_numpy(mtrand: Any, seed: int) -> None:
+    # np.random.seed is mtrand.seed: the legacy global generator lives in numpy.random.mtrand.
+    mtrand.seed(seed % (2**32))
+
+
+def _seed_torch(torch: Any, seed: int) -> None:
+    torch.manual_seed(seed)
+
+
+class _SeedingLoader:
+    """Runs the real loader of a module, then seeds the module with the sandbox's current seed."""
+
+    def __init__(self, real: Any, seeder: Any) -> None:
+        self.real = real
+        self.seeder = seeder
+
+    def create_module(self, spec: Any) -> Any:
+        return self.real.create_module(spec)
+
+    def exec_module(self, module: Any) -> None:
+        self.real.exec_module(module)
+        if _SeedOnImport.seed is not None:
+            self.seeder(module, _SeedOnImport.seed)
+
+    def __getattr__(self, name: str) -> Any:  # get_resource_reader, is_package, ... of the real loader
+        return getattr(self.real, name)
+
+
+class _SeedOnImport:
+    """A meta path finder: when a cell imports numpy (its global generator) or torch, seed it on arrival."""
+
+    seed: int | None = None
+    SEEDERS: dict[str, Any] = {"numpy.random.mtrand": _seed_numpy, "torch": _seed_torch}
+
+    @classmethod
+    def find_spec(cls, name: str, path: Any = None, target: Any = None) -> Any:
+        seeder = cls.SEEDERS.get(name)
+        if seeder is None:
+            return None
+        import importlib.machinery  # noqa: PLC0415
+
+        spec = importlib.machinery.PathFinder.find_spec(name, path, target)
+        if spec is not None and spec.loader is not None:
+            spec.loader = _SeedingLoader(spec.loader, seeder)
+        return spec
 
 
 def _refuse(message: str) -> Any:

@@ -227,6 +227,19 @@ def test_hidden_tests_stay_private(imported):
     assert "squares(0) == []" in hidden and "run_test_cell" in hidden
 
 
+def test_import_preloads_the_libraries_the_notebook_imports(imported, tmp_path):
+    course, _ = imported
+    assert Course(course).load("ps1").preload == ()  # plain Python: nothing to warm in the sandbox
+    nb = nbgrader_source()
+    nb.cells.insert(1, new_code_cell("import numpy as np\nfrom torch import nn\nimport os.path\n%matplotlib inline",
+                                     id="imports", metadata=nbg("imports", locked=True)))
+    nb.cells.insert(2, new_code_cell("import scipy.stats", id="more", metadata=nbg("more", locked=True)))
+    src = tmp_path / "libs.ipynb"
+    nbformat.write(nb, str(src))
+    import_nbgrader(src, "libs", tmp_path / "course")
+    assert Course(tmp_path / "course").load("libs").preload == ("numpy", "scipy", "torch")
+
+
 def test_import_accepts_notebooks_without_cell_ids(tmp_path):
     data = json.loads(nbformat.writes(nbgrader_source()))
     data["nbformat_minor"] = 4  # nbgrader courses started before nbformat 4.5 have no cell ids

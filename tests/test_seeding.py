@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -129,3 +131,51 @@ def test_reserved_record_keys_cannot_name_a_check(name: str) -> None:
     with pytest.raises(ValueError, match="reserved"):
         plan.check(name)
     assert plan.as_dict()["base"] == 42
+
+
+# --------------------------------------------------------------------- in the sandbox
+
+DRAWS = "import random\nimport numpy as np\nimport torch\nDRAWS = [random.random(), *np.random.rand(2).tolist(), *torch.rand(2).tolist()]"
+
+
+@pytest.mark.parametrize("preload", [[], ["numpy"], ["numpy", "torch"]], ids=["none", "numpy", "numpy+torch"])
+def test_a_cell_draws_the_same_numbers_whatever_the_zygote_preloaded(tmp_path: Path, preload: list[str]) -> None:
+    """numpy and torch imported by the notebook itself are seeded on import, as preloaded ones are before it runs."""
+    from conftest import build_course, make_notebook  # noqa: PLC0415
+    from grader.config import Course  # noqa: PLC0415
+    from grader.grading import AssignmentGrader  # noqa: PLC0415
+
+    root = build_course(tmp_path / "course")
+    toml = root / "assignments" / "demo" / "assignment.toml"
+    toml.write_text(toml.read_text().replace('preload = ["numpy"]', f"preload = {json.dumps(preload)}"))
+    (root / "assignments" / "demo" / "checks.py").write_text(
+        "def check_add_small(ctx):\n"
+        "    ctx.details['notebook'] = ctx.student.get('DRAWS')\n"
+        "    ctx.details['check'] = ctx.student.call('draw')\n\n"
+        "def check_answer(ctx):\n    pass\n")
+    assignment = Course(root).load("demo")
+    assert assignment.preload == tuple(preload)
+    make_notebook([DRAWS, "def draw():\n    return [random.random(), float(np.random.rand()), float(torch.rand(1))]"],
+                  tmp_path / "alice.ipynb")
+    with AssignmentGrader(assignment) as grader:
+        result = grader.grade_file(tmp_path / "alice.ipynb", "alice")
+        assert set(grader.host.preloaded) - {"torch warm-up"} == set(preload)
+    details = next(t for t in result.tests if t.name == "add_small").details
+    expected = _expected_draws(result.seeds["notebook"], result.seeds["add_small"])
+    assert (details["notebook"], details["check"]) == expected
+
+
+def _expected_draws(notebook_seed: int, check_seed: int) -> tuple[list[float], list[float]]:
+    """What the grader's seeding promises: random, numpy's global generator and torch, seeded alike."""
+    code = (
+        "import json, random, sys\nimport numpy as np\nimport torch\n"
+        "a, b = int(sys.argv[1]), int(sys.argv[2])\n"
+        "random.seed(a); np.random.seed(a % 2**32); torch.manual_seed(a)\n"
+        "nb = [random.random(), *np.random.rand(2).tolist(), *torch.rand(2).tolist()]\n"
+        "random.seed(b); np.random.seed(b % 2**32); torch.manual_seed(b)\n"
+        "ck = [random.random(), float(np.random.rand()), float(torch.rand(1))]\n"
+        "print(json.dumps([nb, ck]))\n")
+    out = subprocess.run([sys.executable, "-c", code, str(notebook_seed), str(check_seed)], capture_output=True,
+                         text=True, check=True).stdout
+    nb, ck = json.loads(out)
+    return nb, ck
