@@ -18,7 +18,8 @@ type for; every dict is tagged too, so a student's dict can never be
 mistaken for a tag.
 
 This module is imported on both sides of the boundary, so it depends only on
-the standard library and numpy.
+the standard library and numpy (imported only once a numpy value is sent or
+received).
 """
 
 from __future__ import annotations
@@ -26,11 +27,13 @@ from __future__ import annotations
 import json
 import math
 import struct
+import sys
 from dataclasses import dataclass
 from fractions import Fraction
-from typing import Any, BinaryIO
+from typing import TYPE_CHECKING, Any, BinaryIO
 
-import numpy as np
+if TYPE_CHECKING:
+    import numpy as np
 
 MAX_HEADER_BYTES = 32 * 1024 * 1024
 MAX_BUFFER_BYTES = 512 * 1024 * 1024
@@ -39,14 +42,33 @@ MAX_INT_DIGITS = 4000
 OPAQUE_REPR_CHARS = 300
 _MAX_INT_BITS = int(MAX_INT_DIGITS * 3.3219)  # about MAX_INT_DIGITS decimal digits
 
-# Numeric dtypes only: an object dtype would need pickle to cross.
-ALLOWED_DTYPES = frozenset(
-    np.dtype(name).str
-    for name in (
-        "bool", "int8", "int16", "int32", "int64", "uint8", "uint16", "uint32",
-        "uint64", "float16", "float32", "float64", "complex64", "complex128",
-    )
-)
+_ORDER = "<" if sys.byteorder == "little" else ">"
+# Numeric dtypes only: an object dtype would need pickle to cross. Written as numpy's ``dtype.str`` codes
+# (native byte order), so that this module does not import numpy: a sandbox whose notebook never uses
+# numpy does not load it (about 60 ms and 20 MB); numpy is imported when an array first arrives.
+ALLOWED_DTYPES = frozenset({"|b1", "|i1", "|u1", *(f"{_ORDER}{kind}{size}" for kind, size in (
+    ("i", 2), ("i", 4), ("i", 8), ("u", 2), ("u", 4), ("u", 8),
+    ("f", 2), ("f", 4), ("f", 8), ("c", 8), ("c", 16)))})
+
+_np: Any = None
+
+
+def _loaded_numpy() -> Any:
+    """numpy if this process has imported it, else ``None``: with no numpy, no value can be a numpy one."""
+    global _np  # noqa: PLW0603 - cached once found
+    if _np is None:
+        _np = sys.modules.get("numpy")
+    return _np
+
+
+def _numpy() -> Any:
+    """numpy, imported now if needed: a numpy value arrived."""
+    global _np  # noqa: PLW0603
+    if _np is None:
+        import numpy  # noqa: PLC0415
+
+        _np = numpy
+    return _np
 
 _HEADER_LEN = struct.Struct("<I")
 # Bound once: the sandbox side keeps working if student code replaces json.dumps / json.loads.
@@ -134,10 +156,12 @@ class _Encoder:
             return {"__t": "ref", "name": str(value.name)}
         if t is Opaque:
             return {"__t": "opaque", "type": value.type_name, "text": value.text}
-        if isinstance(value, np.ndarray):
-            return self._array(value)
-        if isinstance(value, np.generic):
-            return self._np_scalar(value)
+        np = _np or _loaded_numpy()
+        if np is not None:
+            if isinstance(value, np.ndarray):
+                return self._array(value)
+            if isinstance(value, np.generic):
+                return self._np_scalar(value)
         if isinstance(value, Fraction):
             return {"__t": "fraction", "n": self._int(int(value.numerator)), "d": self._int(int(value.denominator))}
         if isinstance(value, (bytes, bytearray, memoryview)):
@@ -181,7 +205,9 @@ class _Encoder:
             if first is float:
                 return list(value) if all(map(math.isfinite, value)) else None
             return list(value) if max(map(abs, value)).bit_length() <= _MAX_INT_BITS else None
-        if issubclass(first, np.generic) and len(value) > 1 and all(type(x) is first for x in value):
+        np = _np or _loaded_numpy()
+        if (np is not None and issubclass(first, np.generic) and len(value) > 1
+                and all(type(x) is first for x in value)):
             arr = np.asarray(value)
             if arr.dtype.kind in "biuf" and arr.dtype.isnative and arr.dtype.str in ALLOWED_DTYPES \
                     and arr.shape == (len(value),):
@@ -199,7 +225,7 @@ class _Encoder:
         if arr.dtype.str not in ALLOWED_DTYPES:
             # Strings, dates, records and objects: described, never pickled.
             return {"__t": "opaque", "type": f"numpy.ndarray[{arr.dtype}]", "text": _safe_repr(arr)}
-        data = np.ascontiguousarray(arr).tobytes()
+        data = _numpy().ascontiguousarray(arr).tobytes()
         tag: dict[str, Any] = {"__t": "ndarray", "dtype": arr.dtype.str, "shape": list(arr.shape),
                                "buf": self._add_buffer(data)}
         if origin:
@@ -211,7 +237,7 @@ class _Encoder:
             return str.__str__(value)
         if isinstance(value, bytes):  # np.bytes_
             return {"__t": "bytes", "buf": self._add_buffer(bytes.__bytes__(value))}
-        arr = np.asarray(value)
+        arr = _numpy().asarray(value)
         if arr.dtype.kind in "biufc" and not arr.dtype.isnative:
             arr = arr.astype(arr.dtype.newbyteorder("="))
         if arr.dtype.str not in ALLOWED_DTYPES:
@@ -344,7 +370,7 @@ class _Decoder:
                 if type(v) not in ((int,) if dtype.kind in "biu" else (int, float)):
                     raise WireError("bad numpy scalar")
                 try:
-                    with np.errstate(over="raise"):
+                    with _numpy().errstate(over="raise"):
                         scalar = dtype.type(_checked_int(v) if type(v) is int else v)
                 except (OverflowError, FloatingPointError, ValueError):
                     raise WireError("numpy scalar out of range") from None
@@ -354,13 +380,13 @@ class _Decoder:
             data = self._buf(value.get("buf"))
             if len(data) != dtype.itemsize:
                 raise WireError("bad numpy scalar")
-            return np.frombuffer(data, dtype=dtype)[0].copy()
+            return _numpy().frombuffer(data, dtype=dtype)[0].copy()
         if tag == "nplist":
             dtype = _dtype(value.get("dtype"))
             data = self._buf(value.get("buf"))
             if len(data) % dtype.itemsize:
                 raise WireError("bad numpy list")
-            return list(np.frombuffer(data, dtype=dtype).copy())
+            return list(_numpy().frombuffer(data, dtype=dtype).copy())
         if tag == "ref":
             name = value.get("name")
             if type(name) is not str:
@@ -384,7 +410,7 @@ class _Decoder:
         if count * dtype.itemsize != len(data):
             raise WireError("array shape does not match its data")
         try:
-            return np.frombuffer(data, dtype=dtype).reshape(shape).copy()
+            return _numpy().frombuffer(data, dtype=dtype).reshape(shape).copy()
         except ValueError as exc:  # e.g. a zero-size array whose other dimensions overflow
             raise WireError(f"bad array shape: {exc}") from None
 
@@ -409,7 +435,7 @@ def _list(value: dict[str, Any], key: str) -> list[Any]:
 def _dtype(code: Any) -> np.dtype:
     if type(code) is not str or code not in ALLOWED_DTYPES:
         raise WireError(f"dtype {code!r} may not cross the boundary")
-    return np.dtype(code)
+    return _numpy().dtype(code)
 
 
 def decode_parts(header: bytes, buffers: list[bytes]) -> dict[str, Any]:

@@ -472,9 +472,14 @@ def _make_shell(sink: _OutputSink) -> Any:
         def enable_gui(self, gui: Any = None) -> None:
             pass
 
-    shell = GraderShell(compiler_class=CellCompiler, colors="nocolor", autocall=0,
+    from traitlets.config import Config  # noqa: PLC0415
+
+    config = Config()
+    # No history database, and so no history-saving thread: the zygote forks with its main thread only.
+    config.HistoryManager.enabled = False
+    config.HistoryManager.hist_file = ":memory:"
+    shell = GraderShell(config=config, compiler_class=CellCompiler, colors="nocolor", autocall=0,
                         history_length=0, cache_size=1000)
-    shell.history_manager.enabled = False
     mm = shell.magics_manager
     for name, message in REFUSED_LINE_MAGICS.items():
         mm.magics["line"][name] = _refuse(message)

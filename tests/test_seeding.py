@@ -145,7 +145,8 @@ def test_a_cell_draws_the_same_numbers_whatever_the_zygote_preloaded(tmp_path: P
     from grader.config import Course  # noqa: PLC0415
     from grader.grading import AssignmentGrader  # noqa: PLC0415
 
-    root = build_course(tmp_path / "course")
+    # The assignments' default memory: torch imported by a cell counts its address space against the limit.
+    root = build_course(tmp_path / "course", memory_mb=2048)
     toml = root / "assignments" / "demo" / "assignment.toml"
     toml.write_text(toml.read_text().replace('preload = ["numpy"]', f"preload = {json.dumps(preload)}"))
     (root / "assignments" / "demo" / "checks.py").write_text(

@@ -12,11 +12,15 @@ import io
 import json
 import math
 import struct
+import subprocess
+import sys
 from fractions import Fraction
 from typing import Any
 
 import numpy as np
 import pytest
+
+from conftest import REPO
 
 from grader import wire
 from grader.wire import MAX_BUFFER_BYTES, MAX_DEPTH, MAX_HEADER_BYTES, Opaque, Ref, WireError
@@ -659,3 +663,31 @@ def test_read_frame_rejects_a_bad_header() -> None:
 def test_read_frame_rejects_a_hostile_body() -> None:
     with pytest.raises(WireError):
         wire.read_frame(io.BytesIO(raw_frame({"v": arr_tag("|O")}, (SIXTEEN,))))
+
+
+def test_the_wire_loads_numpy_only_for_numpy_values() -> None:
+    """A sandbox whose notebook never uses numpy does not pay for importing it."""
+    code = (
+        "import sys\n"
+        "from grader import wire, worker\n"
+        "frame = wire.encode_frame({'op': 'call', 'args': [1, 2.5, 'x', [1, 2], (3,), {'k': None}]})\n"
+        "import io\n"
+        "assert wire.read_frame(io.BytesIO(frame))['args'][4] == (3,)\n"
+        "print('numpy' in sys.modules)\n"
+        "import numpy as np\n"
+        "frame = wire.encode_frame({'v': np.arange(3), 's': np.float32(1.5), 'l': [np.int64(1), np.int64(2)]})\n"
+        "back = wire.read_frame(io.BytesIO(frame))\n"
+        "print(back['v'].tolist(), type(back['s']).__name__, back['l'])\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=REPO).stdout
+    assert out.splitlines() == ["False", "[0, 1, 2] float32 [np.int64(1), np.int64(2)]"]
+
+
+def test_an_array_arriving_in_a_process_without_numpy_imports_it() -> None:
+    import numpy as np
+
+    frame = wire.encode_frame({"v": np.arange(4, dtype=np.int16).reshape(2, 2)})
+    code = ("import io, sys\nfrom grader import wire\n"
+            "back = wire.read_frame(io.BytesIO(sys.stdin.buffer.read()))\n"
+            "print('numpy' in sys.modules, back['v'].dtype, back['v'].tolist())\n")
+    out = subprocess.run([sys.executable, "-c", code], input=frame, capture_output=True, check=True, cwd=REPO).stdout
+    assert out.decode().strip() == "True int16 [[0, 1], [2, 3]]"

@@ -7,11 +7,12 @@ raise ``OSError`` with the errno like the ``os`` module does.
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import os
 import platform
 
-_libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+# The C library the interpreter is linked against, found through the process's own symbols: no
+# ctypes.util.find_library, which runs `ldconfig -p` in a subprocess on every import (grader, probe, zygote).
+_libc = ctypes.CDLL(None, use_errno=True)
 
 CLONE_NEWNS = 0x00020000
 CLONE_NEWUTS = 0x04000000
