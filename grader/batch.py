@@ -16,7 +16,8 @@ from __future__ import annotations
 import dataclasses
 import os
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -113,54 +114,44 @@ class BatchGrader:
     def run(self, submissions: list[Submission],
             on_event: Callable[[str, Submission, SubmissionResult | None], None] | None = None) -> BatchSummary:
         """Grade every submission not already done; ``on_event`` sees progress ("skip", "start", "done")."""
+        return grade_batches([(self, submissions)], on_event)[0]
+
+    def _open(self, stack: ExitStack, submissions: list[Submission],
+              on_event: Callable[..., None] | None) -> _OpenBatch:
+        """Open the gradebook, check the ``[late]`` table, and sort out what is already graded."""
         from grader.scoring import late_policy  # noqa: PLC0415
 
-        started = time.monotonic()
-        summary = BatchSummary()
-        policy = late_policy(self.assignment)  # a bad [late] table fails before any grading
+        job = _OpenBatch(self, submissions, time.monotonic(), late_policy(self.assignment))  # fails before grading
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        forbidden = self.forbidden + tuple(sorted({s.path.resolve().parent for s in submissions}))
-        with Gradebook(self.db_path, timeout_s=self.db_timeout_s / 3, retries=2) as book:
-            todo = []
-            for sub in submissions:
-                if sub.meta.get("superseded") and sub.submitted_at is None:
-                    # An older attempt with no known time could not be ordered against the latest one.
-                    summary.skipped += 1
-                    if on_event:
-                        on_event("skip", sub, None)
-                    continue
-                if self.resume and book.has_result(self.assignment.name, self.assignment.version, sub.sha256,
-                                                   sub.student):
-                    summary.skipped += 1
-                    if on_event:
-                        on_event("skip", sub, None)
-                else:
-                    todo.append(sub)
-            pool = self._pool(todo, forbidden)
-            try:
-                # Per-student parameters: who in the class holds whose numbers (grader.copies).
-                copies = class_parameters(self.assignment, sorted({s.student for s in submissions}
-                                                                  | set(book.students(self.assignment.name)))
-                                          ) if todo else None
-                for sub, result in self._grade_all(todo, pool, on_event):
-                    if copies is not None:
-                        result = copies.annotate(result)
-                    result = self._store(book, sub, result, policy)
-                    if result.status == "failed":
-                        summary.failed += 1
-                    elif any(t.status in ("error", "timeout") for t in result.tests):
-                        summary.errored += 1
-                    else:
-                        summary.graded += 1
-                    summary.results.append((sub.student, result.score, result.max_score, result.status))
-                    if on_event:
-                        on_event("done", sub, result)
-            finally:
-                if pool is not None:
-                    pool.close()
-            summary.report_path = self.write_outputs(book)
-        summary.wall_s = time.monotonic() - started
-        return summary
+        job.forbidden = self.forbidden + tuple(sorted({s.path.resolve().parent for s in submissions}))
+        job.book = stack.enter_context(Gradebook(self.db_path, timeout_s=self.db_timeout_s / 3, retries=2))
+        for sub in submissions:
+            if sub.meta.get("superseded") and sub.submitted_at is None:
+                # An older attempt with no known time could not be ordered against the latest one.
+                job.skip(sub, on_event)
+            elif self.resume and job.book.has_result(self.assignment.name, self.assignment.version, sub.sha256,
+                                                     sub.student):
+                job.skip(sub, on_event)
+            else:
+                job.todo.append(sub)
+        return job
+
+    def _finish(self, job: _OpenBatch, sub: Submission, result: SubmissionResult,
+                on_event: Callable[..., None] | None) -> None:
+        """Store one graded submission and count it."""
+        if job.copies is not None:
+            result = job.copies.annotate(result)
+        result = self._store(job.book, sub, result, job.policy)
+        summary = job.summary
+        if result.status == "failed":
+            summary.failed += 1
+        elif any(t.status in ("error", "timeout") for t in result.tests):
+            summary.errored += 1
+        else:
+            summary.graded += 1
+        summary.results.append((sub.student, result.score, result.max_score, result.status))
+        if on_event:
+            on_event("done", sub, result)
 
     def write_outputs(self, book: Gradebook) -> Path:
         """grades.csv and the class report, from the gradebook (so every run exports the whole class)."""
@@ -173,35 +164,6 @@ class BatchGrader:
         template = self.assignment.template_notebook if self.assignment.template_notebook.is_file() else None
         code = collect_solution_code(current, template)
         return write_class_report(book, self.assignment, self.out_dir, code)
-
-    def _pool(self, todo: list[Submission], forbidden: tuple[Path, ...]) -> Any:
-        """The local worker pool, its workers already starting; ``None`` on Dask or with nothing to grade."""
-        if not todo or self.dask is not None:
-            return None
-        from grader.pool import WorkerPool  # noqa: PLC0415
-
-        pool = WorkerPool(self.assignment, min(self.workers, len(todo)), forbidden, self.require_isolation,
-                          watchdog_margin_s=self.watchdog_margin_s)
-        pool.start(len(todo))
-        return pool
-
-    def _grade_all(self, todo: list[Submission], pool: Any,
-                   on_event: Callable[..., None] | None) -> Iterator[tuple[Submission, SubmissionResult]]:
-        if not todo:
-            return
-        by_key = dict(enumerate(todo))
-        tasks = [(k, str(s.path), s.student, s.sha256) for k, s in by_key.items()]
-        if on_event:
-            for sub in todo:
-                on_event("start", sub, None)
-        if pool is None:
-            from grader.distributed import run_on_dask  # noqa: PLC0415
-
-            results = run_on_dask(self.dask, self.assignment, tasks, require_isolation=self.require_isolation)
-        else:
-            results = pool.run(tasks)
-        for key, result in results:
-            yield by_key[key], result
 
     def _store(self, book: Gradebook, sub: Submission, result: SubmissionResult, policy: Any) -> SubmissionResult:
         """Write one result (JSON, feedback page) and then record it: the record is the 'done' mark."""
@@ -224,3 +186,104 @@ class BatchGrader:
         book.record(result, submitted_at=sub.submitted_at, late_days=outcome.late_days,
                     penalty=outcome.penalty_points)
         return result
+
+
+@dataclass
+class _OpenBatch:
+    """One assignment's batch while it grades: its open gradebook, what is left to grade, its counts."""
+
+    batch: BatchGrader
+    submissions: list[Submission]
+    started: float
+    policy: Any
+    forbidden: tuple[Path, ...] = ()
+    book: Any = None
+    todo: list[Submission] = field(default_factory=list)
+    copies: Any = None
+    summary: BatchSummary = field(default_factory=BatchSummary)
+
+    def skip(self, sub: Submission, on_event: Callable[..., None] | None) -> None:
+        self.summary.skipped += 1
+        if on_event:
+            on_event("skip", sub, None)
+
+    def draw_parameters(self) -> None:
+        """Per-student parameters: who in the class holds whose numbers (grader.copies)."""
+        if self.todo:
+            name = self.batch.assignment.name
+            self.copies = class_parameters(self.batch.assignment, sorted(
+                {s.student for s in self.submissions} | set(self.book.students(name))))
+
+
+def grade_batches(jobs: list[tuple[BatchGrader, list[Submission]]],
+                  on_event: Callable[[str, Submission, SubmissionResult | None], None] | None = None
+                  ) -> list[BatchSummary]:
+    """Grade the batches of several assignments with one worker pool; one summary per batch, in order.
+
+    Submissions go out in the order given, batch after batch, and a worker that finishes one takes the
+    next, whichever assignment it belongs to: the last, long gradings of one assignment (a training run)
+    overlap the first of the next instead of leaving workers idle. Each batch keeps its own gradebook,
+    outputs, late policy and per-student parameters. The batches' worker count, isolation and watchdog
+    settings are the first batch's; a batch on Dask is graded on its own, after the others.
+    """
+    local = [(b, subs) for b, subs in jobs if b.dask is None]
+    summaries: dict[int, BatchSummary] = {}
+    with ExitStack() as stack:
+        opened = [batch._open(stack, subs, on_event) for batch, subs in local]
+        pending = [(i, sub) for i, job in enumerate(opened) for sub in job.todo]
+        pool = _start_pool(opened, len(pending)) if pending else None
+        try:
+            for job in opened:
+                job.draw_parameters()
+            if on_event:
+                for _i, sub in pending:
+                    on_event("start", sub, None)
+            if pool is not None:
+                tasks = [(k, str(sub.path), sub.student, sub.sha256, i) for k, (i, sub) in enumerate(pending)]
+                for key, result in pool.run(tasks):
+                    i, sub = pending[key]
+                    opened[i].batch._finish(opened[i], sub, result, on_event)
+        finally:
+            if pool is not None:
+                pool.close()
+        for job in opened:
+            job.summary.report_path = job.batch.write_outputs(job.book)
+            job.summary.wall_s = time.monotonic() - job.started
+            summaries[id(job.batch)] = job.summary
+    for batch, subs in jobs:
+        if batch.dask is not None:
+            summaries[id(batch)] = _grade_on_dask(batch, subs, on_event)
+    return [summaries[id(batch)] for batch, _subs in jobs]
+
+
+def _start_pool(opened: list[_OpenBatch], count: int) -> Any:
+    """One worker pool over the batches' assignments, its workers already starting."""
+    from grader.pool import WorkerPool  # noqa: PLC0415
+
+    first = opened[0].batch
+    pool = WorkerPool(first.assignment, min(first.workers, count), opened[0].forbidden, first.require_isolation,
+                      watchdog_margin_s=first.watchdog_margin_s,
+                      others=[(job.batch.assignment, job.forbidden) for job in opened[1:]])
+    pool.start(count)
+    return pool
+
+
+def _grade_on_dask(batch: BatchGrader, submissions: list[Submission],
+                   on_event: Callable[..., None] | None) -> BatchSummary:
+    from grader.distributed import run_on_dask  # noqa: PLC0415
+
+    with ExitStack() as stack:
+        job = batch._open(stack, submissions, on_event)
+        job.draw_parameters()
+        if job.todo:
+            if on_event:
+                for sub in job.todo:
+                    on_event("start", sub, None)
+            by_key = dict(enumerate(job.todo))
+            tasks = [(k, str(s.path), s.student, s.sha256) for k, s in by_key.items()]
+            results = run_on_dask(batch.dask, batch.assignment, tasks, require_isolation=batch.require_isolation)
+            for key, result in results:
+                batch._finish(job, by_key[key], result, on_event)
+        job.summary.report_path = batch.write_outputs(job.book)
+        job.summary.wall_s = time.monotonic() - job.started
+        return job.summary

@@ -99,35 +99,49 @@ def cmd_grade(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    """Grade the bundled example submissions of every assignment (the README's main job)."""
-    from grader.batch import BatchGrader, collect_submissions  # noqa: PLC0415
+    """Grade the bundled example submissions of every assignment (the README's main job).
+
+    All the assignments' examples go to one worker pool (grader.batch.grade_batches), so that a worker
+    done with one assignment's examples starts on the next one's while the others still train.
+    """
+    import dataclasses  # noqa: PLC0415
+
+    from grader.batch import BatchGrader, collect_submissions, grade_batches  # noqa: PLC0415
     from grader.progress import Progress  # noqa: PLC0415
 
     course = _course(args)
     out = Path(args.out)
     _check_workers(args.workers)
     names = args.assignments or course.assignment_names()
-    graded_any = False
+    jobs = []
     for name in names:
         assignment = course.load(name)
         examples = assignment.private_dir / "examples"
         if not examples.is_dir() or not any(examples.glob("*.ipynb")):
             console.print(f"{name}: no example submissions in {examples}; skipped")
             continue
-        subs = collect_submissions([examples])
         batch = BatchGrader(assignment, out / name, workers=args.workers, resume=not args.no_resume,
                             require_isolation=not args.allow_weak_sandbox)
-        with Progress(len(subs), label=name) as progress:
-            summary = batch.run(subs, on_event=progress.event)
-        rows = summary.results or _rows_from_gradebook(batch)
-        console.print(_score_table(rows, f"{assignment.title} ({name})"))
-        console.print(f"  feedback: {out / name / 'feedback'}/   grades: {out / name / 'grades.csv'}")
-        report = getattr(summary, "report_path", None)
-        if report:
-            console.print(f"  class report: {report}")
-        graded_any = True
-    if not graded_any:
+        jobs.append((batch, collect_submissions([examples])))
+    if not jobs:
         console.print("no example submissions found")
+        return 0
+    owners = {id(sub): batch.assignment.name for batch, subs in jobs for sub in subs}
+
+    with Progress(sum(len(subs) for _b, subs in jobs), label=", ".join(b.assignment.name for b, _s in jobs)
+                  ) as progress:
+        def event(kind: str, sub: Any, result: Any) -> None:
+            # Example names repeat across assignments (full_marks, broken): say whose each one is.
+            progress.event(kind, dataclasses.replace(sub, student=f"{owners[id(sub)]}/{sub.student}"), result)
+
+        summaries = grade_batches(jobs, on_event=event)
+    for (batch, _subs), summary in zip(jobs, summaries, strict=True):
+        name = batch.assignment.name
+        rows = summary.results or _rows_from_gradebook(batch)
+        console.print(_score_table(rows, f"{batch.assignment.title} ({name})"))
+        console.print(f"  feedback: {out / name / 'feedback'}/   grades: {out / name / 'grades.csv'}")
+        if summary.report_path:
+            console.print(f"  class report: {summary.report_path}")
     return 0
 
 

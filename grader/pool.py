@@ -28,7 +28,7 @@ import threading
 import time
 import traceback
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -40,8 +40,8 @@ WATCHDOG_MARGIN_S = 60.0
 START_TIMEOUT_S = 180.0
 
 
-def _worker_main(conn: mpc.Connection, assignment: Assignment, forbidden: tuple[Path, ...],
-                 require_isolation: bool, parent_pid: int, prepared: Any = None) -> None:
+def _worker_main(conn: mpc.Connection, parts: list[tuple[Assignment, tuple[Path, ...]]], require_isolation: bool,
+                 parent_pid: int, prepared: list[Any] | None = None) -> None:
     import signal  # noqa: PLC0415
 
     from grader.grading import AssignmentGrader  # noqa: PLC0415
@@ -52,9 +52,20 @@ def _worker_main(conn: mpc.Connection, assignment: Assignment, forbidden: tuple[
     if os.getppid() != parent_pid:
         return
 
+    graders: dict[int, Any] = {}
+
+    def grader_for(part: int) -> Any:
+        """The grader of one assignment of the pool, made (and its sandbox host started) on first use."""
+        if part not in graders:
+            assignment, forbidden = parts[part]
+            grader = (prepared[part] if prepared else None) or AssignmentGrader(
+                assignment, forbidden=forbidden, require_isolation=require_isolation)
+            _ = grader.host
+            graders[part] = grader
+        return graders[part]
+
     try:
-        grader = prepared or AssignmentGrader(assignment, forbidden=forbidden, require_isolation=require_isolation)
-        _ = grader.host
+        grader_for(0)
     except Exception as exc:  # noqa: BLE001 - reported to the parent, which stops the batch with it
         conn.send(("fatal", f"{type(exc).__name__}: {exc}"))
         return
@@ -66,13 +77,14 @@ def _worker_main(conn: mpc.Connection, assignment: Assignment, forbidden: tuple[
             break
         if task is None:
             break
-        key, path, student = task
+        key, path, student, part = task
         try:
-            result = grader.grade_file(Path(path), student)
+            result = grader_for(part).grade_file(Path(path), student)
             conn.send(("done", (key, result)))
         except Exception:  # noqa: BLE001 - a grader bug on one submission: report it, go on
             conn.send(("crash", (key, traceback.format_exc())))
-    grader.close()
+    for grader in graders.values():
+        grader.close()
 
 
 def infrastructure_failure(assignment: Assignment, student: str, path: str, sha256: str, message: str
@@ -100,24 +112,34 @@ def start_method() -> str:
 class _Slot:
     process: multiprocessing.process.BaseProcess
     conn: mpc.Connection
-    task: tuple[Any, str, str] | None = None
+    task: tuple[Any, str, str, int] | None = None
     deadline: float = 0.0
     ready: bool = False
 
 
 class WorkerPool:
-    """N grading processes fed from a queue; yields ``(key, result)`` as submissions finish."""
+    """N grading processes fed from a queue; yields ``(key, result)`` as submissions finish.
+
+    A pool grades one assignment, or several (``others``): each worker then keeps a grader (and a warm
+    sandbox host) per assignment it has met, and a task names its assignment by its index, 0 being
+    ``assignment``. One pool over several assignments keeps every worker busy until the last submission
+    of them all, where one pool per assignment leaves workers idle at the end of each.
+    """
 
     def __init__(self, assignment: Assignment, workers: int, forbidden: tuple[Path, ...],
-                 require_isolation: bool, watchdog_margin_s: float | None = None) -> None:
+                 require_isolation: bool, watchdog_margin_s: float | None = None, *,
+                 others: Sequence[tuple[Assignment, tuple[Path, ...]]] = ()) -> None:
+        self.parts = [(assignment, forbidden), *others]
         self.assignment = assignment
         self.workers = workers
-        self.forbidden = forbidden
         self.require_isolation = require_isolation
-        margin = WATCHDOG_MARGIN_S if watchdog_margin_s is None else watchdog_margin_s
-        self.task_timeout = assignment.limits.grading_wall_s + margin
+        self.margin = WATCHDOG_MARGIN_S if watchdog_margin_s is None else watchdog_margin_s
         self._slots: list[_Slot] = []
-        self._prepared: Any = None
+        self._prepared: list[Any] | None = None
+
+    def task_timeout(self, part: int = 0) -> float:
+        """The watchdog's deadline for one grading of assignment ``part``: its longest grading plus a margin."""
+        return self.parts[part][0].limits.grading_wall_s + self.margin
 
     def start(self, count: int) -> None:
         """Start ``count`` workers now (they warm while the caller does other work); :meth:`run` uses them."""
@@ -128,8 +150,8 @@ class WorkerPool:
         ctx = multiprocessing.get_context(start_method())
         prepared = self._prepare() if ctx.get_start_method() == "fork" else None
         parent, child = ctx.Pipe()
-        proc = ctx.Process(target=_worker_main, args=(child, self.assignment, self.forbidden,
-                                                      self.require_isolation, os.getpid(), prepared), daemon=True)
+        proc = ctx.Process(target=_worker_main, args=(child, self.parts, self.require_isolation, os.getpid(),
+                                                      prepared), daemon=True)
         proc.start()
         child.close()
         return _Slot(proc, parent, deadline=time.monotonic() + START_TIMEOUT_S)
@@ -143,12 +165,15 @@ class WorkerPool:
             slot.process.kill()
         slot.process.join(10)
 
-    def run(self, tasks: list[tuple[Any, str, str, str]]) -> Iterator[tuple[Any, SubmissionResult]]:
-        """Grade ``(key, path, student, sha256)`` tasks; every task yields exactly one result."""
+    def run(self, tasks: Sequence[tuple[Any, ...]]) -> Iterator[tuple[Any, SubmissionResult]]:
+        """Grade ``(key, path, student, sha256[, part])`` tasks in order; every task yields exactly one result.
+
+        ``part`` is the index of the task's assignment (0, this pool's ``assignment``, when left out).
+        """
         from grader.errors import SandboxError  # noqa: PLC0415
 
-        queue = deque(tasks)
-        meta = {t[0]: t for t in tasks}
+        queue = deque(t if len(t) == 5 else (*t, 0) for t in tasks)
+        meta = {t[0]: t for t in queue}
         try:
             if tasks:
                 self.start(len(tasks))
@@ -172,9 +197,9 @@ class WorkerPool:
                     elif kind == "crash":
                         key, tb = payload
                         slot.task = None
-                        _, path, student, sha = meta[key]
+                        _, path, student, sha, part = meta[key]
                         finished.append((key, infrastructure_failure(
-                            self.assignment, student, path, sha, f"internal error: {tb.strip().splitlines()[-1]}")))
+                            self.parts[part][0], student, path, sha, f"internal error: {tb.strip().splitlines()[-1]}")))
                     else:
                         finished.extend(self._replace(slot, meta, "the grading worker died"))
                 now = time.monotonic()
@@ -182,8 +207,8 @@ class WorkerPool:
                     if now > slot.deadline and (slot.task is not None or not slot.ready):
                         if not slot.ready:
                             raise SandboxError("a grading worker did not start")
-                        finished.extend(self._replace(slot, meta,
-                                                      f"grading hung for more than {self.task_timeout:.0f} s"))
+                        limit = self.task_timeout(slot.task[3] if slot.task else 0)
+                        finished.extend(self._replace(slot, meta, f"grading hung for more than {limit:.0f} s"))
                 # The next submissions go out before the caller stores these results, so that no worker
                 # waits while the batch writes feedback pages and the gradebook.
                 self._dispatch(queue)
@@ -203,18 +228,20 @@ class WorkerPool:
             slot.process.join(10)
             self._stop(slot)
 
-    def _prepare(self) -> Any:
-        """For forked workers: a grader set up once here (checks loaded, template read and validated, isolation
-        probed) that every fork inherits. Its sandbox host is started by each worker, as a fresh interpreter."""
+    def _prepare(self) -> list[Any]:
+        """For forked workers: the graders set up once here (checks loaded, template read and validated,
+        isolation probed) that every fork inherits. Each worker starts their sandbox hosts, fresh interpreters."""
         if self._prepared is None:
             from grader.grading import AssignmentGrader  # noqa: PLC0415
             from grader.sandbox.host import linux_sandbox_missing, probe_isolation  # noqa: PLC0415
 
-            try:
-                self._prepared = AssignmentGrader(self.assignment, forbidden=self.forbidden,
-                                                  require_isolation=self.require_isolation)
-            except Exception:  # noqa: BLE001 - each worker then fails the same way and reports it (fatal)
-                return None
+            self._prepared = []
+            for assignment, forbidden in self.parts:
+                try:
+                    grader = AssignmentGrader(assignment, forbidden=forbidden, require_isolation=self.require_isolation)
+                except Exception:  # noqa: BLE001 - each worker then fails the same way and reports it (fatal)
+                    grader = None
+                self._prepared.append(grader)
             if not linux_sandbox_missing():
                 probe_isolation()
         return self._prepared
@@ -224,12 +251,12 @@ class WorkerPool:
         """How many workers are grading a submission now."""
         return sum(1 for s in self._slots if s.task is not None)
 
-    def _dispatch(self, queue: deque[tuple[Any, str, str, str]]) -> None:
+    def _dispatch(self, queue: deque[tuple[Any, ...]]) -> None:
         for slot in self._slots:
             if slot.ready and slot.task is None and queue:
-                key, path, student, _sha = queue.popleft()
-                slot.task = (key, path, student)
-                slot.deadline = time.monotonic() + self.task_timeout
+                key, path, student, _sha, part = queue.popleft()
+                slot.task = (key, path, student, part)
+                slot.deadline = time.monotonic() + self.task_timeout(part)
                 slot.conn.send(slot.task)
 
     def _replace(self, slot: _Slot, meta: dict[Any, Any], why: str) -> Iterator[tuple[Any, SubmissionResult]]:
@@ -237,5 +264,5 @@ class WorkerPool:
         self._stop(slot)
         self._slots[self._slots.index(slot)] = self._start()
         if task is not None:
-            key, path, student = task
-            yield key, infrastructure_failure(self.assignment, student, path, meta[key][3], why)
+            key, path, student, part = task
+            yield key, infrastructure_failure(self.parts[part][0], student, path, meta[key][3], why)

@@ -7,8 +7,8 @@ import time
 from typing import Any
 
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress as RichProgress, TextColumn, TimeElapsedColumn
-from rich.progress import TimeRemainingColumn
+from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.progress import Progress as RichProgress
 
 
 class Progress:
@@ -25,16 +25,22 @@ class Progress:
         self._task: Any = None
 
     def __enter__(self) -> Progress:
-        if self.tty:
+        return self
+
+    def _open_bar(self) -> None:
+        # The live bar refreshes from a thread of its own: it starts with the first grading, after the batch
+        # has forked its workers (grader.pool forks only from a process with a single thread).
+        if self.tty and self._bar is None:
             self._bar = RichProgress(
                 TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                 TextColumn("{task.fields[counts]}"), TimeElapsedColumn(), TextColumn("ETA"),
                 TimeRemainingColumn(), console=Console(file=self.stream), transient=False)
             self._bar.__enter__()
             self._task = self._bar.add_task(self.label, total=self.total, counts=self._counts_text())
-        return self
+            self._bar.update(self._task, completed=sum(self.counts.values()))
 
     def __exit__(self, *exc: object) -> None:
+        self._open_bar()  # a batch with nothing to grade still shows its counts
         if self._bar is not None:
             self._bar.__exit__(None, None, None)
 
@@ -46,6 +52,7 @@ class Progress:
     def event(self, kind: str, sub: Any, result: Any) -> None:
         """Receive a batch event: ``skip``, ``start`` or ``done``."""
         if kind == "start":
+            self._open_bar()
             return
         if kind == "skip":
             self.counts["skipped"] += 1
@@ -56,9 +63,13 @@ class Progress:
         else:
             self.counts["graded"] += 1
         done = sum(self.counts.values())
+        if kind != "skip":
+            self._open_bar()
         if self._bar is not None:
             self._bar.update(self._task, completed=done, counts=self._counts_text())
             return
+        if self.tty:
+            return  # skipped before the bar opens: counted, shown when it does
         elapsed = time.monotonic() - self.started
         eta = elapsed / max(done - self.counts["skipped"], 1) * (self.total - done)
         what = "skipped (already graded)" if kind == "skip" else (

@@ -8,6 +8,7 @@ import sqlite3
 import sys
 import threading
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -295,3 +296,61 @@ def test_the_next_submission_goes_out_before_a_result_is_handed_over(assignment:
     pool = WorkerPool(assignment, 1, forbidden=(subs.resolve(),), require_isolation=True)
     busy = [pool.busy for _key, _result in pool.run([(i, str(f), f.stem, "") for i, f in enumerate(files)])]
     assert busy == [1, 1, 0]
+
+
+def test_batches_of_two_assignments_share_one_pool_and_grade_as_alone(
+        tmp_path: Path, assignment: Assignment, subs: Path, first_run: tuple[Path, BatchSummary, list],
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    import grader.pool  # noqa: PLC0415
+    from grader.batch import grade_batches  # noqa: PLC0415
+
+    pools: list[int] = []
+    real_init = grader.pool.WorkerPool.__init__
+
+    def counting_init(pool: grader.pool.WorkerPool, *args: Any, **kwargs: Any) -> None:
+        real_init(pool, *args, **kwargs)
+        pools.append(len(pool.parts))
+
+    monkeypatch.setattr(grader.pool.WorkerPool, "__init__", counting_init)
+    other = Course(build_course(tmp_path / "course2")).load("demo")
+    events: list[tuple[str, str]] = []
+    one, two = grade_batches(
+        [(BatchGrader(assignment, tmp_path / "one", workers=2), collect_submissions([subs])),
+         (BatchGrader(other, tmp_path / "two", workers=2), collect_submissions([subs]))],
+        on_event=lambda kind, sub, result: events.append((kind, sub.student)))
+    assert pools == [2]  # one pool, over both assignments
+    assert scores(one) == scores(two) == EXPECTED
+    assert sorted(events) == sorted([("start", s) for s in EXPECTED] * 2 + [("done", s) for s in EXPECTED] * 2)
+    for out in (tmp_path / "one", tmp_path / "two"):
+        assert (out / "grades.csv").is_file() and (out / "report.html").is_file()
+        for student in EXPECTED:
+            a = json.loads((first_run[0] / "results" / f"{student}.json").read_text())
+            b = json.loads((out / "results" / f"{student}.json").read_text())
+            assert [(t["name"], t["score"], t["output"]) for t in a["tests"]] == \
+                   [(t["name"], t["score"], t["output"]) for t in b["tests"]]
+            assert a["seeds"] == b["seeds"]
+    # Each batch resumes on its own: a second run grades nothing.
+    again = grade_batches([(BatchGrader(assignment, tmp_path / "one", workers=2), collect_submissions([subs])),
+                           (BatchGrader(other, tmp_path / "two", workers=2), collect_submissions([subs]))])
+    assert [(s.skipped, s.results) for s in again] == [(4, []), (4, [])] and pools == [2]
+
+
+def test_the_live_progress_bar_starts_its_thread_only_once_grading_starts() -> None:
+    """Its refresh thread must not exist when the batch forks its workers (after the skips, before 'start')."""
+    import io  # noqa: PLC0415
+
+    from grader.progress import Progress  # noqa: PLC0415
+
+    class Terminal(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    sub = Submission(Path("alice.ipynb"), "alice")
+    before = threading.active_count()
+    screen = Terminal()
+    with Progress(2, label="demo", stream=screen) as progress:
+        progress.event("skip", sub, None)
+        assert threading.active_count() == before
+        progress.event("start", sub, None)
+        assert threading.active_count() == before + 1
+    assert "1 skipped" in screen.getvalue()

@@ -438,3 +438,26 @@ def test_check_skip_training_leaves_out_the_performance_checks(tmp_path: Path) -
     code, out, _ = rlgrade("--course", str(root), "check", str(tmp_path / "demo.ipynb"), "--skip-training")
     assert code == 0 and "add_small" in out and "answer" not in out.replace("(demo)", "")
     assert "without the training checks" in out and "1 of 1 public checks pass" in out
+
+
+def test_demo_grades_every_assignments_examples_in_one_run(tmp_path: Path) -> None:
+    import shutil  # noqa: PLC0415
+
+    root = build_course(tmp_path / "course")
+    for folder in ("assignments", "reference_solutions"):
+        shutil.copytree(root / folder / "demo", root / folder / "demo_b")
+    (root / "assignments" / "demo_b" / "demo.ipynb").rename(root / "assignments" / "demo_b" / "demo_b.ipynb")
+    (root / "reference_solutions" / "demo_b" / "demo_solution.ipynb").rename(
+        root / "reference_solutions" / "demo_b" / "demo_b_solution.ipynb")
+    for name in ("demo", "demo_b"):
+        examples = root / "reference_solutions" / name / "examples"
+        examples.mkdir()
+        (examples / "full_marks.ipynb").write_bytes((root / "reference_solutions" / name /
+                                                     f"{name}_solution.ipynb").read_bytes())
+        make_notebook([RIGHT_ADD, "ANSWER = 41"], examples / "half.ipynb")
+    code, stdout, stderr = rlgrade("--course", str(root), "demo", "--out", str(tmp_path / "out"), "--workers", "2")
+    assert code == 0, stderr
+    for name in ("demo", "demo_b"):
+        assert f"{name}/full_marks: 4/4 graded" in stderr and f"{name}/half: 3/4 graded" in stderr
+        assert f"({name})" in stdout
+        assert grades(tmp_path / "out" / name / "grades.csv").keys() == {"full_marks", "half"}
