@@ -6,12 +6,12 @@
    check). Goal: the sandbox within 1.5x of in process.
 2. One a2 full-marks submission graded whole through the sandbox (goal: 20 s on an idle 2-core machine).
 3. With ``--baseline REV``: the a2 and a3 example batches (``rlgrade demo``) with the code of REV (a git
-   revision of this repository, checked out in a temporary worktree) and with this checkout, one after the
-   other in this run; goal: 30% faster (ratio <= 0.7), same scores.
+   revision of this repository, checked out in a temporary worktree) and with this checkout, alternating
+   over ``--rounds`` rounds in this run (medians); goal: 30% faster (ratio <= 0.7), same scores.
 
 Usage::
 
-    .venv/bin/python bench/bench_rl_boundary.py [--repeat 3] [--baseline e776d2d]
+    .venv/bin/python bench/bench_rl_boundary.py [--repeat 3] [--baseline e776d2d [--rounds 3] [--demo-only]]
 
 Each timing is the best of ``--repeat`` runs (the machine is shared: the best run is the least disturbed).
 """
@@ -22,6 +22,7 @@ import argparse
 import os
 import re
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -97,30 +98,46 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--baseline", metavar="REV", help="also time the a2 + a3 demo against this revision")
+    parser.add_argument("--rounds", type=int, default=3, help="alternating demo runs of each (default 3)")
+    parser.add_argument("--demo-only", action="store_true", help="only the demo comparison (with --baseline)")
     args = parser.parse_args()
     import torch
 
     torch.set_num_threads(1)
-    local = in_process(args.repeat)
-    boxed, _ = through_sandbox(args.repeat, {CHECK})
-    print(f"Q-learning on Taxi ({CHECK}), reference solution, best of {args.repeat}:")
-    print(f"  in process: {local:.2f} s   through the sandbox: {boxed:.2f} s   ratio {boxed / local:.2f}x (goal <= 1.5x)")
-    _, total = through_sandbox(1, None)
-    print(f"One a2 full-marks submission graded whole through the sandbox: {total:.1f} s (goal <= 20 s idle)")
+    if not args.demo_only:
+        local = in_process(args.repeat)
+        boxed, _ = through_sandbox(args.repeat, {CHECK})
+        print(f"Q-learning on Taxi ({CHECK}), reference solution, best of {args.repeat}:")
+        print(f"  in process: {local:.2f} s   through the sandbox: {boxed:.2f} s   ratio {boxed / local:.2f}x "
+              "(goal <= 1.5x)")
+        _, total = through_sandbox(1, None)
+        print(f"One a2 full-marks submission graded whole through the sandbox: {total:.1f} s (goal <= 20 s idle)")
     if args.baseline:
         with tempfile.TemporaryDirectory() as tmp:
             old = Path(tmp) / "baseline"
             subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(old), args.baseline],
                            check=True, capture_output=True)
             try:
-                before, scores_before = demo(old, Path(tmp) / "out-before")
-                after, scores_after = demo(ROOT, Path(tmp) / "out-after")
+                befores, afters = [], []
+                for i in range(args.rounds):
+                    # Alternating, the order flipped each round: a noisy neighbour slows both alike.
+                    order = [("before", old), ("after", ROOT)]
+                    for which, tree in order if i % 2 == 0 else order[::-1]:
+                        wall, scores = demo(tree, Path(tmp) / f"out-{which}-{i}")
+                        (befores if which == "before" else afters).append(wall)
+                        if which == "before":
+                            scores_before = scores
+                        else:
+                            scores_after = scores
+                before, after = statistics.median(befores), statistics.median(afters)
             finally:
                 subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(old)], check=False,
                                capture_output=True)
                 shutil.rmtree(old, ignore_errors=True)
-        print(f"a2 + a3 example batches (rlgrade demo): {args.baseline}: {before:.0f} s, this checkout: {after:.0f} s, "
-              f"ratio {after / before:.2f} (goal <= 0.70)")
+        print(f"a2 + a3 example batches (rlgrade demo), median of {args.rounds} alternating rounds: "
+              f"{args.baseline}: {before:.0f} s, this checkout: {after:.0f} s, ratio {after / before:.2f} (goal <= 0.70)")
+        print(f"  runs {args.baseline}: {', '.join(f'{w:.0f}' for w in befores)} s; "
+              f"this checkout: {', '.join(f'{w:.0f}' for w in afters)} s")
         print(f"  scores {args.baseline}: {scores_before}")
         print(f"  scores now:      {scores_after}")
 
