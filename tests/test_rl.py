@@ -357,3 +357,44 @@ def test_fast_environments_give_the_episodes_of_the_real_ones(env_id: str, kwarg
                 break
     with pytest.raises(ValueError, match="with a seed"):
         fast.reset(seed=None)  # type: ignore[arg-type]
+
+
+def test_cartpole_episodes_stepped_together_are_bit_for_bit_gymnasiums() -> None:
+    """step_all's one numpy computation for a CartPole pool: every observation, state, reward and end as
+    gymnasium's CartPoleEnv.step gives them one by one, over thousands of long episodes."""
+    from grader.checks.rl.fastenv import fast_env_pool, step_all
+    from grader.envs import make_env
+
+    n = 64
+    pool = fast_env_pool("CartPole-v1", n)
+    real = [make_env("CartPole-v1", 0) for _ in range(n)]
+    rng = np.random.default_rng(7)
+    steps = 0
+    for round_ in range(6):
+        seeds = [int(s) for s in rng.integers(0, 2**31 - 1, n)]
+        for fast, env, seed in zip(pool, real, seeds, strict=True):
+            (a, _), (b, _) = fast.reset(seed=seed), env.reset(seed=seed)
+            np.testing.assert_array_equal(a, b)
+        active = list(range(n))
+        obs = [np.asarray(env.unwrapped.state) for env in real]
+        noise = 0.02 * (round_ + 1)  # a balancing policy, more or less noisy: long episodes, some truncated at 500
+        while active:
+            actions = [int((obs[i][2] + 0.5 * obs[i][3] > 0) ^ (rng.random() < noise)) for i in active]
+            together = step_all(pool, active, actions)
+            still = []
+            for i, a, got in zip(active, actions, together, strict=True):
+                want = real[i].step(a)
+                steps += 1
+                assert got[0].tobytes() == want[0].tobytes()
+                assert pool[i].env.unwrapped.state.tobytes() == real[i].unwrapped.state.tobytes()
+                assert (got[1], got[2], got[3]) == (float(want[1]), bool(want[2]), bool(want[3]))
+                obs[i] = real[i].unwrapped.state
+                if not (got[2] or got[3]):
+                    still.append(i)
+            active = still
+    assert steps > 50_000
+    # An action CartPole does not have goes through the environment itself, which refuses it.
+    pool[0].reset(seed=1)
+    pool[1].reset(seed=2)
+    with pytest.raises(AssertionError, match="invalid"):
+        step_all(pool, [0, 1], [1, 2])

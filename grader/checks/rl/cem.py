@@ -33,7 +33,7 @@ from grader.checks.rl.budget import StepBudget
 from grader.checks.rl.calls import StudentSide
 from grader.checks.rl.curves import add_curve
 from grader.checks.rl.evaluation import EvalResult, evaluate_policy, greedy_from_probs, greedy_from_table
-from grader.checks.rl.fastenv import fast_env_pool
+from grader.checks.rl.fastenv import fast_env_pool, step_all
 from grader.checks.rl.tabular import TabularModel
 from grader.envs import episode_seeds
 from grader.seeding import derive_seed
@@ -297,8 +297,7 @@ def _linear_rollouts(ctx: Any, envs: list[Any], seeds: Sequence[int], weights: n
         chosen = linear_actions(weights[active], obs[active])
         budget.spend(int(active.size))
         still = []
-        for i, a in zip(active, chosen, strict=True):
-            obs[i], reward, terminated, truncated, _ = envs[i].step(int(a))
+        for i, (obs[i], reward, terminated, truncated) in zip(active, step_all(envs, active, chosen), strict=True):
             returns[i] += float(reward)
             if not (terminated or truncated):
                 still.append(i)
@@ -340,11 +339,10 @@ def lockstep_sessions(ctx: Any, envs: list[Any], seeds: Sequence[int], act: Call
         chosen = np.asarray(act(batch)).tolist()
         budget.spend(len(active))
         still = []
-        for j, i in enumerate(active):
-            a = int(chosen[j])
+        for j, (i, (obs[i], reward, terminated, truncated)) in enumerate(
+                zip(active, step_all(envs, active, chosen), strict=True)):
             states[i].append(batch[j])
-            actions[i].append(a)
-            obs[i], reward, terminated, truncated, _ = envs[i].step(a)
+            actions[i].append(int(chosen[j]))
             returns[i] += float(reward)
             if not (terminated or truncated):
                 still.append(i)

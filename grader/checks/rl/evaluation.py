@@ -97,7 +97,7 @@ def evaluate_policy(act: PolicyQuery, env_id: str, seed: int, n_episodes: int = 
         who: how to name the policy in error messages.
         max_steps: extra cap on steps per episode (on top of the env's own limit).
     """
-    from grader.checks.rl.fastenv import fast_env_pool  # noqa: PLC0415 - fastenv builds on this module's pools
+    from grader.checks.rl.fastenv import fast_env_pool, step_all  # noqa: PLC0415 - fastenv builds on this module
 
     started = time.monotonic()
     seeds = episode_seeds(seed, n_episodes)
@@ -113,8 +113,7 @@ def evaluate_policy(act: PolicyQuery, env_id: str, seed: int, n_episodes: int = 
         batch = np.stack([np.asarray(obs[i]) for i in active])
         actions = validate_actions(act(batch), space, len(active), who=who)
         still = []
-        for i, a in zip(active, actions, strict=True):
-            obs[i], reward, terminated, truncated, _ = envs[i].step(int(a))
+        for i, (obs[i], reward, terminated, truncated) in zip(active, step_all(envs, active, actions), strict=True):
             returns[i] += float(reward)
             lengths[i] += 1
             if not (terminated or truncated or (max_steps is not None and lengths[i] >= max_steps)):

@@ -17,12 +17,19 @@ The same seeds give the same episodes as :func:`~grader.checks.rl.evaluation.env
 environments (``tests/test_rl.py`` compares them step by step). Only
 ``reset(seed=...)`` is allowed: an unseeded reset would continue a stream
 shared by the pool.
+
+:func:`step_all` steps the running episodes of a lockstep loop together: a CartPole
+pool as one numpy computation over all of them, gymnasium's own arithmetic in the
+same order, element by element (the same float64 operations give the same bits:
+``tests/test_rl.py`` checks every step of thousands of episodes), a tenth of the
+time of stepping them one by one.
 """
 
 from __future__ import annotations
 
 import functools
 import threading
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -31,7 +38,7 @@ from grader.checks.rl.tabular import TabularModel
 from grader.envs import make_env
 from grader.seeding import derive_seed
 
-__all__ = ["FastEnv", "fast_env_pool"]
+__all__ = ["FastEnv", "fast_env_pool", "step_all"]
 
 
 class FastEnv:
@@ -81,6 +88,76 @@ class FastEnv:
 
     def close(self) -> None:
         pass
+
+
+Step = tuple[Any, float, bool, bool]
+"""What :func:`step_all` gives for one environment: observation, reward, terminated, truncated."""
+
+
+def step_all(envs: list[Any], active: Sequence[int], actions: Sequence[int]) -> list[Step]:
+    """Step ``envs[i]`` with ``actions[j]`` for the ``j``-th ``i`` of ``active``, as ``env.step`` would.
+
+    Valid actions are the caller's to check first (grader.envs.validate_actions); an action a CartPole
+    does not have, or an episode stepped past its end, goes through the environment's own ``step``.
+    """
+    if len(active) > 1 and _is_cartpole_pool(envs):
+        stepped = _cartpole_step(envs, active, actions)
+        if stepped is not None:
+            return stepped
+    out = []
+    for i, a in zip(active, actions, strict=True):
+        obs, reward, terminated, truncated, _ = envs[i].step(int(a))
+        out.append((obs, reward, terminated, truncated))
+    return out
+
+
+def _is_cartpole_pool(envs: list[Any]) -> bool:
+    from gymnasium.envs.classic_control.cartpole import CartPoleEnv  # noqa: PLC0415
+
+    first = envs[0]
+    if not isinstance(first, FastEnv) or first.model is not None:
+        return False
+    raw = first._raw
+    return (type(raw) is CartPoleEnv and raw.kinematics_integrator == "euler" and not raw._sutton_barto_reward
+            and raw.render_mode is None and all(type(e) is FastEnv and type(e._raw) is CartPoleEnv for e in envs))
+
+
+def _cartpole_step(envs: list[FastEnv], active: Sequence[int], actions: Sequence[int]) -> list[Step] | None:
+    """CartPoleEnv.step for many environments at once (``None``: leave it to each environment)."""
+    chosen = [int(a) for a in actions]
+    if any(a not in (0, 1) for a in chosen):
+        return None
+    raws = [envs[i]._raw for i in active]
+    if any(r.state is None or r.steps_beyond_terminated is not None for r in raws):
+        return None
+    c = raws[0]
+    state = np.array([r.state for r in raws], dtype=np.float64)
+    x, x_dot, theta, theta_dot = state[:, 0], state[:, 1], state[:, 2], state[:, 3]
+    # gymnasium.envs.classic_control.cartpole.CartPoleEnv.step, the same operations in the same order.
+    force = np.where(np.asarray(chosen) == 1, c.force_mag, -c.force_mag)
+    costheta = np.cos(theta)
+    sintheta = np.sin(theta)
+    temp = (force + c.polemass_length * np.square(theta_dot) * sintheta) / c.total_mass
+    thetaacc = (c.gravity * sintheta - costheta * temp) / (
+        c.length * (4.0 / 3.0 - c.masspole * np.square(costheta) / c.total_mass))
+    xacc = temp - c.polemass_length * thetaacc * costheta / c.total_mass
+    x = x + c.tau * x_dot
+    x_dot = x_dot + c.tau * xacc
+    theta = theta + c.tau * theta_dot
+    theta_dot = theta_dot + c.tau * thetaacc
+    new = np.stack((x, x_dot, theta, theta_dot), axis=1)
+    terminated = ((x < -c.x_threshold) | (x > c.x_threshold) | (theta < -c.theta_threshold_radians)
+                  | (theta > c.theta_threshold_radians)).tolist()
+    obs = new.astype(np.float32)
+    out: list[Step] = []
+    for j, i in enumerate(active):
+        env, raw = envs[i], raws[j]
+        raw.state = new[j]
+        if terminated[j]:
+            raw.steps_beyond_terminated = 0
+        env._t += 1
+        out.append((obs[j], 1.0, terminated[j], env._limit is not None and env._t >= env._limit))
+    return out
 
 
 def fast_env_pool(env_id: str, n: int, env_kwargs: dict[str, Any] | None = None) -> list[FastEnv]:

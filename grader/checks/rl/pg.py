@@ -31,7 +31,7 @@ from grader.checks.rl.budget import StepBudget
 from grader.checks.rl.calls import StudentSide
 from grader.checks.rl.curves import add_curve
 from grader.checks.rl.evaluation import evaluate_policy, greedy_from_probs
-from grader.checks.rl.fastenv import fast_env_pool
+from grader.checks.rl.fastenv import fast_env_pool, step_all
 from grader.envs import validate_actions
 from grader.seeding import derive_seed
 from grader.wire import Ref
@@ -100,10 +100,11 @@ class Reinforce:
             chosen = validate_actions(chosen, space, len(active), who=f"{self.sample}({self.predict}(states))")
             budget.spend(len(active))
             still = []
-            for i, a in zip(active, chosen, strict=True):
-                states[i].append(obs[i])
+            before = [obs[i] for i in active]
+            for i, o, a, (obs[i], reward, terminated, truncated) in zip(
+                    active, before, chosen, step_all(envs, active, chosen), strict=True):
+                states[i].append(o)
                 actions[i].append(int(a))
-                obs[i], reward, terminated, truncated, _ = envs[i].step(int(a))
                 rewards[i].append(float(reward))
                 if not (terminated or truncated):
                     still.append(i)
