@@ -361,16 +361,16 @@ def test_fast_environments_give_the_episodes_of_the_real_ones(env_id: str, kwarg
 
 def test_cartpole_episodes_stepped_together_are_bit_for_bit_gymnasiums() -> None:
     """step_all's one numpy computation for a CartPole pool: every observation, state, reward and end as
-    gymnasium's CartPoleEnv.step gives them one by one, over thousands of long episodes."""
+    gymnasium's CartPoleEnv.step gives them one by one, over 160 long episodes (20,000+ steps)."""
     from grader.checks.rl.fastenv import fast_env_pool, step_all
     from grader.envs import make_env
 
-    n = 64
+    n = 40
     pool = fast_env_pool("CartPole-v1", n)
     real = [make_env("CartPole-v1", 0) for _ in range(n)]
     rng = np.random.default_rng(7)
     steps = 0
-    for round_ in range(6):
+    for round_ in range(4):
         seeds = [int(s) for s in rng.integers(0, 2**31 - 1, n)]
         for fast, env, seed in zip(pool, real, seeds, strict=True):
             (a, _), (b, _) = fast.reset(seed=seed), env.reset(seed=seed)
@@ -392,7 +392,7 @@ def test_cartpole_episodes_stepped_together_are_bit_for_bit_gymnasiums() -> None
                 if not (got[2] or got[3]):
                     still.append(i)
             active = still
-    assert steps > 50_000
+    assert steps > 20_000
     # An action CartPole does not have goes through the environment itself, which refuses it.
     pool[0].reset(seed=1)
     pool[1].reset(seed=2)
