@@ -228,6 +228,12 @@ def grade_batches(jobs: list[tuple[BatchGrader, list[Submission]]],
     """
     local = [(b, subs) for b, subs in jobs if b.dask is None]
     summaries: dict[int, BatchSummary] = {}
+    if local:
+        from grader.pool import start_method  # noqa: PLC0415
+        from grader.sandbox.host import start_probe  # noqa: PLC0415
+
+        if start_method() == "fork":
+            start_probe()  # the sandbox's isolation test runs while the gradebooks open; forked workers inherit it
     with ExitStack() as stack:
         opened = [batch._open(stack, subs, on_event) for batch, subs in local]
         pending = [(i, sub) for i, job in enumerate(opened) for sub in job.todo]

@@ -256,7 +256,8 @@ def test_batch_workers_are_forked_from_the_batch_before_it_starts_a_thread(
     monkeypatch.setattr(grader.pool, "start_method", recording)
     summary = BatchGrader(assignment, tmp_path / "out", workers=2).run(collect_submissions([subs]))
     assert scores(summary) == EXPECTED
-    assert methods == ["fork" if sys.platform == "linux" else "spawn"] * 2
+    # Asked once by the batch (to start the sandbox probe early when it will fork), then once per worker.
+    assert methods == ["fork" if sys.platform == "linux" else "spawn"] * 3
 
 
 def test_workers_are_spawned_beside_another_thread() -> None:

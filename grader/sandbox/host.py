@@ -89,14 +89,20 @@ class Isolation:
                 **({"reason": self.reason} if self.reason else {})}
 
 
-_probe_cache: dict[str, Isolation] = {}
+_probe_cache: dict[str, Any] = {}
+"""``result``: the probe's :class:`Isolation`; ``running``: its process, started early by :func:`start_probe`."""
 
 
-def probe_isolation() -> Isolation:
-    """Find out whether user namespaces work here (cached per process)."""
-    if "result" in _probe_cache:
-        return _probe_cache["result"]
-    as_root = os.geteuid() == 0
+def start_probe() -> None:
+    """Start :func:`probe_isolation`'s test process now, in the background; the probe collects it."""
+    if "result" not in _probe_cache and "running" not in _probe_cache and not linux_sandbox_missing():
+        try:
+            _probe_cache["running"] = _launch_probe()
+        except OSError:
+            pass  # probe_isolation tries again and reports it
+
+
+def _launch_probe() -> subprocess.Popen[str]:
     code = ("from grader.sandbox import linux; import os, sys\n"
             "if os.geteuid() == 0:\n"
             "    os.setgroups([]); os.setresgid(65534, 65534, 65534); os.setresuid(65534, 65534, 65534)\n"
@@ -106,10 +112,24 @@ def probe_isolation() -> Isolation:
             "linux.write_id_maps('self', 0, u, 0, g)\n"
             "linux.mount('tmpfs', '/mnt' if os.path.isdir('/mnt') else '/tmp', 'tmpfs', 0, 'size=1m')\n")
     env = {"PATH": os.environ.get("PATH", "/usr/bin:/bin"), "PYTHONPATH": _package_root()}
+    return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=env, cwd="/", executable=_self_exe())
+
+
+def probe_isolation() -> Isolation:
+    """Find out whether user namespaces work here (cached per process; see :func:`start_probe`)."""
+    if "result" in _probe_cache:
+        return _probe_cache["result"]
+    as_root = os.geteuid() == 0
     try:
-        proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=30,
-                              env=env, cwd="/", executable=_self_exe())
-        ok, err = proc.returncode == 0, proc.stderr.strip().splitlines()[-1:] or [""]
+        proc = _probe_cache.pop("running", None) or _launch_probe()
+        try:
+            _out, stderr = proc.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.communicate()
+            raise
+        ok, err = proc.returncode == 0, stderr.strip().splitlines()[-1:] or [""]
     except (OSError, subprocess.TimeoutExpired) as exc:
         ok, err = False, [str(exc)]
     result = Isolation("namespaces", as_root) if ok else Isolation(
