@@ -20,7 +20,7 @@ hidden tests and one that outputs partial credit) is graded by both systems:
 Per submission = the command's wall time / N. The two systems alternate over
 ``--rounds`` (the order flips each round), each round on fresh output folders,
 so machine noise hits both alike; medians are printed with the ratio
-rlgrade / nbgrader (goal: at most 0.25). Every round the per-cell scores of
+rlgrade / nbgrader (goal: at most 0.05). Every round the per-cell scores of
 both must be identical for every student, or a mismatch table is printed and
 the script exits 1. The start-up cost of each command is printed too
 (nbgrader: ``autograde`` with no submissions; rlgrade: ``rlgrade list``).
@@ -57,6 +57,8 @@ NBGRADER_VERSION = "0.9.6"
 DEFAULT_VENV = Path.home() / ".cache" / "rlgrade-bench" / "nbgrader-venv"
 ASSIGNMENT = "ps1"
 COMMAND_TIMEOUT_S = 3600
+GOAL_RATIO = 0.05
+"""Issue 15's goal: a batch at most a twentieth of nbgrader's time on this bench (it was 0.25 before)."""
 
 # --------------------------------------------------------------------- the nbgrader source notebook
 # Inlined from tests/test_nbgrader_compat.py (the bench must not import the tests).
@@ -495,8 +497,9 @@ def main() -> None:
         print(f"  start-up: nbgrader autograde with no submissions {nbg_start:.2f} s; rlgrade list {rlg_start:.2f} s; "
               f"rlgrade sandbox host + first submission {host_start:.2f} s")
         ratio = rl_med / nb_med
-        print(f"  ratio rlgrade / nbgrader:    {ratio:.2f}  (in-process warm: {warm_med / nb_med:.2f}; "
-              f"goal <= 0.25: {'met' if ratio <= 0.25 else 'NOT met'})")
+        rounds = ", ".join(f"{r / b:.3f}" for r, b in zip(rlg_walls, nbg_walls, strict=True))
+        print(f"  ratio rlgrade / nbgrader:    {ratio:.3f}  (each round: {rounds}; in-process warm: "
+              f"{warm_med / nb_med:.3f}; goal <= {GOAL_RATIO}: {'met' if ratio <= GOAL_RATIO else 'NOT met'})")
         print(f"  scores identical for all {n} students in every round: {'yes' if not failed else 'NO'}")
     finally:
         if args.keep:
