@@ -391,6 +391,12 @@ def test_a2_grades_the_same_on_a_machine_oversubscribed_three_times() -> None:
 
     quiet, cpu, quiet_wall = grade(assignment)
     assert quiet.score == sum(c.points for c in assignment.checks if c.name in only), _per_check(quiet)
+    # The CPU time of the very same work varies between two quiet runs on a shared machine (this check's
+    # training: 1.1 to 1.9 s on the same day, in CI): budgets come from the slower of two quiet runs, as an
+    # instructor's would from several, and the two runs must agree in every detail.
+    again, cpu_again, _ = grade(assignment)
+    assert _per_check(again) == _per_check(quiet)
+    cpu = {name: max(cpu[name], cpu_again[name]) for name in cpu}
     tight = dataclasses.replace(
         assignment, checks=tuple(dataclasses.replace(c, timeout_s=round(1.25 * cpu[c.name] + 0.25, 2))
                                  if c.name in only else c for c in assignment.checks),
