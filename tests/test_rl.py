@@ -359,6 +359,23 @@ def test_fast_environments_give_the_episodes_of_the_real_ones(env_id: str, kwarg
         fast.reset(seed=None)  # type: ignore[arg-type]
 
 
+@pytest.mark.parametrize(("env_id", "kwargs"), [("Taxi-v4", {}), ("CliffWalking-v1", {}),
+                                                 ("FrozenLake-v1", {"is_slippery": False})])
+def test_toy_text_resets_drawn_from_the_seed_are_gymnasiums(env_id: str, kwargs: dict[str, Any]) -> None:
+    from grader.checks.rl.fastenv import fast_env_pool
+    from grader.envs import make_env
+
+    fast = fast_env_pool(env_id, 1, kwargs)[0]
+    assert fast._start_cdf is not None  # the path under test
+    real = make_env(env_id, 0, **kwargs)
+    for seed in [*range(300), *range(2**31 - 300, 2**31), 10**12, 2**63]:
+        (a, info_a), (b, info_b) = fast.reset(seed=seed), real.reset(seed=seed)
+        assert a == b and type(a) is int
+        assert info_a.keys() == info_b.keys()
+        for key in info_a:
+            np.testing.assert_array_equal(info_a[key], info_b[key])
+
+
 def test_cartpole_episodes_stepped_together_are_bit_for_bit_gymnasiums() -> None:
     """step_all's one numpy computation for a CartPole pool: every observation, state, reward and end as
     gymnasium's CartPoleEnv.step gives them one by one, over 160 long episodes (20,000+ steps)."""

@@ -8,9 +8,9 @@ environments that behave exactly the same for them, for less:
 
 * for a deterministic toy-text environment (Taxi, CliffWalking, FrozenLake
   without slipping) the step is a lookup in its transition table
-  (:class:`~grader.checks.rl.tabular.TabularModel`), and every environment of
-  the pool resets through one real environment (a reset with a seed depends on
-  nothing but the seed);
+  (:class:`~grader.checks.rl.tabular.TabularModel`), and a reset with a seed
+  draws the start state as gymnasium does, from a generator seeded with it
+  (it depends on nothing but the seed), without the environment and its wrappers;
 * any other environment is stepped unwrapped, its step limit counted here.
 
 The same seeds give the same episodes as :func:`~grader.checks.rl.evaluation.env_pool`'s
@@ -54,6 +54,7 @@ class FastEnv:
         self.spec = env.spec
         self.action_space = env.action_space
         self.observation_space = env.observation_space
+        self._start_cdf = _start_state_cdf(self._raw) if model is not None else None
         space = self._raw.action_space
         if model is None and isinstance(getattr(space, "n", None), (int, np.integer)) and hasattr(space, "start"):
             # The environment asserts its action is valid at every step with gymnasium's general-purpose
@@ -67,8 +68,17 @@ class FastEnv:
     def reset(self, *, seed: int) -> tuple[Any, dict[str, Any]]:
         if seed is None:
             raise ValueError("a fast environment resets with a seed only")
-        obs, info = self.env.reset(seed=seed)
         self._t = 0
+        start = self._start_cdf
+        if start is not None and type(seed) is int and seed >= 0:
+            # The toy-text reset itself: gymnasium seeds a fresh generator (seeding.np_random) and draws the
+            # start state from its distribution (toy_text.utils.categorical_sample), once per episode.
+            rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed)))
+            self._s = int(np.argmax(start > rng.random()))
+            info: dict[str, Any] = {"prob": 1.0, "action_mask": self._raw.action_mask(self._s)} \
+                if hasattr(self._raw, "action_mask") else {"prob": 1}
+            return self._s, info
+        obs, info = self.env.reset(seed=seed)
         if self.model is not None:
             self._s = int(obs)
         return obs, info
@@ -88,6 +98,20 @@ class FastEnv:
 
     def close(self) -> None:
         pass
+
+
+def _start_state_cdf(raw: Any) -> np.ndarray | None:
+    """The cumulative start-state distribution of a toy-text environment whose seeded reset only draws the
+    start state from it (Taxi without a fickle passenger, CliffWalking, FrozenLake); ``None`` otherwise."""
+    from gymnasium.envs.toy_text.cliffwalking import CliffWalkingEnv  # noqa: PLC0415
+    from gymnasium.envs.toy_text.frozen_lake import FrozenLakeEnv  # noqa: PLC0415
+    from gymnasium.envs.toy_text.taxi import TaxiEnv  # noqa: PLC0415
+
+    if type(raw) not in (TaxiEnv, CliffWalkingEnv, FrozenLakeEnv) or getattr(raw, "fickle_passenger", False):
+        return None
+    if getattr(raw, "render_mode", None) is not None:
+        return None
+    return np.cumsum(np.asarray(raw.initial_state_distrib))
 
 
 Step = tuple[Any, float, bool, bool]
