@@ -364,9 +364,10 @@ def test_a2_grades_the_same_on_a_machine_oversubscribed_three_times() -> None:
     """The a2 full-marks example's Q-learning agent and expected SARSA checks, quiet and loaded.
 
     That is the agent's unit checks and the CliffWalking training check (the shortest of a2's
-    training checks). The loaded grading gets each check's CPU seconds of the quiet one
-    (x2 + 1 s: the CPU time of the same work varies by tens of percent from run to run) as its
-    budget, so that a wall-clock budget of the same seconds would have stopped the training.
+    training checks). The loaded grading gets each check's CPU seconds of the quiet ones as its
+    budget (x1.75 + 0.25 s), so that a wall-clock budget of the same seconds would have stopped the
+    training: loaded, the grading's wall time grows 2.4 to 9 times, its CPU time by up to 1.48 times
+    (measured in CI: the same work costs more CPU among six burners and another test process).
     """
     course = Course(REPO)
     assignment = course.load("a2_cem_qlearning")
@@ -398,7 +399,7 @@ def test_a2_grades_the_same_on_a_machine_oversubscribed_three_times() -> None:
     assert _per_check(again) == _per_check(quiet)
     cpu = {name: max(cpu[name], cpu_again[name]) for name in cpu}
     tight = dataclasses.replace(
-        assignment, checks=tuple(dataclasses.replace(c, timeout_s=round(1.25 * cpu[c.name] + 0.25, 2))
+        assignment, checks=tuple(dataclasses.replace(c, timeout_s=round(1.75 * cpu[c.name] + 0.25, 2))
                                  if c.name in only else c for c in assignment.checks),
         # The cap is not what this test is about, and the machine running it may carry other load on top of ours.
         limits=dataclasses.replace(assignment.limits, wall_cap_factor=100.0))
