@@ -34,7 +34,6 @@ in the grader process, are the trusted kind.
 
 from __future__ import annotations
 
-import ast
 import copy
 import hashlib
 import json
@@ -51,7 +50,7 @@ from grader.checks.context import CheckContext, CodeRun
 from grader.checks.outcomes import CheckFailed, Partial
 from grader.config import NAME_RE, load_assignment
 from grader.errors import ConfigError, NotebookError, UsageError
-from grader.notebook import read_notebook
+from grader.notebook import imported_modules, read_notebook
 from grader.transforms.strip_solutions import make_template, write_template
 
 __all__ = [
@@ -576,21 +575,7 @@ PRELOADABLE = ("numpy", "scipy", "pandas", "matplotlib", "sklearn", "torch", "gy
 
 def _preloadable_imports(nb: Any) -> list[str]:
     """The :data:`PRELOADABLE` libraries the notebook's code cells import, in that order."""
-    from IPython.core.inputtransformer2 import TransformerManager  # noqa: PLC0415 - magics to Python
-
-    found: set[str] = set()
-    for cell in nb.cells:
-        if cell.cell_type != "code":
-            continue
-        try:
-            tree = ast.parse(TransformerManager().transform_cell(_source(cell)))
-        except (SyntaxError, ValueError):
-            continue  # not Python: a library imported there is only not preloaded
-        for node in ast.walk(tree):
-            if isinstance(node, ast.Import):
-                found.update(alias.name.split(".")[0] for alias in node.names)
-            elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
-                found.add(node.module.split(".")[0])
+    found = set().union(*(imported_modules(_source(cell)) for cell in nb.cells if cell.cell_type == "code"))
     return [name for name in PRELOADABLE if name in found]
 
 

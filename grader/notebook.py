@@ -14,6 +14,7 @@ guessed at.
 
 from __future__ import annotations
 
+import ast
 import copy
 import hashlib
 import json
@@ -823,3 +824,24 @@ def _short(text: str, limit: int = 160) -> str:
 
 def _os_reason(exc: OSError) -> str:
     return exc.strerror or str(exc)
+
+
+def imported_modules(source: str) -> set[str]:
+    """The top-level modules that Python or notebook ``source`` imports (``import a.b``, ``from a import b``).
+
+    IPython's magics and shell escapes are turned into Python first, so a cell holding ``%matplotlib
+    inline`` still reveals its imports; source that does not parse reveals none.
+    """
+    from IPython.core.inputtransformer2 import TransformerManager  # noqa: PLC0415
+
+    try:
+        tree = ast.parse(TransformerManager().transform_cell(source))
+    except (SyntaxError, ValueError):
+        return set()
+    found: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            found.update(alias.name.split(".")[0] for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+            found.add(node.module.split(".")[0])
+    return found

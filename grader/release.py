@@ -67,7 +67,7 @@ import nbformat
 from grader import code_likeness
 from grader.config import Assignment, load_assignment
 from grader.errors import ConfigError, GraderError, NotebookError, UsageError
-from grader.notebook import code_cells, read_notebook
+from grader.notebook import code_cells, imported_modules, read_notebook
 from grader.public_toml import public_toml
 from grader.transforms.strip_solutions import make_template, template_is_current
 from grader.wheel import WheelInfo, build_wheel
@@ -443,20 +443,6 @@ def _version(dist: str) -> str | None:
         return None
 
 
-def _imports(source: str) -> set[str]:
-    try:
-        tree = ast.parse(source)
-    except SyntaxError:
-        return set()
-    found = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            found.update(a.name.split(".")[0] for a in node.names)
-        elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
-            found.add(node.module.split(".")[0])
-    return found
-
-
 def uses_module(assignment: Assignment, module: str) -> bool:
     """Whether the assignment's student side needs ``module``: preloaded, or imported by the template or public code."""
     if module in {m.split(".")[0] for m in assignment.preload}:
@@ -465,7 +451,7 @@ def uses_module(assignment: Assignment, module: str) -> bool:
                for path in sorted(assignment.public_dir.rglob("*.py"))]
     if assignment.template_notebook.is_file():
         sources.append(_notebook_code(_read(assignment.template_notebook)))
-    return any(module in _imports(source) for source in sources)
+    return any(module in imported_modules(source) for source in sources)
 
 
 def requirements_text(assignment: Assignment, wheel: WheelInfo) -> str:

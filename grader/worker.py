@@ -367,7 +367,10 @@ class _SeedingLoader:
     def exec_module(self, module: Any) -> None:
         self.real.exec_module(module)
         if _SeedOnImport.seed is not None:
-            self.seeder(module, _SeedOnImport.seed)
+            try:
+                self.seeder(module, _SeedOnImport.seed)
+            except Exception:  # noqa: BLE001, S110 - a module of the student's own by that name: their import, unseeded
+                pass
 
     def __getattr__(self, name: str) -> Any:  # get_resource_reader, is_package, ... of the real loader
         return getattr(self.real, name)

@@ -759,3 +759,11 @@ def test_cell_checksum_notices_real_changes() -> None:
     assert cell_checksum({"cell_type": "code", "source": "  x = 1"}) != base  # indentation matters in Python
     assert cell_checksum({"cell_type": "markdown", "source": "x = 1"}) != base
     assert cell_checksum(new_code_cell("x = 1")) == base
+
+
+def test_imported_modules_reads_cells_with_magics() -> None:
+    from grader.notebook import imported_modules
+
+    cell = "%matplotlib inline\nimport numpy as np\nfrom torch import nn\nimport os.path\nfrom . import local\n!ls"
+    assert imported_modules(cell) == {"numpy", "torch", "os"}
+    assert imported_modules("def broken(:\n    import scipy") == set()

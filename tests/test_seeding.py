@@ -180,3 +180,12 @@ def _expected_draws(notebook_seed: int, check_seed: int) -> tuple[list[float], l
                          text=True, check=True).stdout
     nb, ck = json.loads(out)
     return nb, ck
+
+
+def test_a_students_own_module_named_like_a_seeded_library_imports_as_theirs(tmp_path: Path) -> None:
+    """The seed-on-import hook seeds numpy and torch; a file of the student's called torch.py just imports."""
+    (tmp_path / "torch.py").write_text("X = 1\n")
+    code = ("import sys\nsys.path.insert(0, sys.argv[1])\nfrom grader.worker import seed_everything\n"
+            "seed_everything(3)\nimport torch\nprint(torch.X)\n")
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True, text=True, cwd=REPO)
+    assert (out.returncode, out.stdout.strip()) == (0, "1"), out.stderr

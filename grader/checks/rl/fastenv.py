@@ -55,6 +55,8 @@ class FastEnv:
         self.action_space = env.action_space
         self.observation_space = env.observation_space
         self._start_cdf = _start_state_cdf(self._raw) if model is not None else None
+        self.steps_together = model is None and _steps_together(self._raw)
+        """Set once here, read by :func:`step_all` at every step: a pool holds one kind of environment."""
         space = self._raw.action_space
         if model is None and isinstance(getattr(space, "n", None), (int, np.integer)) and hasattr(space, "start"):
             # The environment asserts its action is valid at every step with gymnasium's general-purpose
@@ -124,7 +126,7 @@ def step_all(envs: list[Any], active: Sequence[int], actions: Sequence[int]) -> 
     Valid actions are the caller's to check first (grader.envs.validate_actions); an action a CartPole
     does not have, or an episode stepped past its end, goes through the environment's own ``step``.
     """
-    if len(active) > 1 and _is_cartpole_pool(envs):
+    if len(active) > 1 and getattr(envs[0], "steps_together", False):  # a pool holds one kind of environment
         stepped = _cartpole_step(envs, active, actions)
         if stepped is not None:
             return stepped
@@ -135,15 +137,12 @@ def step_all(envs: list[Any], active: Sequence[int], actions: Sequence[int]) -> 
     return out
 
 
-def _is_cartpole_pool(envs: list[Any]) -> bool:
+def _steps_together(raw: Any) -> bool:
+    """Whether :func:`step_all` may step this environment with the others, as one CartPole computation."""
     from gymnasium.envs.classic_control.cartpole import CartPoleEnv  # noqa: PLC0415
 
-    first = envs[0]
-    if not isinstance(first, FastEnv) or first.model is not None:
-        return False
-    raw = first._raw
     return (type(raw) is CartPoleEnv and raw.kinematics_integrator == "euler" and not raw._sutton_barto_reward
-            and raw.render_mode is None and all(type(e) is FastEnv and type(e._raw) is CartPoleEnv for e in envs))
+            and raw.render_mode is None)
 
 
 def _cartpole_step(envs: list[FastEnv], active: Sequence[int], actions: Sequence[int]) -> list[Step] | None:
