@@ -24,7 +24,7 @@ import re
 import sys
 import time
 import traceback
-from typing import Any
+from typing import Any, ClassVar
 
 from grader import targets, wire
 
@@ -380,7 +380,7 @@ class _SeedOnImport:
     """A meta path finder: when a cell imports numpy (its global generator) or torch, seed it on arrival."""
 
     seed: int | None = None
-    SEEDERS: dict[str, Any] = {"numpy.random.mtrand": _seed_numpy, "torch": _seed_torch}
+    SEEDERS: ClassVar[dict[str, Any]] = {"numpy.random.mtrand": _seed_numpy, "torch": _seed_torch}
 
     @classmethod
     def find_spec(cls, name: str, path: Any = None, target: Any = None) -> Any:
