@@ -7,8 +7,11 @@ here decides a score. A page needs no network and no JavaScript: CSS is inline a
 Every string in a result may come from a hostile student (their id, outputs, tracebacks, notebook
 cells), so all of it goes through :func:`html.escape`; markdown is shown as text, never rendered, and
 ``text/html`` outputs are never embedded. Images are embedded only when their base64 decodes and the
-bytes start with the signature of a raster format (no SVG). As a second line of defence the page
-carries a Content-Security-Policy that forbids scripts altogether.
+bytes start with the signature of a raster format. The one exception is a check's SVG artifact (the
+grader draws its learning curves as SVG): shown as an ``<img>`` (where a browser runs and fetches
+nothing) and only if it parses as an SVG of shapes and text alone; a notebook's SVG output is never
+embedded. As a second line of defence the page carries a Content-Security-Policy that forbids scripts
+altogether.
 
 Hidden checks show their name, status and score only. Their output, description, details and
 artifacts are left out unless ``show_hidden_details=True`` (instructors' copies). Artifacts are left
@@ -44,6 +47,10 @@ _IMAGE_SIGNATURES = {
     "image/jpeg": (b"\xff\xd8\xff",),
     "image/gif": (b"GIF87a", b"GIF89a"),
 }
+_SVG = "image/svg+xml"
+_SVG_NS = "{http://www.w3.org/2000/svg}"
+_SVG_ELEMENTS = frozenset({"svg", "title", "desc", "g", "line", "polyline", "polygon", "rect", "circle",
+                           "ellipse", "path", "text", "tspan"})
 # ANSI colour codes (IPython tracebacks) and other control characters other than tab and newline.
 _CONTROL_RE = re.compile(r"\x1b\[[0-?]*[ -/]*[@-~]|[\x00-\x08\x0b-\x1f\x7f]")
 
@@ -273,7 +280,7 @@ def _check_rows(check: CheckResult, show_hidden: bool, override: float | None = 
     if reveal:
         if check.output.strip():
             more.append(_pre(check.output))
-        more.extend(_figure(a.mime, a.data_b64, a.caption or a.name) for a in check.artifacts)
+        more.extend(_figure(a.mime, a.data_b64, a.caption or a.name, artifact=True) for a in check.artifacts)
     if show_hidden:
         if check.details:
             more.append('<div class="desc">Details (instructors only)</div>' + _pre(_json(check.details)))
@@ -330,20 +337,46 @@ def _output(out: Mapping[str, Any]) -> str:
     return ""
 
 
-def _figure(mime: str, data_b64: str, caption: str) -> str:
-    """An ``<img>`` from base64 data, or a note saying why it is not shown."""
+def _figure(mime: str, data_b64: str, caption: str, *, artifact: bool = False) -> str:
+    """An ``<img>`` from base64 data, or a note saying why it is not shown (SVG: checks' artifacts only)."""
     try:
         raw = base64.b64decode("".join(data_b64.split()), validate=True)
     except (binascii.Error, ValueError):
         raw = b""
     if len(raw) > _MAX_IMAGE_BYTES:
         return f'<p class="muted">[image of {len(raw):,} bytes not shown: larger than {_MAX_IMAGE_BYTES:,}]</p>'
-    if not raw.startswith(_IMAGE_SIGNATURES.get(mime, ())):
+    valid = _inert_svg(raw) if mime == _SVG and artifact else raw.startswith(_IMAGE_SIGNATURES.get(mime, ()))
+    if not valid:
         return f'<p class="muted">[image {_esc(caption)} could not be shown: not valid {_esc(mime)} data]</p>'
     # Re-encoded, so the attribute holds nothing but the base64 alphabet whatever the input was.
     src = f"data:{mime};base64,{base64.b64encode(raw).decode('ascii')}"
     cap = f"<figcaption>{_esc(caption)}</figcaption>" if caption else ""
     return f'<figure><img src="{src}" alt="{_esc(caption or "output image")}">{cap}</figure>'
+
+
+def _inert_svg(raw: bytes) -> bool:
+    """Whether ``raw`` is an SVG document of shapes and text only: no DTD or entities, scripts, links,
+    styles, foreign content, event handlers or references to anything outside it."""
+    import xml.etree.ElementTree as ET  # noqa: PLC0415 (only pages with a learning curve need it)
+
+    if b"<!" in raw or b"<?xml-stylesheet" in raw:  # DOCTYPE, ENTITY, CDATA: nothing a drawn chart needs
+        return False
+    try:
+        root = ET.fromstring(raw)
+    except ET.ParseError:
+        return False
+    if root.tag != _SVG_NS + "svg":
+        return False
+    for element in root.iter():
+        if not isinstance(element.tag, str) or not element.tag.startswith(_SVG_NS) or \
+                element.tag[len(_SVG_NS):] not in _SVG_ELEMENTS:
+            return False
+        for name, value in element.attrib.items():
+            lowered = value.lower()
+            if name.lower().startswith("on") or name.endswith("href") or name in ("style", "class") or \
+                    "url(" in lowered or "javascript:" in lowered:
+                return False
+    return True
 
 
 def _pre(text: str, css: str = "") -> str:

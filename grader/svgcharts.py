@@ -1,10 +1,12 @@
-"""Small bar charts as inline SVG, for pages that must not run or fetch anything.
+"""Small charts as SVG, for pages that must not run or fetch anything.
 
 The class report (:mod:`grader.report`) draws a score histogram and a pass rate per check. They used to
 be matplotlib PNGs; importing matplotlib and rasterising two figures cost about 0.8 s of every
 ``rlgrade grade`` on 2 cores (a third of a 20-submission batch), so they are written here as SVG
 text instead: no dependency, a few milliseconds, sharp at any zoom, and the same bytes for the same
-data on every machine. Every label goes through :func:`html.escape` (check names come from the
+data on every machine. The learning curves of RL checks (:func:`line_chart`) are drawn here for the same
+reason: as matplotlib PNGs they cost 0.8 s for a grader's first curve and 0.12 s for each further one,
+about 6 per a2 submission. Every label goes through :func:`html.escape` (check names come from the
 assignment, but a chart must never be the one place that trusts its input). The markup holds only
 shapes and text: no scripts, links, external references or ``foreignObject``.
 """
@@ -14,8 +16,9 @@ from __future__ import annotations
 import html
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
-__all__ = ["histogram", "horizontal_bars"]
+__all__ = ["Series", "histogram", "horizontal_bars", "line_chart"]
 
 _FONT = 'font-family="system-ui, -apple-system, Segoe UI, sans-serif" font-size="12"'
 _AXIS = "#57606a"
@@ -127,3 +130,107 @@ def horizontal_bars(names: Sequence[str], percents: Sequence[float], *, label: s
     body.append(f'<line x1="{left}" x2="{left}" y1="{top}" y2="{top + row * len(names)}" stroke="{_AXIS}"/>'
                 f'<text x="{left + plot_w / 2:.0f}" y="{height - 6}" text-anchor="middle">{html.escape(xlabel)}</text>')
     return _svg(width, height, label, body)
+
+
+@dataclass(frozen=True)
+class Series:
+    """One line of a :func:`line_chart`: ``y[i]`` drawn at ``x[i]``."""
+
+    label: str
+    x: Sequence[float]
+    y: Sequence[float]
+    color: str = "#0969da"
+    width: float = 1.5
+    opacity: float = 1.0
+
+
+_PLOT_POINTS = 1200
+"""More points than this are thinned to each pixel column's first, lowest, highest and last value."""
+
+
+def _thin(points: list[tuple[float, float]], columns: int) -> list[tuple[float, float]]:
+    """At most four points per column, in order, keeping every column's range: the line looks the same."""
+    if len(points) <= _PLOT_POINTS:
+        return points
+    x0, x1 = points[0][0], points[-1][0]
+    buckets: dict[int, list[tuple[float, float]]] = {}
+    for p in points:
+        buckets.setdefault(int((p[0] - x0) / (x1 - x0 or 1.0) * (columns - 1)), []).append(p)
+    out: list[tuple[float, float]] = []
+    for group in buckets.values():
+        keep = {0, len(group) - 1, min(range(len(group)), key=lambda i: group[i][1]),
+                max(range(len(group)), key=lambda i: group[i][1])}
+        out.extend(group[i] for i in sorted(keep))
+    return out
+
+
+def line_chart(series: Sequence[Series], *, title: str, xlabel: str, ylabel: str,
+               hlines: Sequence[float] = (), hline_label: str = "threshold", vline: float | None = None,
+               vline_label: str = "") -> str:
+    """A standalone SVG document: lines over a grid, dashed red ``hlines``, a dotted green ``vline``.
+
+    Non-finite values are left out of the lines (a gap, not a crash). The document is meant for an
+    ``<img src="data:image/svg+xml;base64,...">``, where a browser runs nothing and fetches nothing.
+    """
+    width, height = 640, 340
+    left, right, top, bottom = 60, 16, 52, 44
+    plot_w, plot_h = width - left - right, height - top - bottom
+    lines = [[(float(a), float(b)) for a, b in zip(s.x, s.y, strict=True) if math.isfinite(a) and math.isfinite(b)]
+             for s in series]
+    xs = [p[0] for line in lines for p in line] + ([float(vline)] if vline is not None else [])
+    ys = [p[1] for line in lines for p in line] + [float(h) for h in hlines if math.isfinite(h)]
+    x0, x1 = (min(xs), max(xs)) if xs else (0.0, 1.0)
+    y0, y1 = (min(ys), max(ys)) if ys else (0.0, 1.0)
+    if x1 <= x0:
+        x0, x1 = x0 - 0.5, x1 + 0.5
+    pad = (y1 - y0) * 0.05 or max(abs(y0) * 0.1, 1.0)
+    y_ticks = _ticks(y0 - pad, y1 + pad, 6)
+    y0, y1 = min(y0 - pad, y_ticks[0]), max(y1 + pad, y_ticks[-1])
+
+    def sx(x: float) -> float:
+        return left + (x - x0) / (x1 - x0) * plot_w
+
+    def sy(y: float) -> float:
+        return top + plot_h - (y - y0) / (y1 - y0) * plot_h
+
+    body = [f'<rect x="0" y="0" width="{width}" height="{height}" fill="white"/>',
+            f'<text x="{width / 2:.0f}" y="18" text-anchor="middle" font-size="13">{html.escape(title)}</text>']
+    for y in y_ticks:
+        body.append(f'<line x1="{left}" x2="{left + plot_w}" y1="{_fmt(sy(y))}" y2="{_fmt(sy(y))}" '
+                    f'stroke="#d0d7de" stroke-width="0.5"/>'
+                    f'<text x="{left - 6}" y="{_fmt(sy(y) + 4)}" text-anchor="end" fill="{_AXIS}">{_fmt(y)}</text>')
+    for x in _ticks(x0, x1, 8, integer=x1 - x0 >= 8):
+        body.append(f'<line x1="{_fmt(sx(x))}" x2="{_fmt(sx(x))}" y1="{top + plot_h}" y2="{top + plot_h + 4}" '
+                    f'stroke="{_AXIS}"/><text x="{_fmt(sx(x))}" y="{top + plot_h + 17}" text-anchor="middle" '
+                    f'fill="{_AXIS}">{_fmt(x)}</text>')
+    body.append(f'<rect x="{left}" y="{top}" width="{plot_w}" height="{plot_h}" fill="none" stroke="{_AXIS}" '
+                'stroke-width="0.75"/>')
+    legend: list[tuple[str, str, str]] = []  # (label, colour, dash pattern)
+    for s, line in zip(series, lines, strict=True):
+        if line:
+            path = " ".join(f"{_fmt(sx(x))},{_fmt(sy(y))}" for x, y in _thin(line, plot_w))
+            body.append(f'<polyline points="{path}" fill="none" stroke="{s.color}" stroke-width="{_fmt(s.width)}" '
+                        f'stroke-opacity="{_fmt(s.opacity)}" stroke-linejoin="round"/>')
+            legend.append((s.label, s.color, ""))
+    finite_hlines = [float(h) for h in hlines if math.isfinite(h)]
+    for h in finite_hlines:
+        body.append(f'<line x1="{left}" x2="{left + plot_w}" y1="{_fmt(sy(h))}" y2="{_fmt(sy(h))}" stroke="#cf222e" '
+                    f'stroke-dasharray="6 4" stroke-width="1"><title>{html.escape(hline_label)} {_fmt(h)}</title></line>')
+    if finite_hlines:
+        legend.append((hline_label + ("s" if len(finite_hlines) > 1 else ""), "#cf222e", "6 4"))
+    if vline is not None:
+        body.append(f'<line x1="{_fmt(sx(vline))}" x2="{_fmt(sx(vline))}" y1="{top}" y2="{top + plot_h}" '
+                    f'stroke="#1a7f37" stroke-dasharray="2 3" stroke-width="1.25"/>')
+        legend.append((vline_label, "#1a7f37", "2 3"))
+    x = left
+    for label, color, dash in legend:
+        dashed = f' stroke-dasharray="{dash}"' if dash else ""
+        body.append(f'<line x1="{x}" x2="{x + 22}" y1="36" y2="36" stroke="{color}" stroke-width="2"{dashed}/>'
+                    f'<text x="{x + 27}" y="40" font-size="11">{html.escape(label)}</text>')
+        x += 27 + 7 * len(label) + 18
+    body.append(f'<text x="{left + plot_w / 2:.0f}" y="{height - 6}" text-anchor="middle">{html.escape(xlabel)}</text>'
+                f'<text transform="translate(14 {top + plot_h / 2:.0f}) rotate(-90)" text-anchor="middle">'
+                f"{html.escape(ylabel)}</text>")
+    alt = html.escape(title)
+    return (f'<svg xmlns="http://www.w3.org/2000/svg" role="img" aria-label="{alt}" viewBox="0 0 {width} {height}" '
+            f'width="{width}" height="{height}" {_FONT}><title>{alt}</title>{"".join(body)}</svg>')

@@ -331,7 +331,7 @@ def test_performance_checks_are_deterministic_and_report_curves() -> None:
         attempt = first.details["attempts"][0]
         assert len(attempt["evaluation"]["returns"]) == 100
         assert attempt["training"]["env_steps"] > 0
-        assert [a.mime for a in first.artifacts] == ["image/png"]
+        assert [a.mime for a in first.artifacts] == ["image/svg+xml"]
         thresholds = ", ".join(f">= {t:g}" for t in COURSE.protocols[name].thresholds)
         assert thresholds in first.output
 

@@ -426,7 +426,7 @@ def test_learning_checks_pass_on_the_solution(name: str) -> None:
     training = attempt["training"]
     assert training["target_reached_at"] is not None or training["best_rolling_mean"] > 300
     assert attempt["evaluation"]["episodes"] == 100 and len(training["training_returns"]) == training["episodes"]
-    assert result.artifacts and result.artifacts[0].mime == "image/png"
+    assert result.artifacts and result.artifacts[0].mime == "image/svg+xml"
     assert result.details["protocol"]["target"] == 475.0 and result.details["protocol"]["name"] == "reinforce"
 
 

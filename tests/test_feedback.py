@@ -64,13 +64,20 @@ def parsed_tags(page: str) -> list[tuple[str, dict[str, str | None]]]:
 
 
 def assert_inert(page: str) -> None:
-    """No script, no event handler, no image that is not inline base64 raster data."""
+    """No script, no event handler, no image that is not inline base64 raster data or an inert SVG."""
     for tag, attrs in parsed_tags(page):
         assert tag not in ("script", "iframe", "object", "embed", "svg", "base", "link", "form"), tag
         assert not [a for a in attrs if a.startswith("on")], (tag, attrs)
         if tag == "img":
-            assert (attrs["src"] or "").startswith(("data:image/png;base64,", "data:image/jpeg;base64,",
-                                                    "data:image/gif;base64,")), attrs
+            src = attrs["src"] or ""
+            if src.startswith("data:image/svg+xml;base64,"):
+                svg = base64.b64decode(src.split(",", 1)[1]).decode().lower()
+                assert svg.startswith("<svg ") and "<!" not in svg, svg[:200]
+                for bad in ("<script", "<foreignobject", "href", " on", "url(", "javascript:", "<style", "<image"):
+                    assert bad not in svg, bad
+            else:
+                assert src.startswith(("data:image/png;base64,", "data:image/jpeg;base64,",
+                                       "data:image/gif;base64,")), attrs
     assert "<script" not in page.lower()
 
 
@@ -147,6 +154,35 @@ def test_artifact_png_is_embedded_with_caption() -> None:
     assert tags[0]["src"] == f"data:image/png;base64,{PNG_B64}" and tags[0]["alt"] == "Returns"
     assert "<figcaption>Returns</figcaption>" in page
     assert "could not be shown" in page
+    assert_inert(page)
+
+
+def test_a_checks_svg_curve_is_embedded_only_when_it_is_shapes_and_text() -> None:
+    from grader.checks.rl.curves import learning_curve_svg
+
+    curve = base64.b64encode(learning_curve_svg([1.0, 2.0, 4.0], title="<b>CEM</b>", threshold=3.0)).decode()
+    hostile = {
+        "script": '<svg xmlns="http://www.w3.org/2000/svg"><script>alert(1)</script></svg>',
+        "handler": '<svg xmlns="http://www.w3.org/2000/svg"><rect width="9" onmouseover="alert(1)"/></svg>',
+        "link": '<svg xmlns="http://www.w3.org/2000/svg" xmlns:x="http://www.w3.org/1999/xlink">'
+                '<a x:href="https://evil.example"><text>x</text></a></svg>',
+        "use": '<svg xmlns="http://www.w3.org/2000/svg"><use href="https://evil.example/x.svg#a"/></svg>',
+        "foreign": '<svg xmlns="http://www.w3.org/2000/svg"><foreignObject><p>x</p></foreignObject></svg>',
+        "entity": '<!DOCTYPE svg [<!ENTITY a "aaaa">]><svg xmlns="http://www.w3.org/2000/svg"><text>&a;</text></svg>',
+        "css": '<svg xmlns="http://www.w3.org/2000/svg"><rect style="fill: url(https://evil.example)"/></svg>',
+        "not_svg": '<html xmlns="http://www.w3.org/1999/xhtml"><body/></html>',
+        "broken": "<svg",
+    }
+    arts = [Artifact("curve", "image/svg+xml", curve, "Returns")]
+    arts += [Artifact(name, "image/svg+xml", base64.b64encode(text.encode()).decode(), name)
+             for name, text in hostile.items()]
+    nb = {"nbformat": 4, "nbformat_minor": 5, "metadata": {}, "cells": [
+        {"cell_type": "code", "metadata": {}, "execution_count": 1, "source": "plot()", "outputs": [
+            {"output_type": "display_data", "metadata": {}, "data": {"image/svg+xml": curve}}]}]}
+    page = render_feedback(result([check("train", artifacts=arts)], executed_notebook=nb), title="A2")
+    images = [attrs for tag, attrs in parsed_tags(page) if tag == "img"]
+    assert [a["src"] for a in images] == [f"data:image/svg+xml;base64,{curve}"]  # not the notebook's SVG output
+    assert page.count("could not be shown") == len(hostile)
     assert_inert(page)
 
 

@@ -7,6 +7,8 @@ and the scaffolds' (tests/test_scaffold.py).
 
 from __future__ import annotations
 
+import base64
+
 import dataclasses
 import textwrap
 import time
@@ -173,7 +175,10 @@ def test_q_learning_is_trained_and_its_table_evaluated_by_the_grader() -> None:
     assert attempt["evaluation"]["episodes"] == 20 and attempt["training"]["episodes"] == 400
     assert first.details["graded_mean"] == 1.0 and first.details["top_threshold"] == 0.9
     assert first.details["protocol"]["name"] == "tabular_td"
-    assert first.artifacts and first.artifacts[0].mime == "image/png"
+    (curve,) = first.artifacts
+    svg = base64.b64decode(curve.data_b64).decode()
+    assert curve.mime == "image/svg+xml" and svg.startswith("<svg") and "<polyline" in svg
+    assert svg.count('stroke-dasharray="6 4" stroke-width="1"') == 2  # one dashed line per threshold
     assert "meets 2 of 2 thresholds" in first.output
 
 

@@ -53,3 +53,39 @@ def test_a_batch_and_its_report_import_no_plotting_or_ml_library() -> None:
             "print(sorted(m for m in ('matplotlib', 'torch', 'gymnasium') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120)
     assert out.stdout.strip() == "[]", out.stdout + out.stderr
+
+
+def _points(svg: str) -> list[list[tuple[float, float]]]:
+    return [[tuple(map(float, p.split(","))) for p in pts.split()]
+            for pts in re.findall(r'<polyline points="([^"]*)"', svg)]
+
+
+def test_line_chart_draws_every_value_threshold_and_marker_inside_the_plot() -> None:
+    import xml.etree.ElementTree as ET
+
+    values = [0.0, 10.0, float("nan"), 30.0, 20.0]
+    svg = svgcharts.line_chart([svgcharts.Series("return", range(1, 6), values)], title='Q & <"CEM">',
+                               xlabel="episode", ylabel="return", hlines=[25.0, 40.0], vline=4)
+    ET.fromstring(svg)  # a well-formed document, for an <img src="data:image/svg+xml;...">
+    assert 'aria-label="Q &amp; &lt;&quot;CEM&quot;&gt;"' in svg and "<CEM>" not in svg
+    (line,) = _points(svg)
+    assert len(line) == 4  # the NaN is a gap, not a point
+    xs, ys = [x for x, _ in line], [y for _, y in line]
+    assert xs == sorted(xs) and ys[0] > ys[1] > ys[3] > ys[2]  # SVG's y grows downwards: 0 < 10 < 20 < 30
+    dashed = re.findall(r'<line x1="60" x2="624" y1="([-\d.]+)"[^>]*stroke-dasharray="6 4"', svg)
+    assert len(dashed) == 2 and float(dashed[1]) < min(ys)  # 40 drawn above the highest value, inside the plot
+    assert float(dashed[1]) >= 52 and ">thresholds</text>" in svg and 'stroke-dasharray="2 3"' in svg
+
+
+def test_a_long_curve_is_thinned_but_keeps_its_extremes() -> None:
+    values = [float(i % 97) for i in range(20_000)]
+    values[12_345] = 500.0
+    svg = svgcharts.line_chart([svgcharts.Series("r", range(20_000), values)], title="t", xlabel="x", ylabel="y")
+    (line,) = _points(svg)
+    assert len(line) <= 4 * 600 and len(svg) < 100_000
+    top = min(y for _, y in line)
+    assert sum(1 for _, y in line if y == top) == 1  # the one spike survives the thinning
+    assert svg == svgcharts.line_chart([svgcharts.Series("r", range(20_000), values)], title="t", xlabel="x",
+                                       ylabel="y")
+    empty = svgcharts.line_chart([svgcharts.Series("r", [], [])], title="t", xlabel="x", ylabel="y")
+    assert "<polyline" not in empty and empty.startswith("<svg")

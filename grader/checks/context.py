@@ -187,13 +187,17 @@ class CheckContext:
         """Add a line to the check's output (hidden checks' output is not shown to students)."""
         self.messages.append(str(message))
 
-    def artifact(self, name: str, png: bytes, caption: str = "") -> None:
-        """Attach a PNG (a learning curve, say) to the feedback page."""
+    def artifact(self, name: str, data: bytes, caption: str = "", *, mime: str = "image/png") -> None:
+        """Attach an image (a learning curve, say) to the feedback page.
+
+        ``mime`` is ``image/png``, ``image/jpeg``, ``image/gif`` or ``image/svg+xml``; the page shows only
+        data that is what its type says (an SVG only if it holds nothing but shapes and text).
+        """
         import base64  # noqa: PLC0415
 
         from grader.results import Artifact  # noqa: PLC0415
 
-        self.artifacts.append(Artifact(name, "image/png", base64.b64encode(png).decode(), caption))
+        self.artifacts.append(Artifact(name, mime, base64.b64encode(data).decode(), caption))
 
     # Primitives that hide expected values in hidden checks.
 

@@ -158,7 +158,7 @@ class TabularCEM:
                              ctx=ctx, env_kwargs=self.env_kwargs, who="the greedy policy of your CEM table")
         training = {"iterations": self.n_iterations, "env_steps": budget.used, "batch_mean_return": _round(curve),
                     "elite_pairs": elites}
-        add_curve(ctx, f"cem_{self.env}_seed{seed}.png", curve, title=f"Tabular CEM on {self.env} (seed {seed}): "
+        add_curve(ctx, f"cem_{self.env}_seed{seed}.svg", curve, title=f"Tabular CEM on {self.env} (seed {seed}): "
                   f"greedy evaluation {ev.mean:.2f}", xlabel=f"CEM iteration ({self.n_sessions} sessions)",
                   ylabel="mean session reward", thresholds=self.thresholds, caption=f"Mean reward of the "
                   f"{self.n_sessions} sampled sessions per iteration. Dashed lines: the thresholds "
@@ -277,7 +277,7 @@ class WeightsCEM:
         training = {"iterations": len(curve), "reached_target_at": reached, "env_steps": budget.used,
                     "population_mean_return": _round(curve), "final_mu": _round(final_mu, 5),
                     "final_sigma": _round(sigma, 5)}
-        add_curve(ctx, f"weights_cem_seed{seed}.png", curve, title=f"CEM over linear-policy weights on {self.env} "
+        add_curve(ctx, f"weights_cem_seed{seed}.svg", curve, title=f"CEM over linear-policy weights on {self.env} "
                   f"(seed {seed}): evaluation of mu {ev.mean:.1f}", xlabel=f"CEM iteration (population "
                   f"{self.population})", ylabel="mean population return", thresholds=self.thresholds, marker=reached,
                   caption=f"Mean return of the {self.population} sampled weight vectors per iteration; training "
@@ -433,7 +433,7 @@ class MlpCEM:
             f"did not reach the target {self.target:g} in {self.max_iterations} iterations"
         training = {"iterations": len(curve), "reached_target_at": reached, "env_steps": budget.used,
                     "batch_mean_return": _round(curve), "last_loss": losses}
-        add_curve(ctx, f"mlp_cem_seed{seed}.png", curve, title=f"Approximate CEM on {self.env} (seed {seed}): greedy "
+        add_curve(ctx, f"mlp_cem_seed{seed}.svg", curve, title=f"Approximate CEM on {self.env} (seed {seed}): greedy "
                   f"evaluation {ev.mean:.1f}", xlabel=f"CEM iteration ({self.n_sessions} sessions)",
                   ylabel="mean session return", thresholds=self.thresholds, marker=reached, caption=f"Mean return of "
                   f"the {self.n_sessions} sampled sessions per iteration; training {stop}. Dashed lines: the "

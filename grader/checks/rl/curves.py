@@ -1,4 +1,9 @@
-"""Learning curves with the thresholds drawn in, for the feedback page."""
+"""Learning curves with the thresholds drawn in, for the feedback page.
+
+:func:`add_curve` draws SVG (:func:`grader.svgcharts.line_chart`): a few milliseconds a curve, the same
+bytes on every machine. :func:`learning_curve_png` stays for authors who want a raster image from
+matplotlib (0.8 s for a grader's first figure).
+"""
 
 from __future__ import annotations
 
@@ -8,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["add_curve", "learning_curve_png"]
+__all__ = ["add_curve", "learning_curve_png", "learning_curve_svg"]
 
 
 def learning_curve_png(values: Sequence[float], *, title: str, xlabel: str = "iteration", ylabel: str = "return",
@@ -26,7 +31,7 @@ def learning_curve_png(values: Sequence[float], *, title: str, xlabel: str = "it
     if smooth and len(values) >= smooth:
         kernel = np.ones(smooth) / smooth
         ax.plot(x[smooth - 1:], np.convolve(values, kernel, mode="valid"), lw=2, label=f"mean of last {smooth}")
-    bars = [] if threshold is None else ([threshold] if isinstance(threshold, (int, float)) else list(threshold))
+    bars = _bars(threshold)
     for t in bars:
         ax.axhline(t, color="tab:red", ls="--", lw=1)
     if bars:
@@ -45,11 +50,32 @@ def learning_curve_png(values: Sequence[float], *, title: str, xlabel: str = "it
     return buf.getvalue()
 
 
+def _bars(threshold: float | Sequence[float] | None) -> list[float]:
+    if threshold is None:
+        return []
+    return [float(t) for t in threshold] if isinstance(threshold, Sequence) else [float(threshold)]
+
+
+def learning_curve_svg(values: Sequence[float], *, title: str, xlabel: str = "iteration", ylabel: str = "return",
+                       threshold: float | Sequence[float] | None = None, smooth: int = 0,
+                       marker: int | None = None) -> bytes:
+    """The curve of :func:`learning_curve_png` as an SVG document (UTF-8)."""
+    from grader.svgcharts import Series, line_chart  # noqa: PLC0415
+
+    y = [float(v) for v in values]
+    x = list(range(1, len(y) + 1))
+    series = [Series(ylabel, x, y, width=1.0, opacity=0.6 if smooth else 1.0)]
+    if smooth and len(y) >= smooth:
+        mean = np.convolve(np.asarray(y, dtype=float), np.ones(smooth) / smooth, mode="valid")
+        series.append(Series(f"mean of last {smooth}", x[smooth - 1:], mean.tolist(), color="#bc4c00", width=2.0))
+    return line_chart(series, title=title, xlabel=xlabel, ylabel=ylabel, hlines=_bars(threshold),
+                      vline=marker, vline_label="snapshot graded").encode()
+
+
 def add_curve(ctx: Any, name: str, values: Sequence[float], *, title: str, xlabel: str, ylabel: str,
               thresholds: Sequence[float] | float | None, caption: str, smooth: int = 0,
               marker: int | None = None) -> None:
-    """Attach a learning curve (PNG) to the check's feedback."""
-    png = learning_curve_png(list(values), title=title, xlabel=xlabel, ylabel=ylabel,
-                             threshold=list(thresholds) if isinstance(thresholds, Sequence) else thresholds,
+    """Attach a learning curve (SVG) to the check's feedback."""
+    svg = learning_curve_svg(list(values), title=title, xlabel=xlabel, ylabel=ylabel, threshold=thresholds,
                              smooth=smooth, marker=marker)
-    ctx.artifact(name, png, caption)
+    ctx.artifact(name, svg, caption, mime="image/svg+xml")

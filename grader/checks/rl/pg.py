@@ -161,7 +161,7 @@ class Reinforce:
                      "that best moment was evaluated. ")
         attempt_no = number
         title = "REINFORCE with a baseline" if self.baseline else "REINFORCE"
-        add_curve(ctx, f"learning_curve_attempt_{attempt_no}.png", returns,
+        add_curve(ctx, f"learning_curve_attempt_{attempt_no}.svg", returns,
                   title=f"{title} on {self.env}: attempt {attempt_no} (seed {seed})", xlabel="training episode",
                   ylabel="training return", thresholds=self.target, smooth=self.window, marker=best_at,
                   caption=f"Training returns of attempt {attempt_no}, the target {self.target:g} (dashed) and the "

@@ -109,7 +109,7 @@ class TabularTD:
             f"epsilon-greedy (epsilon {self.eval_epsilon:g}, random actions drawn by the grader)"
         training = {"episodes": len(returns), "env_steps": budget.used,
                     "last_100_mean": round(float(np.mean(returns[-100:])), 3)}
-        add_curve(ctx, f"{self.agent}_{self.env}_seed{seed}.png", returns,
+        add_curve(ctx, f"{self.agent}_{self.env}_seed{seed}.svg", returns,
                   title=f"{self.agent} on {self.env} (seed {seed}): {mode.split(maxsplit=1)[0]} evaluation "
                   f"{ev.mean:.2f}",
                   xlabel="training episode", ylabel="episode return", smooth=50 if len(returns) >= 50 else 0,
