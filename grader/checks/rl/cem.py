@@ -312,7 +312,10 @@ def _probabilities(raw: Any, n: int, n_actions: int, who: str) -> np.ndarray:
     probs = as_array(raw, what=f"{who}(states)")
     if probs.shape != (n, n_actions):
         raise CheckFailed(f"{who}(states) should return shape ({n}, {n_actions}), got {probs.shape}.")
-    if not np.isfinite(probs).all() or (probs < 0).any() or not np.allclose(probs.sum(axis=1), 1.0, atol=1e-4):
+    # np.allclose(sums, 1.0, atol=1e-4) written out (|sum - 1| <= atol + rtol): allclose's generality
+    # was a tenth of the grader's time in a CEM check, which asks this of every step's batch.
+    if not np.isfinite(probs).all() or (probs < 0).any() or \
+            not (np.abs(probs.sum(axis=1) - 1.0) <= 1e-4 + 1e-5).all():
         raise CheckFailed(f"{who}(states) should return probability rows (non-negative, summing to 1), got "
                           f"{describe(probs)}.")
     return probs

@@ -147,8 +147,8 @@ def _steps_together(raw: Any) -> bool:
 
 def _cartpole_step(envs: list[FastEnv], active: Sequence[int], actions: Sequence[int]) -> list[Step] | None:
     """CartPoleEnv.step for many environments at once (``None``: leave it to each environment)."""
-    chosen = [int(a) for a in actions]
-    if any(a not in (0, 1) for a in chosen):
+    chosen = np.asarray(actions)
+    if chosen.dtype.kind not in "iub" or ((chosen != 0) & (chosen != 1)).any():
         return None
     raws = [envs[i]._raw for i in active]
     if any(r.state is None or r.steps_beyond_terminated is not None for r in raws):
@@ -157,7 +157,7 @@ def _cartpole_step(envs: list[FastEnv], active: Sequence[int], actions: Sequence
     state = np.array([r.state for r in raws], dtype=np.float64)
     x, x_dot, theta, theta_dot = state[:, 0], state[:, 1], state[:, 2], state[:, 3]
     # gymnasium.envs.classic_control.cartpole.CartPoleEnv.step, the same operations in the same order.
-    force = np.where(np.asarray(chosen) == 1, c.force_mag, -c.force_mag)
+    force = np.where(chosen == 1, c.force_mag, -c.force_mag)
     costheta = np.cos(theta)
     sintheta = np.sin(theta)
     temp = (force + c.polemass_length * np.square(theta_dot) * sintheta) / c.total_mass
