@@ -420,3 +420,85 @@ def test_cartpole_episodes_stepped_together_are_bit_for_bit_gymnasiums() -> None
     pool[1].reset(seed=2)
     with pytest.raises(AssertionError, match="invalid"):
         step_all(pool, [0, 1], [1, 2])
+
+
+def test_a_cartpole_batch_is_bit_for_bit_gymnasiums_and_writes_its_state_back() -> None:
+    """CartPoleBatch (lockstep loops' array stepping): every observation and end as gymnasium's CartPoleEnv.step
+    gives them, over 160 long episodes; after sync() each environment holds gymnasium's state and step count."""
+    from grader.checks.rl.fastenv import CartPoleBatch, fast_env_pool
+    from grader.envs import make_env
+
+    n = 40
+    pool = fast_env_pool("CartPole-v1", n)
+    real = [make_env("CartPole-v1", 0) for _ in range(n)]
+    rng = np.random.default_rng(11)
+    steps = 0
+    for round_ in range(4):
+        seeds = [int(s) for s in rng.integers(0, 2**31 - 1, n)]
+        for fast, env, seed in zip(pool, real, seeds, strict=True):
+            fast.reset(seed=seed)
+            env.reset(seed=seed)
+        together = CartPoleBatch(pool)
+        active = np.arange(n)
+        noise = 0.02 * (round_ + 1)
+        while active.size:
+            state = [real[i].unwrapped.state for i in active]
+            actions = np.array([int((s[2] + 0.5 * s[3] > 0) ^ (rng.random() < noise)) for s in state])
+            obs, terminated, truncated = together.step(active, actions)
+            for j, i in enumerate(active):
+                want = real[i].step(int(actions[j]))
+                steps += 1
+                assert obs[j].tobytes() == want[0].tobytes()
+                assert (bool(terminated[j]), bool(truncated[j])) == (bool(want[2]), bool(want[3]))
+            active = active[~(terminated | truncated)]
+        together.sync()
+        for fast, env in zip(pool, real, strict=True):
+            assert fast.env.unwrapped.state.tobytes() == env.unwrapped.state.tobytes()
+            assert fast.env.unwrapped.steps_beyond_terminated == env.unwrapped.steps_beyond_terminated
+            assert fast._t == env._elapsed_steps
+    assert steps > 20_000
+    with pytest.raises(ValueError, match="just reset"):
+        CartPoleBatch(pool)  # every episode of the last round ended, some terminated
+    for i, fast in enumerate(pool):
+        fast.reset(seed=i)
+    with pytest.raises(ValueError, match="0 or 1"):
+        CartPoleBatch(pool).step(np.arange(2), np.array([1, 2]))
+    assert not CartPoleBatch.fits(fast_env_pool("Taxi-v4", 3))
+
+
+def test_lockstep_sessions_on_arrays_give_the_sessions_of_the_loop_over_episodes(monkeypatch: pytest.MonkeyPatch
+                                                                                ) -> None:
+    """MlpCEM's sessions: with CartPoleBatch and with step_all's loop, the same states, actions and returns."""
+    from grader.checks.rl import cem
+    from grader.checks.rl.budget import StepBudget
+    from grader.checks.rl.fastenv import CartPoleBatch, fast_env_pool
+
+    class Ctx:
+        deadline = float("inf")
+        budget = None
+
+        def check_time(self) -> None:
+            pass
+
+    def run() -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray, int]:
+        rng = np.random.default_rng(3)
+        weights = np.array([0.3, 1.0, 4.0, 2.0])
+
+        def act(batch: np.ndarray) -> np.ndarray:
+            p = 1 / (1 + np.exp(-(batch @ weights)))
+            return (rng.random(len(batch)) < p).astype(np.int64)
+
+        budget = StepBudget(Ctx(), 10**7)
+        states, actions, returns = cem.lockstep_sessions(Ctx(), fast_env_pool("CartPole-v1", 30), list(range(30)), act,
+                                                         budget)
+        return states, actions, returns, budget.used
+
+    together = run()
+    monkeypatch.setattr(CartPoleBatch, "fits", staticmethod(lambda envs: False))
+    one_by_one = run()
+    assert together[3] == one_by_one[3] > 30 * 20
+    np.testing.assert_array_equal(together[2], one_by_one[2])
+    assert len(together[0]) == len(one_by_one[0]) == 30
+    for a, b, c, d in zip(together[0], one_by_one[0], together[1], one_by_one[1], strict=True):
+        assert a.dtype == b.dtype == np.float32 and a.tobytes() == b.tobytes()
+        assert c.dtype == d.dtype == np.int64 and c.tobytes() == d.tobytes()

@@ -33,7 +33,7 @@ from grader.checks.rl.budget import StepBudget
 from grader.checks.rl.calls import StudentSide
 from grader.checks.rl.curves import add_curve
 from grader.checks.rl.evaluation import EvalResult, evaluate_policy, greedy_from_probs, greedy_from_table
-from grader.checks.rl.fastenv import fast_env_pool, step_all
+from grader.checks.rl.fastenv import CartPoleBatch, fast_env_pool, per_episode, step_all
 from grader.checks.rl.tabular import TabularModel
 from grader.envs import episode_seeds
 from grader.seeding import derive_seed
@@ -332,6 +332,8 @@ def lockstep_sessions(ctx: Any, envs: list[Any], seeds: Sequence[int], act: Call
     """Play one episode per env (grader side), asking ``act`` for all running episodes at once."""
     n = len(envs)
     obs = [env.reset(seed=s)[0] for env, s in zip(envs, seeds, strict=True)]
+    if CartPoleBatch.fits(envs):
+        return _lockstep_together(CartPoleBatch(envs), obs, act, budget)
     states: list[list[np.ndarray]] = [[] for _ in range(n)]
     actions: list[list[int]] = [[] for _ in range(n)]
     returns = np.zeros(n)
@@ -351,6 +353,30 @@ def lockstep_sessions(ctx: Any, envs: list[Any], seeds: Sequence[int], act: Call
                 still.append(i)
         active = still
     return [np.stack(s) for s in states], [np.asarray(a, dtype=np.int64) for a in actions], returns
+
+
+def _lockstep_together(together: CartPoleBatch, first: list[np.ndarray], act: Callable[[np.ndarray], np.ndarray],
+                       budget: StepBudget) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
+    """:func:`lockstep_sessions` on a :class:`CartPoleBatch`: the same sessions, with no loop over episodes."""
+    n = len(first)
+    obs = np.asarray(np.stack(first), dtype=np.float32)
+    returns = np.zeros(n)
+    active = np.arange(n)
+    steps: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (episodes, their observations, actions)
+    try:
+        while active.size:
+            batch = obs[active]
+            chosen = np.asarray(act(batch)).astype(np.int64)
+            budget.spend(len(active))
+            obs[active], terminated, truncated = together.step(active, chosen)
+            steps.append((active, batch, chosen))
+            returns[active] += 1.0  # CartPole's reward, 1.0 at every step
+            active = active[~(terminated | truncated)]
+    finally:
+        together.sync()
+    episodes = [a for a, _, _ in steps]
+    return (per_episode(episodes, [b for _, b, _ in steps], n), per_episode(episodes, [c for _, _, c in steps], n),
+            returns)
 
 
 @dataclass(frozen=True)

@@ -97,7 +97,7 @@ def evaluate_policy(act: PolicyQuery, env_id: str, seed: int, n_episodes: int = 
         who: how to name the policy in error messages.
         max_steps: extra cap on steps per episode (on top of the env's own limit).
     """
-    from grader.checks.rl.fastenv import fast_env_pool, step_all  # noqa: PLC0415 - fastenv builds on this module
+    from grader.checks.rl.fastenv import CartPoleBatch, fast_env_pool, step_all  # noqa: PLC0415 - builds on this
 
     started = time.monotonic()
     seeds = episode_seeds(seed, n_episodes)
@@ -105,8 +105,27 @@ def evaluate_policy(act: PolicyQuery, env_id: str, seed: int, n_episodes: int = 
     obs = [env.reset(seed=s)[0] for env, s in zip(envs, seeds, strict=True)]
     returns = np.zeros(n_episodes)
     lengths = np.zeros(n_episodes, dtype=np.int64)
-    active = list(range(n_episodes))
     space = envs[0].action_space
+    if CartPoleBatch.fits(envs):
+        together = CartPoleBatch(envs)
+        batch_obs = np.stack([np.asarray(o) for o in obs])
+        running = np.arange(n_episodes)
+        try:
+            while running.size:
+                if ctx is not None:
+                    ctx.check_time()
+                actions = validate_actions(act(batch_obs[running]), space, len(running), who=who)
+                batch_obs[running], terminated, truncated = together.step(running, actions)
+                returns[running] += 1.0  # CartPole's reward, 1.0 at every step
+                lengths[running] += 1
+                ended = terminated | truncated
+                if max_steps is not None:
+                    ended |= lengths[running] >= max_steps
+                running = running[~ended]
+        finally:
+            together.sync()
+        return EvalResult(returns, lengths, seeds, time.monotonic() - started)
+    active = list(range(n_episodes))
     while active:
         if ctx is not None:
             ctx.check_time()

@@ -38,7 +38,7 @@ from grader.checks.rl.tabular import TabularModel
 from grader.envs import make_env
 from grader.seeding import derive_seed
 
-__all__ = ["FastEnv", "fast_env_pool", "step_all"]
+__all__ = ["CartPoleBatch", "FastEnv", "fast_env_pool", "per_episode", "step_all"]
 
 
 class FastEnv:
@@ -181,6 +181,81 @@ def _cartpole_step(envs: list[FastEnv], active: Sequence[int], actions: Sequence
         env._t += 1
         out.append((obs[j], 1.0, terminated[j], env._limit is not None and env._t >= env._limit))
     return out
+
+
+class CartPoleBatch:
+    """The CartPole episodes of a pool, just reset, stepped as one array until :meth:`sync`.
+
+    :func:`step_all` gathers every environment's state and writes each back at every step; a lockstep loop
+    that only ever steps the running episodes of one batch keeps them here instead: the state of all
+    of them in one array, the same arithmetic as ``CartPoleEnv.step`` (so the same bits). :meth:`sync`
+    writes the states, step counts and ends back into the environments.
+    """
+
+    def __init__(self, envs: Sequence[FastEnv]) -> None:
+        raws = [env._raw for env in envs]
+        if not envs or not all(env.steps_together for env in envs) or \
+                any(r.state is None or r.steps_beyond_terminated is not None for r in raws):
+            raise ValueError("a CartPoleBatch needs CartPole environments of a fast pool, each just reset")
+        self.envs = list(envs)
+        self._c = raws[0]
+        self.state = np.array([r.state for r in raws], dtype=np.float64)
+        self.t = np.array([env._t for env in envs], dtype=np.int64)
+        self.ended = np.zeros(len(envs), dtype=bool)
+        self.limit = envs[0]._limit
+
+    @staticmethod
+    def fits(envs: Sequence[Any]) -> bool:
+        """Whether ``envs`` (a fast pool) can be stepped as a :class:`CartPoleBatch` once reset."""
+        return len(envs) > 1 and all(getattr(env, "steps_together", False) for env in envs)
+
+    def step(self, rows: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Step the episodes ``rows`` (running ones) with ``actions`` (0 or 1 each): float32 observations,
+        terminated and truncated flags; every reward is 1.0, as CartPole's is up to and at its end."""
+        chosen = np.asarray(actions)
+        if chosen.shape != rows.shape or chosen.dtype.kind not in "iub" or ((chosen != 0) & (chosen != 1)).any():
+            raise ValueError(f"CartPole actions are 0 or 1, one per running episode; got {chosen!r}")
+        if self.ended[rows].any():
+            raise ValueError("an episode of a CartPoleBatch was stepped past its end")
+        c = self._c
+        state = self.state[rows]
+        x, x_dot, theta, theta_dot = state[:, 0], state[:, 1], state[:, 2], state[:, 3]
+        # gymnasium.envs.classic_control.cartpole.CartPoleEnv.step, the same operations in the same order
+        # (as _cartpole_step below).
+        force = np.where(chosen == 1, c.force_mag, -c.force_mag)
+        costheta = np.cos(theta)
+        sintheta = np.sin(theta)
+        temp = (force + c.polemass_length * np.square(theta_dot) * sintheta) / c.total_mass
+        thetaacc = (c.gravity * sintheta - costheta * temp) / (
+            c.length * (4.0 / 3.0 - c.masspole * np.square(costheta) / c.total_mass))
+        xacc = temp - c.polemass_length * thetaacc * costheta / c.total_mass
+        x = x + c.tau * x_dot
+        x_dot = x_dot + c.tau * xacc
+        theta = theta + c.tau * theta_dot
+        theta_dot = theta_dot + c.tau * thetaacc
+        new = np.stack((x, x_dot, theta, theta_dot), axis=1)
+        terminated = ((x < -c.x_threshold) | (x > c.x_threshold) | (theta < -c.theta_threshold_radians)
+                      | (theta > c.theta_threshold_radians))
+        self.state[rows] = new
+        self.t[rows] += 1
+        self.ended[rows] = terminated
+        truncated = self.t[rows] >= self.limit if self.limit is not None else np.zeros(len(rows), dtype=bool)
+        return new.astype(np.float32), terminated, truncated
+
+    def sync(self) -> None:
+        """Write every episode's state, step count and end back into its environment."""
+        for i, env in enumerate(self.envs):
+            env._raw.state = self.state[i].copy()
+            env._raw.steps_beyond_terminated = 0 if self.ended[i] else None
+            env._t = int(self.t[i])
+
+
+def per_episode(episodes: Sequence[np.ndarray], values: Sequence[np.ndarray], n: int) -> list[np.ndarray]:
+    """Regroup what a lockstep loop logged step by step (``values[k][j]`` belongs to episode
+    ``episodes[k][j]``) into one array per episode ``0..n-1``, each in the order its steps were played."""
+    episode = np.concatenate(episodes)
+    order = np.argsort(episode, kind="stable")
+    return np.split(np.concatenate(values)[order], np.cumsum(np.bincount(episode, minlength=n))[:-1])
 
 
 def fast_env_pool(env_id: str, n: int, env_kwargs: dict[str, Any] | None = None) -> list[FastEnv]:
