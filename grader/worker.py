@@ -162,13 +162,15 @@ def format_student_traceback(exc: BaseException) -> list[str]:
     return lines
 
 
-def _exc_info(exc: BaseException) -> dict[str, Any]:
+def _message(exc: BaseException) -> str:
     try:
-        evalue = str(exc)
+        return str(exc)[:4000]
     except Exception:  # noqa: BLE001 - a student exception's __str__ may raise
-        evalue = "<unprintable>"
-    return {"ename": type(exc).__name__, "evalue": evalue[:4000],
-            "traceback": format_student_traceback(exc)}
+        return "<unprintable>"
+
+
+def _exc_info(exc: BaseException) -> dict[str, Any]:
+    return {"ename": type(exc).__name__, "evalue": _message(exc), "traceback": format_student_traceback(exc)}
 
 
 class Worker:
@@ -463,6 +465,13 @@ def _make_shell(sink: _OutputSink) -> Any:
 
         def showindentationerror(self) -> None:
             self.showsyntaxerror()
+
+        def _format_exception_for_storage(self, exception: BaseException, *args: Any, **kwargs: Any
+                                          ) -> dict[str, Any]:  # noqa: ARG002
+            # IPython formats every exception of a cell a second time, with its verbose traceback, for the
+            # history it keeps (disabled here): half a sandbox's CPU time on notebooks whose test cells
+            # fail. What is shown is showtraceback's; the history gets the exception's name and message.
+            return {"ename": type(exception).__name__, "evalue": _message(exception), "traceback": []}
 
         def system(self, cmd: str) -> None:  # noqa: ARG002
             raise RefusedCommand(SHELL_REFUSED)

@@ -196,6 +196,23 @@ def test_the_first_cell_finds_a_fresh_shell_after_the_zygotes_warm_up(grader: As
     assert nb.cells[0].execution_count == 1
 
 
+def test_a_failing_cell_is_formatted_once_for_the_student_not_again_for_ipythons_history(
+        grader: AssignmentGrader, subs: Path) -> None:
+    """IPython would format every exception a second time, verbosely, for a history that is disabled (half
+    a sandbox's CPU time on notebooks whose test cells fail): the student's traceback is the only one made."""
+    count = ("ip = get_ipython()\ncalls = []\nreal = ip.InteractiveTB.structured_traceback\n"
+             "ip.InteractiveTB.structured_traceback = lambda *a, **k: calls.append(1) or real(*a, **k)")
+    fail = "def inner(x):\n    assert x > 1, 'x is too small'\n\ninner(0)"
+    report = "print(len(calls), ip.history_manager.exceptions)"
+    result = grade(grader, subs, "formatted_once", [count, fail, report, RIGHT_ADD, ANSWER])
+    nb = nbformat.from_dict(result.executed_notebook)
+    (error,) = [o for o in nb.cells[1].outputs if o.output_type == "error"]
+    assert (error.ename, error.evalue) == ("AssertionError", "x is too small")
+    assert any("inner(0)" in line for line in error.traceback) and any("assert x > 1" in line for line in error.traceback)
+    (printed,) = [o.text for o in nb.cells[2].outputs if o.output_type == "stream"]
+    assert printed == "0 {2: {'ename': 'AssertionError', 'evalue': 'x is too small', 'traceback': []}}\n"
+
+
 @pytest.mark.parametrize("which", ["solution", "half right"])
 def test_grading_twice_gives_comparable_equal_results(grader: AssignmentGrader, assignment: Assignment, subs: Path,
                                                       which: str) -> None:
