@@ -145,16 +145,9 @@ def _steps_together(raw: Any) -> bool:
             and raw.render_mode is None)
 
 
-def _cartpole_step(envs: list[FastEnv], active: Sequence[int], actions: Sequence[int]) -> list[Step] | None:
-    """CartPoleEnv.step for many environments at once (``None``: leave it to each environment)."""
-    chosen = np.asarray(actions)
-    if chosen.dtype.kind not in "iub" or ((chosen != 0) & (chosen != 1)).any():
-        return None
-    raws = [envs[i]._raw for i in active]
-    if any(r.state is None or r.steps_beyond_terminated is not None for r in raws):
-        return None
-    c = raws[0]
-    state = np.array([r.state for r in raws], dtype=np.float64)
+def _cartpole_physics(c: Any, state: np.ndarray, chosen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One step of CartPoles in ``state`` (rows of x, x_dot, theta, theta_dot) under actions ``chosen`` (0 or 1)
+    with the constants of environment ``c``: the new states and which episodes terminated."""
     x, x_dot, theta, theta_dot = state[:, 0], state[:, 1], state[:, 2], state[:, 3]
     # gymnasium.envs.classic_control.cartpole.CartPoleEnv.step, the same operations in the same order.
     force = np.where(chosen == 1, c.force_mag, -c.force_mag)
@@ -168,9 +161,21 @@ def _cartpole_step(envs: list[FastEnv], active: Sequence[int], actions: Sequence
     x_dot = x_dot + c.tau * xacc
     theta = theta + c.tau * theta_dot
     theta_dot = theta_dot + c.tau * thetaacc
-    new = np.stack((x, x_dot, theta, theta_dot), axis=1)
     terminated = ((x < -c.x_threshold) | (x > c.x_threshold) | (theta < -c.theta_threshold_radians)
-                  | (theta > c.theta_threshold_radians)).tolist()
+                  | (theta > c.theta_threshold_radians))
+    return np.stack((x, x_dot, theta, theta_dot), axis=1), terminated
+
+
+def _cartpole_step(envs: list[FastEnv], active: Sequence[int], actions: Sequence[int]) -> list[Step] | None:
+    """CartPoleEnv.step for many environments at once (``None``: leave it to each environment)."""
+    chosen = np.asarray(actions)
+    if chosen.dtype.kind not in "iub" or ((chosen != 0) & (chosen != 1)).any():
+        return None
+    raws = [envs[i]._raw for i in active]
+    if any(r.state is None or r.steps_beyond_terminated is not None for r in raws):
+        return None
+    new, ended = _cartpole_physics(raws[0], np.array([r.state for r in raws], dtype=np.float64), chosen)
+    terminated = ended.tolist()
     obs = new.astype(np.float32)
     out: list[Step] = []
     for j, i in enumerate(active):
@@ -217,25 +222,7 @@ class CartPoleBatch:
             raise ValueError(f"CartPole actions are 0 or 1, one per running episode; got {chosen!r}")
         if self.ended[rows].any():
             raise ValueError("an episode of a CartPoleBatch was stepped past its end")
-        c = self._c
-        state = self.state[rows]
-        x, x_dot, theta, theta_dot = state[:, 0], state[:, 1], state[:, 2], state[:, 3]
-        # gymnasium.envs.classic_control.cartpole.CartPoleEnv.step, the same operations in the same order
-        # (as _cartpole_step below).
-        force = np.where(chosen == 1, c.force_mag, -c.force_mag)
-        costheta = np.cos(theta)
-        sintheta = np.sin(theta)
-        temp = (force + c.polemass_length * np.square(theta_dot) * sintheta) / c.total_mass
-        thetaacc = (c.gravity * sintheta - costheta * temp) / (
-            c.length * (4.0 / 3.0 - c.masspole * np.square(costheta) / c.total_mass))
-        xacc = temp - c.polemass_length * thetaacc * costheta / c.total_mass
-        x = x + c.tau * x_dot
-        x_dot = x_dot + c.tau * xacc
-        theta = theta + c.tau * theta_dot
-        theta_dot = theta_dot + c.tau * thetaacc
-        new = np.stack((x, x_dot, theta, theta_dot), axis=1)
-        terminated = ((x < -c.x_threshold) | (x > c.x_threshold) | (theta < -c.theta_threshold_radians)
-                      | (theta > c.theta_threshold_radians))
+        new, terminated = _cartpole_physics(self._c, self.state[rows], chosen)
         self.state[rows] = new
         self.t[rows] += 1
         self.ended[rows] = terminated
