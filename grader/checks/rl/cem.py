@@ -33,7 +33,7 @@ from grader.checks.rl.budget import StepBudget
 from grader.checks.rl.calls import StudentSide
 from grader.checks.rl.curves import add_curve
 from grader.checks.rl.evaluation import EvalResult, evaluate_policy, greedy_from_probs, greedy_from_table
-from grader.checks.rl.fastenv import CartPoleBatch, fast_env_pool, per_episode, step_all
+from grader.checks.rl.fastenv import CartPoleBatch, fast_env_pool, step_all
 from grader.checks.rl.tabular import TabularModel
 from grader.envs import episode_seeds
 from grader.seeding import derive_seed
@@ -358,25 +358,14 @@ def lockstep_sessions(ctx: Any, envs: list[Any], seeds: Sequence[int], act: Call
 def _lockstep_together(together: CartPoleBatch, first: list[np.ndarray], act: Callable[[np.ndarray], np.ndarray],
                        budget: StepBudget) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
     """:func:`lockstep_sessions` on a :class:`CartPoleBatch`: the same sessions, with no loop over episodes."""
-    n = len(first)
-    obs = np.asarray(np.stack(first), dtype=np.float32)
-    returns = np.zeros(n)
-    active = np.arange(n)
-    steps: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (episodes, their observations, actions)
-    try:
-        while active.size:
-            batch = obs[active]
-            chosen = np.asarray(act(batch)).astype(np.int64)
-            budget.spend(len(active))
-            obs[active], terminated, truncated = together.step(active, chosen)
-            steps.append((active, batch, chosen))
-            returns[active] += 1.0  # CartPole's reward, 1.0 at every step
-            active = active[~(terminated | truncated)]
-    finally:
-        together.sync()
-    episodes = [a for a, _, _ in steps]
-    return (per_episode(episodes, [b for _, b, _ in steps], n), per_episode(episodes, [c for _, _, c in steps], n),
-            returns)
+
+    def choose(batch: np.ndarray) -> np.ndarray:
+        chosen = np.asarray(act(batch)).astype(np.int64)
+        budget.spend(len(batch))
+        return chosen
+
+    lengths, states, actions = together.play(first, choose)
+    return states, actions, lengths.astype(np.float64)  # CartPole's return: 1.0 a step
 
 
 @dataclass(frozen=True)

@@ -103,28 +103,19 @@ def evaluate_policy(act: PolicyQuery, env_id: str, seed: int, n_episodes: int = 
     seeds = episode_seeds(seed, n_episodes)
     envs = fast_env_pool(env_id, n_episodes, env_kwargs)
     obs = [env.reset(seed=s)[0] for env, s in zip(envs, seeds, strict=True)]
-    returns = np.zeros(n_episodes)
-    lengths = np.zeros(n_episodes, dtype=np.int64)
     space = envs[0].action_space
     if CartPoleBatch.fits(envs):
-        together = CartPoleBatch(envs)
-        batch_obs = np.stack([np.asarray(o) for o in obs])
-        running = np.arange(n_episodes)
-        try:
-            while running.size:
-                if ctx is not None:
-                    ctx.check_time()
-                actions = validate_actions(act(batch_obs[running]), space, len(running), who=who)
-                batch_obs[running], terminated, truncated = together.step(running, actions)
-                returns[running] += 1.0  # CartPole's reward, 1.0 at every step
-                lengths[running] += 1
-                ended = terminated | truncated
-                if max_steps is not None:
-                    ended |= lengths[running] >= max_steps
-                running = running[~ended]
-        finally:
-            together.sync()
-        return EvalResult(returns, lengths, seeds, time.monotonic() - started)
+
+        def choose(batch: np.ndarray) -> np.ndarray:
+            if ctx is not None:
+                ctx.check_time()
+            return validate_actions(act(batch), space, len(batch), who=who)
+
+        lengths, _, _ = CartPoleBatch(envs).play(obs, choose, record=False, max_steps=max_steps)
+        # CartPole's return: 1.0 a step.
+        return EvalResult(lengths.astype(np.float64), lengths, seeds, time.monotonic() - started)
+    returns = np.zeros(n_episodes)
+    lengths = np.zeros(n_episodes, dtype=np.int64)
     active = list(range(n_episodes))
     while active:
         if ctx is not None:

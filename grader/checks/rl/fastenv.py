@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import functools
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -228,6 +228,41 @@ class CartPoleBatch:
         self.ended[rows] = terminated
         truncated = self.t[rows] >= self.limit if self.limit is not None else np.zeros(len(rows), dtype=bool)
         return new.astype(np.float32), terminated, truncated
+
+    def play(self, first: Sequence[Any], choose: Callable[[np.ndarray], Any], *, record: bool = True,
+             max_steps: int | None = None) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]:
+        """Play every episode to its end from its first observation, then :meth:`sync`.
+
+        ``choose(observations)`` gets the float32 observations of the running episodes and gives one action
+        each (the caller validates them, spends its budget, looks at its clock). Returns each episode's
+        length (its return too: CartPole pays 1.0 a step, its last included) and, with ``record``, each
+        episode's observations and actions in the order they were played (empty lists without).
+        ``max_steps`` ends an episode after that many steps besides its own ends.
+        """
+        n = len(self.envs)
+        obs = np.stack([np.asarray(o) for o in first]).astype(np.float32)
+        lengths = np.zeros(n, dtype=np.int64)
+        running = np.arange(n)
+        steps: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (episodes, their observations, actions)
+        try:
+            while running.size:
+                batch = obs[running]
+                chosen = np.asarray(choose(batch))
+                obs[running], terminated, truncated = self.step(running, chosen)
+                if record:
+                    steps.append((running, batch, chosen))
+                lengths[running] += 1
+                ended = terminated | truncated
+                if max_steps is not None:
+                    ended |= lengths[running] >= max_steps
+                running = running[~ended]
+        finally:
+            self.sync()
+        if not record:
+            return lengths, [], []
+        episodes = [r for r, _, _ in steps]
+        return (lengths, per_episode(episodes, [b for _, b, _ in steps], n),
+                per_episode(episodes, [c for _, _, c in steps], n))
 
     def sync(self) -> None:
         """Write every episode's state, step count and end back into its environment."""

@@ -31,7 +31,7 @@ from grader.checks.rl.budget import StepBudget
 from grader.checks.rl.calls import StudentSide
 from grader.checks.rl.curves import add_curve
 from grader.checks.rl.evaluation import evaluate_policy, greedy_from_probs
-from grader.checks.rl.fastenv import CartPoleBatch, fast_env_pool, per_episode, step_all
+from grader.checks.rl.fastenv import CartPoleBatch, fast_env_pool, step_all
 from grader.envs import validate_actions
 from grader.seeding import derive_seed
 from grader.wire import Ref
@@ -117,27 +117,17 @@ class Reinforce:
     def _rollout_together(self, side: StudentSide, together: CartPoleBatch, first: list[np.ndarray],
                           budget: StepBudget, trained: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """:meth:`_rollout` on a :class:`CartPoleBatch`: the same episodes, with no loop over them."""
-        n = len(first)
-        obs = np.stack(first).astype(np.float32)
-        active = np.arange(n)
         space = together.envs[0].action_space
         names = [self.predict, self.sample]
-        where = f"In the grader's training, episodes {trained + 1} to {trained + n}"
-        steps: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (episodes, their observations, actions)
-        try:
-            while active.size:
-                batch = obs[active]
-                chosen = side.call("pg_act", Ref(self.predict), Ref(self.sample), names, batch, where=where)
-                chosen = validate_actions(chosen, space, len(active), who=f"{self.sample}({self.predict}(states))")
-                budget.spend(len(active))
-                obs[active], terminated, truncated = together.step(active, chosen)
-                steps.append((active, batch, chosen))
-                active = active[~(terminated | truncated)]
-        finally:
-            together.sync()
-        episodes = [a for a, _, _ in steps]
-        states = per_episode(episodes, [b for _, b, _ in steps], n)
-        actions = per_episode(episodes, [c for _, _, c in steps], n)
+        where = f"In the grader's training, episodes {trained + 1} to {trained + len(first)}"
+
+        def choose(batch: np.ndarray) -> np.ndarray:
+            chosen = side.call("pg_act", Ref(self.predict), Ref(self.sample), names, batch, where=where)
+            chosen = validate_actions(chosen, space, len(batch), who=f"{self.sample}({self.predict}(states))")
+            budget.spend(len(batch))
+            return chosen
+
+        _lengths, states, actions = together.play(first, choose)
         # CartPole's reward is 1.0 at every step, its last included.
         return [(s, a, np.ones(len(a), dtype=np.float32)) for s, a in zip(states, actions, strict=True)]
 
