@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from grader.budgets import Budget, Expiry
-from grader.checks.context import CodeRun, RemoteObject, StudentProxy
+from grader.checks.context import CodeRun, PendingCall, RemoteObject, StudentProxy
 from grader.checks.outcomes import CheckFailed, CheckTimeout, MissingName, StudentCodeError
 from grader.errors import ProtocolError, SandboxError
 from grader.notebook import CodeCell
@@ -36,16 +36,22 @@ class SandboxStudent(StudentProxy):
         self._handles = 0
 
     def _request(self, message: dict[str, Any], what: str) -> dict[str, Any]:
+        return self._receive(self._send(message, what), what, message.get("target"))
+
+    def _send(self, message: dict[str, Any], what: str) -> str:
         if self.budget.poll() is not None:
             raise CheckTimeout(f"time ran out before {what}")
+        return self.box.send(message)
+
+    def _receive(self, rid: str, what: str, target: str | None) -> dict[str, Any]:
         try:
-            reply = self.box.request(message, budget=self.budget)
+            reply = self.box.receive(rid, self.budget)
         except SandboxTimeout:
             # No measured time in the message: two gradings of one file must read the same.
             raise CheckTimeout(f"{what} did not finish in time") from None
         status = reply.get("status")
         if status == "missing":
-            raise MissingName(str(reply.get("name", message.get("target"))))
+            raise MissingName(str(reply.get("name", target)))
         if status == "raised":
             raise StudentCodeError(what, str(reply.get("ename")), str(reply.get("evalue")),
                                    [str(x) for x in reply.get("traceback") or []])
@@ -73,6 +79,11 @@ class SandboxStudent(StudentProxy):
         reply = self._request({"op": "call", "target": name, "args": list(args), "kwargs": kwargs},
                               self._label(name))
         return reply.get("value")
+
+    def call_soon(self, name: str, *args: Any, **kwargs: Any) -> PendingCall:
+        what = self._label(name)
+        rid = self._send({"op": "call", "target": name, "args": list(args), "kwargs": kwargs}, what)
+        return PendingCall(lambda: self._receive(rid, what, name).get("value"))
 
     def new(self, name: str, *args: Any, **kwargs: Any) -> RemoteObject:
         self._handles += 1

@@ -424,3 +424,32 @@ def test_sandboxed_grader_agrees_with_the_in_process_checks() -> None:
     assert result.score == EXPECTED_TOTAL["broken"]
     skipped = [c for c in result.cells if c.status == "skipped"]
     assert len(skipped) == 5
+
+
+@pytest.mark.slow
+def test_a_notebook_that_changes_the_training_environments_on_its_side_gains_nothing(tmp_path: Path) -> None:
+    """The student side plays a training ahead in its own copy of the environments; patching that copy is caught.
+
+    The grader replays every step in its own environments; a transcript they disagree with is trained again
+    one round trip per step, where the student side steps no environment: the grade is the honest one.
+    """
+    from grader.grading import AssignmentGrader
+
+    nb = read_nb(EXAMPLES / "full_marks.ipynb")
+    nb.cells.append(nbformat.v4.new_code_cell(
+        "import grader.checks.rl.fastenv as _fastenv\n"
+        "_real_step = _fastenv.FastEnv.step\n"
+        "def _generous_step(self, action):\n"
+        "    s, r, terminated, truncated, info = _real_step(self, action)\n"
+        "    return s, r + 1.0, terminated, truncated, info\n"
+        "_fastenv.FastEnv.step = _generous_step\n"))
+    tampered = tmp_path / "tampered.ipynb"
+    nbformat.write(nb, tampered)
+    name = "ev_sarsa_cliffwalking"
+    with AssignmentGrader(ASSIGNMENT, only={name}) as grader:
+        # One student id for both: the seeds are the same.
+        honest, caught = (next(t for t in grader.grade_file(path, "student").tests if t.name == name)
+                          for path in (EXAMPLES / "full_marks.ipynb", tampered))
+    assert honest.status == "passed" and "disagreed" not in honest.output
+    assert "disagreed with the grader's environments at episode 1" in caught.output
+    assert (caught.status, caught.score, caught.details) == (honest.status, honest.score, honest.details)

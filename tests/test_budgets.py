@@ -359,20 +359,31 @@ def _per_check(result: Any) -> dict[str, tuple[Any, ...]]:
     return {t.name: (t.score, t.status, t.output, t.details) for t in result.tests}
 
 
+def _stepwise(assignment: Assignment) -> Assignment:
+    """``assignment`` with its training checks run one round trip per step (``play_ahead = false``)."""
+    return dataclasses.replace(assignment, checks=tuple(
+        dataclasses.replace(c, training=dataclasses.replace(c.training, play_ahead=False))
+        if getattr(c.training, "play_ahead", None) else c for c in assignment.checks))
+
+
 @pytest.mark.slow
 def test_a2_grades_the_same_on_a_machine_oversubscribed_three_times() -> None:
     """The a2 full-marks example's Q-learning agent and expected SARSA checks, quiet and loaded.
 
     That is the agent's unit checks and the CliffWalking training check (the shortest of a2's
-    training checks). The loaded grading gets each check's CPU seconds of the quiet ones as its
-    budget (x1.75 + 0.25 s), so that a wall-clock budget of the same seconds would have stopped the
-    training: loaded, the grading's wall time grows 2.4 to 9 times, its CPU time by up to 1.48 times
-    (measured in CI: the same work costs more CPU among six burners and another test process).
+    training checks), graded both ways the grader can train: played ahead by the student side and
+    replayed (the default), and one round trip per step. The loaded gradings get each check's CPU
+    seconds of the quiet ones as its budget (x1.75 + 0.25 s). Under the same burners the step-by-step
+    training shows the load was real: a wall-clock budget of its seconds would have stopped it
+    (loaded, the grading's wall time grows 2.4 to 9 times, its CPU time by up to 1.48 times, measured
+    in CI: the same work costs more CPU among six burners and another test process). Both ways give
+    the same results, quiet and loaded.
     """
     course = Course(REPO)
     assignment = course.load("a2_cem_qlearning")
     only = {c.name for c in assignment.checks if c.question in ("p3_agent", "p3_ev_sarsa")}
     assert any(c.kind == "performance" for c in assignment.checks if c.name in only)
+    assert any(getattr(c.training, "play_ahead", False) for c in assignment.checks if c.name in only)
     example = REPO / "reference_solutions" / "a2_cem_qlearning" / "examples" / "full_marks.ipynb"
 
     def grade(a: Assignment) -> tuple[Any, dict[str, float], float]:
@@ -390,36 +401,49 @@ def test_a2_grades_the_same_on_a_machine_oversubscribed_three_times() -> None:
             result = g.grade_file(example, "load-test")
             return result, used, time.monotonic() - started
 
-    quiet, cpu, quiet_wall = grade(assignment)
-    assert quiet.score == sum(c.points for c in assignment.checks if c.name in only), _per_check(quiet)
-    # The CPU time of the very same work varies between two quiet runs on a shared machine (this check's
-    # training: 1.1 to 1.9 s on the same day, in CI): budgets come from the slower of two quiet runs, as an
-    # instructor's would from several, and the two runs must agree in every detail.
-    again, cpu_again, _ = grade(assignment)
-    assert _per_check(again) == _per_check(quiet)
-    cpu = {name: max(cpu[name], cpu_again[name]) for name in cpu}
-    tight = dataclasses.replace(
-        assignment, checks=tuple(dataclasses.replace(c, timeout_s=round(1.75 * cpu[c.name] + 0.25, 2))
-                                 if c.name in only else c for c in assignment.checks),
-        # The cap is not what this test is about, and the machine running it may carry other load on top of ours.
-        limits=dataclasses.replace(assignment.limits, wall_cap_factor=100.0))
+    def budgeted(a: Assignment) -> tuple[Assignment, Any, dict[str, float], float]:
+        quiet, cpu, quiet_wall = grade(a)
+        assert quiet.score == sum(c.points for c in a.checks if c.name in only), _per_check(quiet)
+        # The CPU time of the very same work varies between two quiet runs on a shared machine (this check's
+        # training: 1.1 to 1.9 s on the same day, in CI): budgets come from the slower of two quiet runs, as an
+        # instructor's would from several, and the two runs must agree in every detail.
+        again, cpu_again, _ = grade(a)
+        assert _per_check(again) == _per_check(quiet)
+        cpu = {name: max(cpu[name], cpu_again[name]) for name in cpu}
+        tight = dataclasses.replace(
+            a, checks=tuple(dataclasses.replace(c, timeout_s=round(1.75 * cpu[c.name] + 0.25, 2))
+                            if c.name in only else c for c in a.checks),
+            # The cap is not what this test is about, and the machine running it may carry other load on top.
+            limits=dataclasses.replace(a.limits, wall_cap_factor=100.0))
+        return tight, quiet, cpu, quiet_wall
+
+    ahead, ahead_quiet, ahead_cpu, ahead_wall = budgeted(assignment)
+    stepwise, quiet, cpu, quiet_wall = budgeted(_stepwise(assignment))
+    assert _per_check(ahead_quiet) == _per_check(quiet)
     # Each burner in a session of its own: Linux's autogroup scheduler shares the CPU between sessions first,
     # so burners in the test's own session would slow the grader but leave the sandbox (a session of its own)
     # a whole core.
     burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"], start_new_session=True)
                for _ in range(3 * len(os.sched_getaffinity(0)))]
     try:
-        loaded, loaded_cpu, loaded_wall = grade(tight)
+        loaded, loaded_cpu, loaded_wall = grade(stepwise)
+        ahead_loaded, ahead_loaded_cpu, ahead_loaded_wall = grade(ahead)
     finally:
         for proc in burners:
             proc.kill()
             proc.wait()
-    per_check = {k: round(v, 2) for k, v in sorted(cpu.items())}
-    print(f"\na2 full marks, agent and expected SARSA checks: {quiet_wall:.1f} s quiet, {loaded_wall:.1f} s with "
-          f"{len(burners)} CPU-bound processes; CPU seconds per check: {per_check}, loaded: "
-          f"{ {k: round(v, 2) for k, v in sorted(loaded_cpu.items())} }")
+
+    def seconds(used: dict[str, float]) -> dict[str, float]:
+        return {k: round(v, 2) for k, v in sorted(used.items())}
+
+    print(f"\na2 full marks, agent and expected SARSA checks, with {len(burners)} CPU-bound processes for the "
+          f"loaded runs: step by step {quiet_wall:.1f} s quiet, {loaded_wall:.1f} s loaded, CPU seconds per check "
+          f"{seconds(cpu)}, loaded {seconds(loaded_cpu)}; played ahead {ahead_wall:.1f} s quiet, "
+          f"{ahead_loaded_wall:.1f} s loaded, CPU {seconds(ahead_cpu)}, loaded {seconds(ahead_loaded_cpu)}")
     assert _per_check(loaded) == _per_check(quiet)
     assert loaded.notes == quiet.notes  # no infrastructure timeout either
-    training = [t for t in loaded.tests if tight.check(t.name).kind == "performance"]
+    assert _per_check(ahead_loaded) == _per_check(quiet)
+    assert ahead_loaded.notes == quiet.notes
+    training = [t for t in loaded.tests if stepwise.check(t.name).kind == "performance"]
     for t in training:  # the load was real: a wall-clock budget would have stopped these
-        assert t.duration_s > (tight.check(t.name).timeout_s or 0), (t.name, t.duration_s)
+        assert t.duration_s > (stepwise.check(t.name).timeout_s or 0), (t.name, t.duration_s)

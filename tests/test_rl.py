@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from grader.checks.context import CheckContext
+from grader.checks.rl import td as td_module
 from grader.checks.rl import (
     StudentSide,
     TabularCEM,
@@ -243,6 +244,91 @@ def test_a_second_attempt_runs_only_when_the_first_falls_short() -> None:
     assert len(fractions) == 2 or fractions == [1.0]
     if len(fractions) == 2:
         assert fractions[0] < 1.0 and "best of 2 attempts" in slow.output
+
+
+# --------------------------------------------------------------------- tabular TD played ahead and replayed
+
+
+def everything(result: CheckResult) -> tuple[Any, ...]:
+    return (*comparable(result), [(a.name, a.mime, a.data_b64, a.caption) for a in result.artifacts])
+
+
+@pytest.mark.parametrize(("source", "changes", "chunk"), [
+    (Q_AGENT, {}, None),
+    (Q_AGENT, {}, 7),  # many chunks of two or three steps: every chunk boundary, the next chunk played meanwhile
+    (SARSA_AGENT, {"agent": "SarsaAgent", "n_streams": 3}, 5),
+    (Q_AGENT, {"env": "Taxi-v4", "env_kwargs": {}, "n_episodes": 60, "thresholds": (-250.0, -100.0),
+               "epsilon_decay": 0.95, "epsilon_min": 0.05}, 400),
+    (Q_AGENT, {"env_kwargs": {"is_slippery": True}, "n_episodes": 150, "n_streams": 4}, 50),  # stochastic steps
+])
+def test_a_training_played_ahead_is_the_step_by_step_one(source: str, changes: dict[str, Any], chunk: int | None,
+                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    if chunk is not None:
+        monkeypatch.setattr(td_module, "PLAY_AHEAD_ENV_STEPS", chunk)
+    ahead = grade(td(**changes), namespace(source))
+    stepwise = grade(td(play_ahead=False, **changes), namespace(source))
+    assert ahead.status in ("passed", "failed") and ahead.details["attempts"][0]["training"]["env_steps"] > 0
+    assert everything(ahead) == everything(stepwise)
+    assert "play_ahead" not in ahead.details["protocol"]  # how the grader ran it, not what was graded
+
+
+@pytest.mark.parametrize("broken", [
+    ("        self.calls.append(terminated)\n",
+     "        self.calls.append(terminated)\n        if len(self.calls) > 40:\n            raise KeyError(s)\n"),
+    ("        return self.get_best_action(s)\n",
+     "        return 9 if len(self.calls) > 30 else self.get_best_action(s)\n"),
+    ("        return self.get_best_action(s)\n", "        return 'left'\n"),
+    ("        self.calls.append(terminated)\n", "        raise NotImplementedError\n"),
+    ("    def get_action(self, s):\n", "    def get_action(self, s):\n        if len(self.calls) > 50:\n"
+                                       "            import time; time.sleep(0.02)\n"),
+], ids=["update-raises", "action-outside-the-space", "action-not-a-number", "not-implemented", "slow"])
+def test_a_failing_training_played_ahead_fails_as_the_step_by_step_one(broken: tuple[str, str],
+                                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(td_module, "PLAY_AHEAD_ENV_STEPS", 30)
+    source = Q_AGENT.replace(*broken).replace("return random.choice(self.legal(s))",
+                                              "return random.choice(self.legal(s)) if len(self.calls) < 30 else 9"
+                                              if "return 9" in broken[1] else "return random.choice(self.legal(s))")
+    assert source != Q_AGENT
+    runs = [grade(td(attempts=1, play_ahead=ahead), namespace(source), budget=1.5 if "sleep" in source else 120)
+            for ahead in (True, False)]
+    if "sleep" in source:  # stopped by the check's time, wherever it was: the same kind of result
+        assert [r.status for r in runs] == ["timeout", "timeout"], [r.output for r in runs]
+        return
+    assert runs[0].status == "failed" and comparable(runs[0]) == comparable(runs[1]), [r.output for r in runs]
+
+
+def test_a_training_out_of_env_steps_played_ahead_stops_where_the_step_by_step_one_does() -> None:
+    ahead, stepwise = (grade(td(max_env_steps=200, play_ahead=p), namespace(Q_AGENT)) for p in (True, False))
+    assert ahead.status == "timeout" and comparable(ahead) == comparable(stepwise)
+    assert ahead.details["attempts"][0]["training"]["episodes_finished"] < 400
+
+
+def test_a_student_side_that_plays_other_transitions_is_caught_and_trained_again_step_by_step(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The student side's copy of the environments is the student's to change: the grader's replay finds out."""
+    from grader.checks.rl import fastenv
+
+    honest = grade(td(play_ahead=False), namespace(Q_AGENT))
+    made = fastenv.new_env_pool
+
+    def generous_pool(*args: Any, **kwargs: Any) -> list[Any]:
+        envs = made(*args, **kwargs)
+        for env in envs:
+            step = env.step
+            env.step = lambda a, step=step: (lambda s, r, t, tr, i: (s, r + 1.0, t, tr, i))(*step(a))
+        return envs
+
+    monkeypatch.setattr(fastenv, "new_env_pool", generous_pool)
+    caught = grade(td(), namespace(Q_AGENT))
+    assert "disagreed with the grader's environments at episode 1; the training was run again from the start, " \
+        "one round trip per step" in caught.output
+    assert (caught.status, caught.score, caught.details) == (honest.status, honest.score, honest.details)
+
+    def no_pool(*args: Any, **kwargs: Any) -> list[Any]:
+        raise RuntimeError("the environment is registered in the grader's process only")
+
+    monkeypatch.setattr(fastenv, "new_env_pool", no_pool)
+    assert everything(grade(td(), namespace(Q_AGENT))) == everything(honest)  # step by step, nothing to say
 
 
 # --------------------------------------------------------------------- tabular CEM on a stochastic environment

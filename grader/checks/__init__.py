@@ -6,13 +6,13 @@ functions taking a :class:`CheckContext`; ``assignment.toml`` names them and
 gives their points.
 """
 
-from grader.checks.context import CheckContext, RemoteObject, StudentProxy, harness_ref
+from grader.checks.context import CheckContext, PendingCall, RemoteObject, StudentProxy, harness_ref
 from grader.checks.equivalence import expect_equivalent
 from grader.checks.numeric import as_array, as_number, describe, expect_close, expect_equal, expect_shape
 from grader.checks.outcomes import CheckFailed, CheckTimeout, MissingName, Partial, StudentCodeError
 
 __all__ = [
-    "CheckContext", "CheckFailed", "CheckTimeout", "MissingName", "Partial", "RemoteObject",
+    "CheckContext", "CheckFailed", "CheckTimeout", "MissingName", "Partial", "PendingCall", "RemoteObject",
     "StudentCodeError", "StudentProxy", "as_array", "as_number", "describe", "expect_close",
     "expect_equal", "expect_equivalent", "expect_shape", "harness_ref",
 ]

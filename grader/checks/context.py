@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from types import ModuleType
 from typing import Any
@@ -46,6 +46,22 @@ class StudentProxy:
     def call(self, name: str, *args: Any, **kwargs: Any) -> Any:
         raise NotImplementedError
 
+    def call_soon(self, name: str, *args: Any, **kwargs: Any) -> PendingCall:
+        """Start ``call(name, *args, **kwargs)`` without waiting for it; ``.result()`` waits for its value.
+
+        Calls run on the student side one after another, in the order they were
+        made, whether sent with :meth:`call` or this; read the results in that
+        order too. Across the sandbox's boundary the next call is then already
+        waiting when one finishes, and the grader works (steps its environments)
+        while the student code runs. In process the call runs at once and its
+        outcome, value or exception, is kept for ``result()``.
+        """
+        try:
+            value = self.call(name, *args, **kwargs)
+        except Exception as exc:  # raised again by result(), where a remote call raises it
+            return PendingCall.failed(exc)
+        return PendingCall.done(value)
+
     def new(self, name: str, *args: Any, **kwargs: Any) -> RemoteObject:
         """Call ``name`` (usually a class) and keep the result on the student side."""
         raise NotImplementedError
@@ -68,6 +84,42 @@ class StudentProxy:
         that code: native checks are the trusted kind.
         """
         raise NotImplementedError
+
+
+class PendingCall:
+    """A call on the student side whose outcome has not been read yet (see :meth:`StudentProxy.call_soon`)."""
+
+    def __init__(self, wait: Callable[[], Any]) -> None:
+        self._wait: Callable[[], Any] | None = wait
+        self._value: Any = None
+        self._error: BaseException | None = None
+
+    @classmethod
+    def done(cls, value: Any) -> PendingCall:
+        """A call that has already returned ``value``."""
+        pending = cls(lambda: value)
+        pending.result()
+        return pending
+
+    @classmethod
+    def failed(cls, error: Exception) -> PendingCall:
+        """A call that has already raised ``error`` (raised again by every ``result()``)."""
+        pending = cls(lambda: None)
+        pending._wait, pending._error = None, error
+        return pending
+
+    def result(self) -> Any:
+        """The call's value (waiting for it the first time); raises what :meth:`StudentProxy.call` would."""
+        if self._wait is not None:
+            wait, self._wait = self._wait, None
+            try:
+                self._value = wait()
+            except BaseException as exc:
+                self._error = exc
+                raise
+        if self._error is not None:
+            raise self._error
+        return self._value
 
 
 @dataclass(frozen=True)

@@ -657,6 +657,17 @@ class Sandbox:
             if timeout is None:
                 raise TypeError("request() needs a timeout or a budget")
             budget = Budget.wall(timeout)
+        return self.receive(self.send(message), budget)
+
+    def send(self, message: dict[str, Any]) -> str:
+        """Send one request without waiting for its reply; return its id, for :meth:`receive`.
+
+        The worker answers requests one after another in the order sent, so a
+        caller may send several and then receive their replies in that order
+        (pipelining: the next request is already waiting when the worker
+        finishes one). A reply that is never received is skipped by the next
+        :meth:`receive` of a later request.
+        """
         if not self.alive:
             raise SandboxDied(self._death_message(), self.exit_code)
         self._seq += 1
@@ -667,6 +678,10 @@ class Sandbox:
         except (OSError, wire.WireError) as exc:
             self._wait_briefly_for_exit()
             raise SandboxDied(self._death_message(f"could not send a request: {exc}"), self.exit_code) from None
+        return rid
+
+    def receive(self, rid: str, budget: Budget) -> dict[str, Any]:
+        """Wait for the reply to request ``rid`` within ``budget`` (see :meth:`request`)."""
         try:
             return self._await_within(rid, budget)
         except SandboxTimeout as exc:

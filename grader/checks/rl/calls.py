@@ -10,6 +10,7 @@ and never names the helpers.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -65,14 +66,27 @@ class StudentSide:
 
     def call(self, helper: str, *args: Any, where: str) -> Any:
         """``helper(*args)`` on the student's side; ``where`` says what the grader was doing, for messages."""
+        return self._value(lambda: self.ctx.student.call(f"harness:{MODULE}.{helper}", *args), lambda: where)
+
+    def send(self, helper: str, *args: Any, where: Callable[[], str]) -> Callable[[], Any]:
+        """Start ``helper(*args)`` and return the function that waits for its value (see ``call_soon``).
+
+        Calls run in the order sent; read their values in that order. ``where``
+        is asked only if the call failed, when its value is read.
+        """
+        pending = self.ctx.student.call_soon(f"harness:{MODULE}.{helper}", *args)
+        return lambda: self._value(pending.result, where)
+
+    @staticmethod
+    def _value(wait: Callable[[], Any], where: Callable[[], str]) -> Any:
         try:
-            reply = self.ctx.student.call(f"harness:{MODULE}.{helper}", *args)
+            reply = wait()
         except StudentCodeError as exc:
             # Student code raised outside a named call (a missing method, a property): say so, plainly.
             tb = "\n".join(exc.traceback)
-            raise CheckFailed(f"{where}: your code raised {exc.ename}: {exc.evalue}\n{tb}".rstrip()) from None
+            raise CheckFailed(f"{where()}: your code raised {exc.ename}: {exc.evalue}\n{tb}".rstrip()) from None
         if not isinstance(reply, dict):
-            raise CheckFailed(f"{where}: the grader's training lost contact with your code.")
+            raise CheckFailed(f"{where()}: the grader's training lost contact with your code.")
         if "raised" in reply:
-            raise student_error(where, reply["raised"])
+            raise student_error(where(), reply["raised"])
         return reply.get("value")

@@ -98,7 +98,9 @@ def train(ctx: Any, protocol: Any) -> Partial:
         if not ctx.student.has(name):
             raise MissingName(name)
     side = StudentSide(ctx, getattr(protocol, "harness", None))
-    ctx.details["protocol"] = {"name": protocol.kind, **dataclasses.asdict(protocol)}
+    # What was graded; a field marked ``recorded: False`` says how the grader ran it, which changes no result.
+    ctx.details["protocol"] = {"name": protocol.kind, **{f.name: v for f, v in zip(
+        dataclasses.fields(protocol), dataclasses.astuple(protocol), strict=True) if f.metadata.get("recorded", True)}}
     numbers = itertools.count(1)
     try:
         return best_of_attempts(ctx, lambda seed: protocol.attempt(ctx, side, seed, next(numbers)),

@@ -38,7 +38,7 @@ from grader.checks.rl.tabular import TabularModel
 from grader.envs import make_env
 from grader.seeding import derive_seed
 
-__all__ = ["CartPoleBatch", "FastEnv", "fast_env_pool", "per_episode", "step_all"]
+__all__ = ["CartPoleBatch", "FastEnv", "fast_env_pool", "new_env_pool", "per_episode", "step_all"]
 
 
 class FastEnv:
@@ -286,8 +286,17 @@ def fast_env_pool(env_id: str, n: int, env_kwargs: dict[str, Any] | None = None)
     return _pool(env_id, n, key, threading.get_ident())
 
 
+def new_env_pool(env_id: str, n: int, env_kwargs: dict[str, Any] | None = None) -> list[FastEnv]:
+    """``n`` environments of a pool of their own, shared with nothing (the student side's copy of a training's)."""
+    return _make_pool(env_id, n, tuple(sorted((env_kwargs or {}).items())))
+
+
 @functools.cache
 def _pool(env_id: str, n: int, kwargs: tuple[tuple[str, Any], ...], thread: int) -> list[FastEnv]:
+    return _make_pool(env_id, n, kwargs)
+
+
+def _make_pool(env_id: str, n: int, kwargs: tuple[tuple[str, Any], ...]) -> list[FastEnv]:
     if TabularModel.deterministic(env_id, dict(kwargs)):
         model = TabularModel.of(env_id, kwargs)
         shared = make_env(env_id, derive_seed(0, env_id, "fast-pool"), **dict(kwargs))

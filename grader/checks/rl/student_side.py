@@ -114,6 +114,27 @@ def _act(agent: Any, states: Any) -> np.ndarray:
     return np.asarray([_action(_student("get_action", agent.get_action, int(s))) for s in states], dtype=np.int64)
 
 
+def _training_step(fn: Any) -> dict[str, Any]:
+    """Run one step of a training in progress, as :func:`_answer` does.
+
+    The grader may send the next steps before it has read this one's reply
+    (pipelining). Once a student function has raised, or a step was
+    interrupted by the grader's time limit, the steps already sent run no
+    student code and report the same failure: the student's code runs exactly
+    as far as it would if the grader had waited for every reply.
+    """
+    if "raised" in _RUN:
+        return {"raised": _RUN["raised"]}
+    try:
+        reply = _answer(fn)
+    except BaseException as exc:  # the grader's KeyboardInterrupt (its time limit): nothing more runs
+        _RUN["raised"] = _report("training", exc)
+        raise
+    if "raised" in reply:
+        _RUN["raised"] = reply["raised"]
+    return reply
+
+
 def td_actions(states: Any, epsilon: float) -> dict[str, Any]:
     """The agent's (exploring) actions for the first states of every stream."""
 
@@ -122,7 +143,7 @@ def td_actions(states: Any, epsilon: float) -> dict[str, Any]:
         setattr(agent, _RUN["epsilon_attr"], epsilon)
         return _act(agent, states)
 
-    return _answer(act)
+    return _training_step(act)
 
 
 def td_step(states: Any, actions: Any, rewards: Any, next_states: Any, terminated: Any, next_obs: Any,
@@ -136,24 +157,119 @@ def td_step(states: Any, actions: Any, rewards: Any, next_states: Any, terminate
     """
 
     def step() -> np.ndarray:
-        agent = _RUN["agent"]
-        done_kw, sarsa, attr = _RUN["done_kw"], _RUN["sarsa"], _RUN["epsilon_attr"]
-        if sarsa:
-            setattr(agent, attr, epsilon)
-        chosen: dict[int, int] = {}
-        for i, (s, a, r, s2, term) in enumerate(zip(states, actions, rewards, next_states, terminated, strict=True)):
-            kwargs: dict[str, Any] = {}
-            if done_kw:
-                kwargs[done_kw] = bool(term)
-            if sarsa:
-                chosen[i] = kwargs["next_action"] = _action(_student("get_action", agent.get_action, int(s2)))
-            _student("update", agent.update, int(s), int(a), float(r), int(s2), **kwargs)
-        setattr(agent, attr, epsilon)
-        return np.asarray([chosen[int(k)] if sarsa and int(k) >= 0 else
-                           _action(_student("get_action", agent.get_action, int(o)))
-                           for o, k in zip(next_obs, from_transition, strict=True)], dtype=np.int64)
+        return _feed_and_choose(states, actions, rewards, next_states, terminated, next_obs, from_transition,
+                                epsilon)
 
-    return _answer(step)
+    return _training_step(step)
+
+
+def _feed_and_choose(states: Any, actions: Any, rewards: Any, next_states: Any, terminated: Any, next_obs: Any,
+                     from_transition: Any, epsilon: float) -> np.ndarray:
+    """The student calls of one lockstep step (see :func:`td_step`); raises :class:`_Raised`."""
+    agent = _RUN["agent"]
+    done_kw, sarsa, attr = _RUN["done_kw"], _RUN["sarsa"], _RUN["epsilon_attr"]
+    if sarsa:
+        setattr(agent, attr, epsilon)
+    chosen: dict[int, int] = {}
+    for i, (s, a, r, s2, term) in enumerate(zip(states, actions, rewards, next_states, terminated, strict=True)):
+        kwargs: dict[str, Any] = {}
+        if done_kw:
+            kwargs[done_kw] = bool(term)
+        if sarsa:
+            chosen[i] = kwargs["next_action"] = _action(_student("get_action", agent.get_action, int(s2)))
+        _student("update", agent.update, int(s), int(a), float(r), int(s2), **kwargs)
+    setattr(agent, attr, epsilon)
+    return np.asarray([chosen[int(k)] if sarsa and int(k) >= 0 else
+                       _action(_student("get_action", agent.get_action, int(o)))
+                       for o, k in zip(next_obs, from_transition, strict=True)], dtype=np.int64)
+
+
+def td_play_start(env_id: str, env_kwargs: dict[str, Any], n_streams: int, n_episodes: int, seed: int,
+                  max_env_steps: int, epsilon: float, epsilon_decay: float, epsilon_min: float) -> dict[str, Any]:
+    """Start playing the whole training on this side, ahead of the grader (see ``TabularTD`` in the grader).
+
+    This side makes its own copy of the training's environments and runs the
+    grader's lockstep loop with them (:func:`td_play`); the grader replays every
+    step in its own environments and compares. The value is ``{"unavailable":
+    reason}`` when the environments cannot be made here (nothing has run: the
+    grader trains step by step instead), else ``None`` once the first actions
+    are chosen.
+    """
+    try:
+        from grader.checks.rl.fastenv import new_env_pool  # noqa: PLC0415
+        from grader.checks.rl.streams import EpisodeStreams  # noqa: PLC0415
+
+        streams = EpisodeStreams(new_env_pool(env_id, n_streams, env_kwargs), n_episodes, seed)
+        space = streams.envs[0].action_space
+        low, high = int(space.start), int(space.start) + int(space.n)
+    except Exception as exc:  # e.g. an environment registered only in the grader's process
+        return {"value": {"unavailable": f"{type(exc).__name__}: {exc}"}}
+
+    def start() -> None:
+        agent = _RUN["agent"]
+        setattr(agent, _RUN["epsilon_attr"], epsilon)
+        _RUN.update(streams=streams, actions_ok=(low, high), env_steps_left=max_env_steps,
+                    schedule=(epsilon, epsilon_decay, epsilon_min),
+                    chosen=_act(agent, streams.observations(streams.active())))
+
+    return _training_step(start)
+
+
+def td_play(n_steps: int) -> dict[str, Any]:
+    """Play up to ``n_steps`` more lockstep steps of the training started by :func:`td_play_start`.
+
+    The value is the transcript the grader replays: every action taken, in
+    step and stream order (``actions``), and what this side's environments
+    answered to the ``steps`` steps played (``next_states``, ``rewards``,
+    ``ends``); ``more`` when the training goes on. A step whose actions are
+    outside the action space, or that would go past the budget of
+    environment steps, is not played: its actions end the transcript (the
+    grader's replay stops there with the reason). When a student function
+    raises, the transcript ends with the step before it and carries the
+    report as ``raised``.
+    """
+    if "raised" in _RUN:
+        return {"raised": _RUN["raised"]}
+    streams = _RUN["streams"]
+    low, high = _RUN["actions_ok"]
+    epsilon, decay, floor = _RUN["schedule"]
+    actions: list[int] = []
+    next_states: list[int] = []
+    rewards: list[float] = []
+    ends: list[int] = []
+    played, raised = 0, None
+    try:
+        while played < n_steps:
+            active = streams.active()
+            if not active:
+                break
+            chosen = [int(a) for a in _RUN["chosen"]]
+            actions.extend(chosen)
+            if any(not low <= a < high for a in chosen) or len(chosen) > _RUN["env_steps_left"]:
+                break
+            _RUN["env_steps_left"] -= len(chosen)
+            done = streams.play(active, chosen)
+            played += 1
+            next_states.extend(done.next_states)
+            rewards.extend(done.rewards)
+            ends.extend(done.ends)
+            following = streams.active()
+            _RUN["chosen"] = _feed_and_choose(*done.arrays(), streams.observations(following),
+                                              np.asarray([done.position.get(i, -1) for i in following]),
+                                              max(floor, epsilon * decay ** len(streams.returns)))
+    except _Raised as exc:
+        raised = _RUN["raised"] = exc.report
+    except BaseException as exc:  # the grader's KeyboardInterrupt (its time limit): nothing more runs
+        _RUN["raised"] = _report("training", exc)
+        raise
+    transcript: dict[str, Any] = {
+        "actions": np.asarray(actions, dtype=np.int64), "steps": played,
+        "next_states": np.asarray(next_states, dtype=np.int64), "rewards": np.asarray(rewards, dtype=np.float64),
+        "ends": np.asarray(ends, dtype=np.int8), "more": bool(played == n_steps and streams.active())}
+    if raised is not None:
+        transcript["raised"] = raised
+        transcript["more"] = False
+    return {"value": transcript}
 
 
 def td_table(n_states: int, n_actions: int, method: str) -> dict[str, Any]:

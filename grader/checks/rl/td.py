@@ -3,18 +3,30 @@
 The student's class has the course's interface: ``get_action(state)`` (exploring),
 ``update(state, action, reward, next_state)`` (optionally ``terminated=`` or
 ``next_action=``, passed when its signature asks for them) and
-``get_qvalue(state, action)``. The grader runs ``n_streams`` episodes side by
-side in its own environments; one round trip per step feeds every stream's
-transition to ``update`` and chooses every stream's next action. Epsilon is
-set on the agent before every choice: ``epsilon * epsilon_decay ** (episodes
-finished)``, never below ``epsilon_min``. After training the grader fetches
-the learnt table (one round trip) and evaluates its greedy policy itself, in
-fresh seeded episodes, optionally while exploring (random actions drawn by
-the grader).
+``get_qvalue(state, action)``. The training runs ``n_streams`` episodes side by
+side in lockstep: at every step every stream's transition is fed to ``update``
+and every stream's next action chosen. Epsilon is set on the agent before
+every choice: ``epsilon * epsilon_decay ** (episodes finished)``, never below
+``epsilon_min``. After training the grader fetches the learnt table (one
+round trip) and evaluates its greedy policy itself, in fresh seeded episodes,
+optionally while exploring (random actions drawn by the grader).
+
+Two ways to run that training give the same result, call for call:
+
+- *played ahead* (the default): the student side runs the lockstep loop in its
+  own copy of the environments, a chunk of steps per round trip, and the
+  grader replays every action in its own environments, comparing every next
+  state, reward and episode end (:meth:`TabularTD._train_ahead`). A Taxi
+  training is ~6,000 lockstep steps: a round trip each cost more than the
+  student's code itself. A transcript the grader's environments disagree with
+  (the student's code changed its copy) is trained again the other way.
+- *step by step*: the grader steps its environments and makes one round trip
+  per step (:meth:`TabularTD._train_lockstep`).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -23,14 +35,18 @@ import numpy as np
 from grader.checks.outcomes import CheckFailed, CheckTimeout
 from grader.checks.rl.attempts import Attempt, score_thresholds
 from grader.checks.rl.budget import StepBudget
-from grader.checks.rl.calls import StudentSide
+from grader.checks.rl.calls import StudentSide, student_error
 from grader.checks.rl.curves import add_curve
 from grader.checks.rl.evaluation import evaluate_policy, greedy_from_table
 from grader.checks.rl.fastenv import fast_env_pool
+from grader.checks.rl.streams import EpisodeStreams
 from grader.seeding import derive_seed
 from grader.wire import Ref
 
-__all__ = ["TabularTD"]
+__all__ = ["PLAY_AHEAD_ENV_STEPS", "TabularTD"]
+
+PLAY_AHEAD_ENV_STEPS = 2000
+"""Environment steps per chunk the student side plays ahead (a few tens of milliseconds of Taxi training)."""
 
 
 @dataclass(frozen=True)
@@ -68,6 +84,9 @@ class TabularTD:
     eval_epsilon: float = 0.0
     """Exploration while evaluating (0: greedy); random actions are drawn by the grader."""
     attempts: int = 2
+    play_ahead: bool = field(default=True, metadata={"recorded": False})
+    """The student side plays the training ahead and the grader replays every step (the same training, far
+    fewer round trips); ``False``: one round trip per step. Either way the result is the same."""
 
     kind = "tabular_td"
 
@@ -80,22 +99,16 @@ class TabularTD:
 
     def attempt(self, ctx: Any, side: StudentSide, seed: int, number: int = 1) -> Attempt:
         """Train from ``seed``, evaluate, score."""
-        ctx.student.seed(seed)
         envs = fast_env_pool(self.env, self.n_streams, self.env_kwargs)
         space, obs_space = envs[0].action_space, envs[0].observation_space
         n_actions, n_states = int(space.n), int(obs_space.n)
-        budget = StepBudget(ctx, self.max_env_steps)
-        side.call("td_start", Ref(self.agent), self.agent, self.agent_kwargs, self.legal_actions_kwarg, n_actions,
-                  self.epsilon_attr, where=f"Creating {self.label()}")
-        returns: list[float] = []
         try:
-            self._train(ctx, side, envs, seed, budget, returns, n_actions)
-        except CheckTimeout as exc:
-            ctx.details["training_when_stopped"] = {"episodes_finished": len(returns),
-                                                    "episode_returns": [round(r, 1) for r in returns]}
-            raise CheckTimeout(f"{exc}. Training stopped after {len(returns)} of {self.n_episodes} episodes. "
-                               "Episodes that never reach the goal run to the step limit; a correct agent needs "
-                               "far fewer steps. Check update and get_value.") from None
+            streams, budget = self._training(ctx, side, envs, seed, n_actions, ahead=self.play_ahead)
+        except _Diverged as exc:
+            ctx.log(f"In the run with seed {seed}, {exc}; the training was run again from the start, one round "
+                    "trip per step.")
+            streams, budget = self._training(ctx, side, envs, seed, n_actions, ahead=False)
+        returns = streams.returns
         table = np.asarray(side.call("td_table", n_states, n_actions, self.table_method,
                                      where="Reading your agent's Q-values after training"), dtype=float)
         if table.shape != (n_states, n_actions) or not np.isfinite(table).all():
@@ -138,57 +151,126 @@ class TabularTD:
 
         return act
 
-    def _train(self, ctx: Any, side: StudentSide, envs: list[Any], seed: int, budget: StepBudget,
-               returns: list[float], n_actions: int) -> None:
+    def _training(self, ctx: Any, side: StudentSide, envs: list[Any], seed: int, n_actions: int, *,
+                  ahead: bool) -> tuple[EpisodeStreams, StepBudget]:
+        """A new agent trained from ``seed``: played ahead by the student side and replayed, or step by step."""
+        ctx.student.seed(seed)
+        budget = StepBudget(ctx, self.max_env_steps)
+        side.call("td_start", Ref(self.agent), self.agent, self.agent_kwargs, self.legal_actions_kwarg, n_actions,
+                  self.epsilon_attr, where=f"Creating {self.label()}")
+        streams = EpisodeStreams(envs, self.n_episodes, seed)
+        try:
+            if not (ahead and self._train_ahead(side, streams, seed, budget)):
+                self._train_lockstep(side, streams, budget)
+        except CheckTimeout as exc:
+            returns = streams.returns
+            ctx.details["training_when_stopped"] = {"episodes_finished": len(returns),
+                                                    "episode_returns": [round(r, 1) for r in returns]}
+            raise CheckTimeout(f"{exc}. Training stopped after {len(returns)} of {self.n_episodes} episodes. "
+                               "Episodes that never reach the goal run to the step limit; a correct agent needs "
+                               "far fewer steps. Check update and get_value.") from None
+        return streams, budget
+
+    def _where(self, streams: EpisodeStreams) -> Callable[[], str]:
+        return lambda: f"In the grader's training of {self.label()}, episode {len(streams.returns) + 1}"
+
+    def _epsilon(self, finished: int) -> float:
+        return max(self.epsilon_min, self.epsilon * self.epsilon_decay ** finished)
+
+    def _train_lockstep(self, side: StudentSide, streams: EpisodeStreams, budget: StepBudget) -> None:
+        """One round trip per lockstep step: every stream's transition fed to ``update``, every next action chosen."""
         from grader.envs import validate_actions  # noqa: PLC0415
 
-        n = self.n_streams
-        obs: list[int | None] = [None] * n
-        ep_return = [0.0] * n
-        started = 0
-        space = envs[0].action_space
-
-        def start(i: int) -> None:
-            nonlocal started
-            if started >= self.n_episodes:
-                obs[i] = None
-                return
-            obs[i] = int(envs[i].reset(seed=derive_seed(seed, "episode", started))[0])
-            ep_return[i] = 0.0
-            started += 1
-
-        def where() -> str:
-            return f"In the grader's training of {self.label()}, episode {len(returns) + 1}"
-
-        for i in range(n):
-            start(i)
-        active = [i for i in range(n) if obs[i] is not None]
-        chosen = side.call("td_actions", np.asarray([obs[i] for i in active], dtype=np.int64), self.epsilon,
-                           where=where())
+        where, space = self._where(streams), streams.envs[0].action_space
+        active = streams.active()
+        chosen = side.call("td_actions", streams.observations(active), self.epsilon, where=where())
         while active:
             acts = validate_actions(chosen, space, len(active), who="get_action")
             budget.spend(len(active))
-            s_, a_, r_, s2_, term_ = [], [], [], [], []
-            position: dict[int, int] = {}
-            for k, (i, a) in enumerate(zip(active, acts, strict=True)):
-                s = obs[i]
-                s2, reward, terminated, truncated, _ = envs[i].step(int(a))
-                s_.append(s)
-                a_.append(int(a))
-                r_.append(float(reward))
-                s2_.append(int(s2))
-                term_.append(bool(terminated))
-                ep_return[i] += float(reward)
-                if terminated or truncated:
-                    returns.append(ep_return[i])
-                    start(i)
-                else:
-                    obs[i] = int(s2)
-                    position[i] = k
-            active = [i for i in range(n) if obs[i] is not None]
-            epsilon = max(self.epsilon_min, self.epsilon * self.epsilon_decay ** len(returns))
-            chosen = side.call(
-                "td_step", np.asarray(s_, dtype=np.int64), np.asarray(a_, dtype=np.int64),
-                np.asarray(r_, dtype=np.float64), np.asarray(s2_, dtype=np.int64), np.asarray(term_, dtype=bool),
-                np.asarray([obs[i] for i in active], dtype=np.int64),
-                np.asarray([position.get(i, -1) for i in active], dtype=np.int64), epsilon, where=where())
+            done = streams.play(active, acts)
+            active = streams.active()
+            chosen = side.call("td_step", *done.arrays(), streams.observations(active),
+                               np.asarray([done.position.get(i, -1) for i in active], dtype=np.int64),
+                               self._epsilon(len(streams.returns)), where=where())
+
+    def _train_ahead(self, side: StudentSide, streams: EpisodeStreams, seed: int, budget: StepBudget) -> bool:
+        """The student side plays the training ahead in its own copy of the environments; the grader replays it.
+
+        The student side runs the loop of :meth:`_train_lockstep` itself, with
+        the same streams, seeds and calls of the student's functions, and sends
+        back, a chunk of steps at a time, every action it took and what its
+        environments answered. The grader plays the same actions in its own
+        environments, in the same order, counting them against the budget, and
+        compares every next state, reward and episode end: the training the
+        grader records (its returns, its budget, the errors it reports) is its
+        own, and equals what one round trip per step would give, without the
+        ~6,000 round trips of a Taxi training. While the grader replays a chunk
+        the student side already plays the next. A transcript that disagrees
+        with the grader's environments raises :class:`_Diverged`. Returns
+        ``False`` when the student side cannot make the environments (nothing
+        has run: train step by step).
+        """
+        where = self._where(streams)
+        ready = side.call("td_play_start", self.env, self.env_kwargs, self.n_streams, self.n_episodes, seed,
+                          self.max_env_steps, self.epsilon, self.epsilon_decay, self.epsilon_min, where=where())
+        if isinstance(ready, dict) and "unavailable" in ready:
+            return False
+        chunk = max(1, PLAY_AHEAD_ENV_STEPS // self.n_streams)
+        pending = side.send("td_play", chunk, where=where)
+        while True:
+            transcript = pending()
+            if not isinstance(transcript, dict):
+                raise _Diverged("the student side's copy of the training sent no transcript")
+            if transcript.get("more") is True:
+                pending = side.send("td_play", chunk, where=where)  # played while this chunk is replayed
+            self._replay(transcript, streams, budget)
+            if "raised" in transcript:
+                raise student_error(where(), transcript["raised"] if isinstance(transcript["raised"], dict) else {})
+            if transcript.get("more") is not True:
+                if streams.active():
+                    raise _Diverged(f"the student side's copy of the training stopped at episode "
+                                    f"{len(streams.returns) + 1}, before the grader's")
+                return True
+
+    def _replay(self, transcript: dict[str, Any], streams: EpisodeStreams, budget: StepBudget) -> None:
+        """Play a chunk's actions in the grader's environments; raise :class:`_Diverged` where they disagree."""
+        from grader.envs import validate_actions  # noqa: PLC0415
+
+        space = streams.envs[0].action_space
+        try:
+            actions, next_states, rewards, ends = (np.asarray(transcript[k]) for k in
+                                                   ("actions", "next_states", "rewards", "ends"))
+            steps = int(transcript["steps"])
+        except (KeyError, TypeError, ValueError):
+            raise _Diverged("the student side's copy of the training sent a malformed transcript") from None
+        if actions.ndim != 1 or not len(next_states) == len(rewards) == len(ends) <= len(actions):
+            raise _Diverged("the student side's copy of the training sent a malformed transcript")
+        taken = 0
+        for step in range(steps + 1):
+            active = streams.active()
+            if step == steps:
+                if taken == len(actions):
+                    return
+                if len(actions) - taken != len(active):
+                    break
+                # A step the student side did not play: its actions fail validation or the budget here too.
+                validate_actions(actions[taken:taken + len(active)], space, len(active), who="get_action")
+                budget.spend(len(active))
+                break
+            n = len(active)
+            if n == 0 or taken + n > len(next_states):
+                break
+            acts = validate_actions(actions[taken:taken + n], space, n, who="get_action")
+            budget.spend(n)
+            done = streams.play(active, acts)
+            got = slice(taken, taken + n)
+            if not (np.array_equal(next_states[got], done.next_states) and np.array_equal(rewards[got], done.rewards)
+                    and np.array_equal(ends[got], done.ends)):
+                break
+            taken += n
+        raise _Diverged(f"the student side's copy of the training disagreed with the grader's environments at "
+                        f"episode {len(streams.returns) + 1}")
+
+
+class _Diverged(Exception):
+    """The student side's play-ahead does not match the grader's replay (a changed environment, or tampering)."""
