@@ -1,6 +1,6 @@
 """The boundary cost of grader-run training: the same check in process and through the sandbox, in one run.
 
-1. ``a2_cem_qlearning``'s Q-learning check on Taxi (3000 episodes, one round trip per lockstep step)
+1. ``a2_cem_qlearning``'s Q-learning check on Taxi (3000 episodes in lockstep, played ahead by the student side)
    on the reference solution: in process (``grader.local.LocalStudent``: values still cross the wire
    format) and through the sandbox (``AssignmentGrader`` grading the full-marks example with only that
    check). Goal: the sandbox within 1.5x of in process.
@@ -13,12 +13,14 @@ Usage::
 
     .venv/bin/python bench/bench_rl_boundary.py [--repeat 3] [--baseline e776d2d [--rounds 3] [--demo-only]]
 
-Each timing is the best of ``--repeat`` runs (the machine is shared: the best run is the least disturbed).
+Part 1 alternates ``--repeat`` rounds (in process, then sandboxed) and reports the median of the rounds'
+ratios: the machine is shared and its speed drifts within minutes.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import re
 import shutil
@@ -27,6 +29,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -35,7 +38,8 @@ sys.path.insert(0, str(ROOT))
 CHECK = "qlearning_taxi"
 
 
-def in_process(repeat: int) -> float:
+def in_process() -> Callable[[], tuple[float, str]]:
+    """A function that runs the check once in process: its time and output."""
     from grader.checks.context import CheckContext
     from grader.config import Course
     from grader.grading import load_checks, run_check
@@ -47,37 +51,42 @@ def in_process(repeat: int) -> float:
     checks = load_checks(a2, hidden=False)
     ns = namespace_of_notebook(a2.private_dir / "examples" / "full_marks.ipynb")
     spec = a2.check(CHECK)
-    best = float("inf")
-    for _ in range(repeat):
+
+    def once() -> tuple[float, str]:
         ctx = CheckContext(spec=spec, student=LocalStudent(ns), seed=SeedPlan(a2.seed, a2.name, "full_marks").check(CHECK),
                            assignment=a2.name, deadline=time.monotonic() + 600, data_dir=a2.public_dir)
         started = time.perf_counter()
         result = run_check(spec, checks.functions[CHECK], ctx)
-        best = min(best, time.perf_counter() - started)
+        elapsed = time.perf_counter() - started
         assert result.status == "passed", result.output
-    return best
+        return elapsed, result.output
+
+    return once
 
 
-def through_sandbox(repeat: int, only: set[str] | None) -> tuple[float, float]:
-    """Best time of the one check (as its result records it) and of the whole grading of the notebook."""
+@contextlib.contextmanager
+def through_sandbox(only: set[str] | None) -> Iterator[Callable[[], tuple[float, float, str]]]:
+    """A function that grades the full-marks notebook once: the check's time (as its result records it), the
+    whole grading's, and the check's output."""
     from grader.config import Course
     from grader.grading import AssignmentGrader
 
     a2 = Course(ROOT).load("a2_cem_qlearning")
     notebook = a2.private_dir / "examples" / "full_marks.ipynb"
-    best_check, best_total = float("inf"), float("inf")
     with AssignmentGrader(a2, hidden=True, only=only) as grader:
         grader.host  # noqa: B018 - warm the sandbox host first: starting it is not part of grading
-        for _ in range(repeat):
+
+        def once() -> tuple[float, float, str]:
             started = time.perf_counter()
             result = grader.grade_file(notebook, "full_marks")
-            best_total = min(best_total, time.perf_counter() - started)
+            total = time.perf_counter() - started
             test = next(t for t in result.tests if t.name == CHECK)
             assert test.status == "passed", test.output
-            best_check = min(best_check, test.duration_s)
             if only is None:
                 assert result.score == result.max_score, [(t.name, t.output) for t in result.tests if t.score < t.max_score]
-    return best_check, best_total
+            return test.duration_s, total, test.output
+
+        yield once
 
 
 def demo(tree: Path, out: Path) -> tuple[float, str]:
@@ -105,12 +114,25 @@ def main() -> None:
 
     torch.set_num_threads(1)
     if not args.demo_only:
-        local = in_process(args.repeat)
-        boxed, _ = through_sandbox(args.repeat, {CHECK})
-        print(f"Q-learning on Taxi ({CHECK}), reference solution, best of {args.repeat}:")
-        print(f"  in process: {local:.2f} s   through the sandbox: {boxed:.2f} s   ratio {boxed / local:.2f}x "
-              "(goal <= 1.5x)")
-        _, total = through_sandbox(1, None)
+        # Alternating, in one process: the machine's speed drifts by 2-3x within minutes (other tenants), so each
+        # round's ratio compares two runs made seconds apart; the median of the rounds is the figure.
+        local_once = in_process()
+        locals_, boxed, ratios, same = [], [], [], True
+        with through_sandbox({CHECK}) as boxed_once:
+            for _ in range(args.repeat):
+                local, local_output = local_once()
+                box, _, box_output = boxed_once()
+                locals_.append(local)
+                boxed.append(box)
+                ratios.append(box / local)
+                same = same and local_output == box_output
+        print(f"Q-learning on Taxi ({CHECK}), reference solution, {args.repeat} alternating rounds:")
+        print(f"  in process: {', '.join(f'{t:.2f}' for t in locals_)} s   through the sandbox: "
+              f"{', '.join(f'{t:.2f}' for t in boxed)} s")
+        print(f"  ratio per round {', '.join(f'{r:.2f}' for r in ratios)}, median {statistics.median(ratios):.2f}x "
+              f"(goal <= 1.5x); the check's output {'identical' if same else 'DIFFERS'} in process and sandboxed")
+        with through_sandbox(None) as whole:
+            _, total, _ = whole()
         print(f"One a2 full-marks submission graded whole through the sandbox: {total:.1f} s (goal <= 20 s idle)")
     if args.baseline:
         with tempfile.TemporaryDirectory() as tmp:

@@ -30,6 +30,8 @@ class SandboxStudent(StudentProxy):
             check its own, inside the submission's).
     """
 
+    separate_process = True
+
     def __init__(self, box: Sandbox, budget: Budget) -> None:
         self.box = box
         self.budget = budget

@@ -363,7 +363,7 @@ def _stepwise(assignment: Assignment) -> Assignment:
     """``assignment`` with its training checks run one round trip per step (``play_ahead = false``)."""
     return dataclasses.replace(assignment, checks=tuple(
         dataclasses.replace(c, training=dataclasses.replace(c.training, play_ahead=False))
-        if getattr(c.training, "play_ahead", None) else c for c in assignment.checks))
+        if hasattr(c.training, "play_ahead") else c for c in assignment.checks))
 
 
 @pytest.mark.slow
@@ -383,7 +383,8 @@ def test_a2_grades_the_same_on_a_machine_oversubscribed_three_times() -> None:
     assignment = course.load("a2_cem_qlearning")
     only = {c.name for c in assignment.checks if c.question in ("p3_agent", "p3_ev_sarsa")}
     assert any(c.kind == "performance" for c in assignment.checks if c.name in only)
-    assert any(getattr(c.training, "play_ahead", False) for c in assignment.checks if c.name in only)
+    # Played ahead by default through the sandbox (test_a2_content.py's tampering test shows it is).
+    assert any(hasattr(c.training, "play_ahead") for c in assignment.checks if c.name in only)
     example = REPO / "reference_solutions" / "a2_cem_qlearning" / "examples" / "full_marks.ipynb"
 
     def grade(a: Assignment) -> tuple[Any, dict[str, float], float]:

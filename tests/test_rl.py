@@ -95,9 +95,16 @@ def namespace(*sources: str) -> dict[str, Any]:
     return ns
 
 
-def grade(protocol: Any, ns: dict[str, Any], seed: int = 7, budget: float = 120) -> CheckResult:
+class InAnotherProcess(LocalStudent):
+    """In process, but saying it is not: the protocols then choose what they do across a sandbox's boundary."""
+
+    separate_process = True
+
+
+def grade(protocol: Any, ns: dict[str, Any], seed: int = 7, budget: float = 120,
+          student: type[LocalStudent] = LocalStudent) -> CheckResult:
     spec = CheckSpec("training", "q", 10.0, "visible", "training", kind="performance", training=protocol)
-    ctx = CheckContext(spec=spec, student=LocalStudent(ns), seed=seed, assignment="x",
+    ctx = CheckContext(spec=spec, student=student(ns), seed=seed, assignment="x",
                        deadline=time.monotonic() + budget)
     return run_check(spec, declared_check(protocol), ctx)
 
@@ -265,7 +272,7 @@ def test_a_training_played_ahead_is_the_step_by_step_one(source: str, changes: d
                                                          monkeypatch: pytest.MonkeyPatch) -> None:
     if chunk is not None:
         monkeypatch.setattr(td_module, "PLAY_AHEAD_ENV_STEPS", chunk)
-    ahead = grade(td(**changes), namespace(source))
+    ahead = grade(td(play_ahead=True, **changes), namespace(source))
     stepwise = grade(td(play_ahead=False, **changes), namespace(source))
     assert ahead.status in ("passed", "failed") and ahead.details["attempts"][0]["training"]["env_steps"] > 0
     assert everything(ahead) == everything(stepwise)
@@ -319,16 +326,19 @@ def test_a_student_side_that_plays_other_transitions_is_caught_and_trained_again
         return envs
 
     monkeypatch.setattr(fastenv, "new_env_pool", generous_pool)
-    caught = grade(td(), namespace(Q_AGENT))
+    caught = grade(td(play_ahead=True), namespace(Q_AGENT))
     assert "disagreed with the grader's environments at episode 1; the training was run again from the start, " \
         "one round trip per step" in caught.output
     assert (caught.status, caught.score, caught.details) == (honest.status, honest.score, honest.details)
+    # By default a training is played ahead only when the student's code is in another process.
+    assert everything(grade(td(), namespace(Q_AGENT))) == everything(honest)
+    assert everything(grade(td(), namespace(Q_AGENT), student=InAnotherProcess)) == everything(caught)
 
     def no_pool(*args: Any, **kwargs: Any) -> list[Any]:
         raise RuntimeError("the environment is registered in the grader's process only")
 
     monkeypatch.setattr(fastenv, "new_env_pool", no_pool)
-    assert everything(grade(td(), namespace(Q_AGENT))) == everything(honest)  # step by step, nothing to say
+    assert everything(grade(td(play_ahead=True), namespace(Q_AGENT))) == everything(honest)  # nothing to say
 
 
 # --------------------------------------------------------------------- tabular CEM on a stochastic environment

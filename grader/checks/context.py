@@ -37,6 +37,9 @@ class StudentProxy:
     back as plain data only.
     """
 
+    separate_process = False
+    """The student's code runs in another process (a round trip costs a message each way)."""
+
     def has(self, name: str) -> bool:
         raise NotImplementedError
 

@@ -13,15 +13,16 @@ optionally while exploring (random actions drawn by the grader).
 
 Two ways to run that training give the same result, call for call:
 
-- *played ahead* (the default): the student side runs the lockstep loop in its
+- *played ahead* (the default across a sandbox's boundary): the student side runs the lockstep loop in its
   own copy of the environments, a chunk of steps per round trip, and the
   grader replays every action in its own environments, comparing every next
   state, reward and episode end (:meth:`TabularTD._train_ahead`). A Taxi
   training is ~6,000 lockstep steps: a round trip each cost more than the
   student's code itself. A transcript the grader's environments disagree with
   (the student's code changed its copy) is trained again the other way.
-- *step by step*: the grader steps its environments and makes one round trip
-  per step (:meth:`TabularTD._train_lockstep`).
+- *step by step* (the default in process, where a round trip costs no
+  message): the grader steps its environments and makes one round trip per
+  step (:meth:`TabularTD._train_lockstep`).
 """
 
 from __future__ import annotations
@@ -84,9 +85,11 @@ class TabularTD:
     eval_epsilon: float = 0.0
     """Exploration while evaluating (0: greedy); random actions are drawn by the grader."""
     attempts: int = 2
-    play_ahead: bool = field(default=True, metadata={"recorded": False})
-    """The student side plays the training ahead and the grader replays every step (the same training, far
-    fewer round trips); ``False``: one round trip per step. Either way the result is the same."""
+    play_ahead: bool | None = field(default=None, metadata={"recorded": False})
+    """``True``: the student side plays the training ahead and the grader replays every step (the same training,
+    far fewer round trips); ``False``: one round trip per step; ``None``: played ahead when the student's code runs
+    in another process (a sandbox), where round trips cost; in process the step-by-step loop is faster. Either way
+    the result is the same."""
 
     kind = "tabular_td"
 
@@ -102,8 +105,9 @@ class TabularTD:
         envs = fast_env_pool(self.env, self.n_streams, self.env_kwargs)
         space, obs_space = envs[0].action_space, envs[0].observation_space
         n_actions, n_states = int(space.n), int(obs_space.n)
+        ahead = self.play_ahead if self.play_ahead is not None else bool(ctx.student.separate_process)
         try:
-            streams, budget = self._training(ctx, side, envs, seed, n_actions, ahead=self.play_ahead)
+            streams, budget = self._training(ctx, side, envs, seed, n_actions, ahead=ahead)
         except _Diverged as exc:
             ctx.log(f"In the run with seed {seed}, {exc}; the training was run again from the start, one round "
                     "trip per step.")
