@@ -453,3 +453,25 @@ def test_a_notebook_that_changes_the_training_environments_on_its_side_gains_not
     assert honest.status == "passed" and "disagreed" not in honest.output
     assert "disagreed with the grader's environments at episode 1" in caught.output
     assert (caught.status, caught.score, caught.details) == (honest.status, honest.score, honest.details)
+
+
+@pytest.mark.slow
+def test_a_training_stopped_by_its_time_leaves_the_sandbox_to_the_next_checks() -> None:
+    """A played-ahead training that runs out of CPU time (with its next chunk already sent) is a timeout, and the
+    next training in the same sandbox gets the result it gets when nothing timed out."""
+    from grader.grading import AssignmentGrader
+
+    only = {"qlearning_taxi", "ev_sarsa_cliffwalking"}
+    short = dataclasses.replace(ASSIGNMENT, checks=tuple(
+        dataclasses.replace(c, timeout_s=0.5) if c.name == "qlearning_taxi" else c for c in ASSIGNMENT.checks))
+    results = {}
+    for a in (ASSIGNMENT, short):
+        with AssignmentGrader(a, only=only) as grader:
+            result = grader.grade_file(EXAMPLES / "full_marks.ipynb", "student")
+        results[a is short] = {t.name: t for t in result.tests}
+    stopped, after = results[True]["qlearning_taxi"], results[True]["ev_sarsa_cliffwalking"]
+    assert stopped.status == "timeout" and "Training stopped after" in stopped.output, stopped.output
+    assert results[False]["qlearning_taxi"].status == "passed"
+    normal = results[False]["ev_sarsa_cliffwalking"]
+    assert (after.status, after.score, after.output, after.details) == \
+        (normal.status, normal.score, normal.output, normal.details)
