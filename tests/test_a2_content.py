@@ -475,3 +475,66 @@ def test_a_training_stopped_by_its_time_leaves_the_sandbox_to_the_next_checks() 
     normal = results[False]["ev_sarsa_cliffwalking"]
     assert (after.status, after.score, after.output, after.details) == \
         (normal.status, normal.score, normal.output, normal.details)
+
+
+def _mlp_cem(**changes: Any) -> Any:
+    # Three iterations of 24 sessions: the shape of deep_cem_cartpole, in a second.
+    return dataclasses.replace(COURSE.protocols["deep_cem_cartpole"], n_sessions=24, max_iterations=3,
+                               eval_episodes=10, attempts=1, **changes)
+
+
+def _run_mlp_cem(protocol: Any, ns: dict[str, Any]) -> Any:
+    COURSE.with_protocol("deep_cem_cartpole", protocol)
+    try:
+        return COURSE.run("deep_cem_cartpole", ns, "play-ahead")
+    finally:
+        COURSE.with_protocol("deep_cem_cartpole", COURSE.protocols["deep_cem_cartpole"])
+
+
+def _all_of(result: Any) -> tuple[Any, ...]:
+    return (result.status, result.score, result.output, result.details,
+            [(a.name, a.data_b64) for a in result.artifacts])
+
+
+@pytest.mark.parametrize("broken", [
+    None,
+    "        if self.calls > 40:\n            raise KeyError('no')\n        return probs\n",
+    "        return probs if self.calls < 60 else probs * 2\n",
+    "        return 'probabilities'\n",
+], ids=["correct", "predict-raises", "not-probabilities", "not-numbers"])
+def test_approximate_cem_played_ahead_is_the_step_by_step_one(broken: str | None) -> None:
+    """The student side plays each iteration's sessions and the grader replays them: the same training, call for
+    call, as one round trip per step, also when predict_probs fails (the same message)."""
+    ns = V.namespace()
+    if broken is not None:
+        ns["_Reference"] = ns["MLPPolicy"]
+        # The test's own variant of the reference's predict_probs.
+        exec("class MLPPolicy(_Reference):\n    def predict_probs(self, states):\n"
+             "        self.calls = getattr(self, 'calls', 0) + 1\n        probs = super().predict_probs(states)\n"
+             + broken, ns)
+    ahead, stepwise = (_run_mlp_cem(_mlp_cem(play_ahead=p), ns) for p in (True, False))
+    assert _all_of(ahead) == _all_of(stepwise)
+    if broken is None:
+        assert ahead.details["attempts"][0]["training"]["env_steps"] > 0, ahead.output
+    else:
+        assert ahead.status == "failed" and "In the grader's CEM training, iteration" in ahead.output, ahead.output
+
+
+def test_approximate_cem_sessions_played_in_changed_environments_are_caught(monkeypatch: pytest.MonkeyPatch) -> None:
+    from grader.checks.rl import fastenv
+
+    honest = _run_mlp_cem(_mlp_cem(play_ahead=False), V.namespace())
+    made = fastenv.new_env_pool
+
+    def shifted_pool(*args: Any, **kwargs: Any) -> list[Any]:
+        envs = made(*args, **kwargs)
+        for env in envs:
+            reset = env.reset
+            env.reset = lambda *, seed, reset=reset: (lambda o, i: (o + np.float32(0.01), i))(*reset(seed=seed))
+        return envs
+
+    monkeypatch.setattr(fastenv, "new_env_pool", shifted_pool)
+    caught = _run_mlp_cem(_mlp_cem(play_ahead=True), V.namespace())
+    assert "the student side's copy of the sessions of iteration 1 disagreed with the grader's environments; " \
+           "the training was run again from the start, one round trip per step" in caught.output
+    assert (caught.status, caught.score, caught.details) == (honest.status, honest.score, honest.details)

@@ -30,7 +30,7 @@ from grader.checks.numeric import as_array, as_number, describe, expect_shape
 from grader.checks.outcomes import CheckFailed, CheckTimeout
 from grader.checks.rl.attempts import Attempt, score_thresholds
 from grader.checks.rl.budget import StepBudget
-from grader.checks.rl.calls import StudentSide
+from grader.checks.rl.calls import StudentSide, student_error
 from grader.checks.rl.curves import add_curve
 from grader.checks.rl.evaluation import EvalResult, evaluate_policy, greedy_from_probs, greedy_from_table
 from grader.checks.rl.fastenv import CartPoleBatch, fast_env_pool, step_all
@@ -368,6 +368,55 @@ def _lockstep_together(together: CartPoleBatch, first: list[np.ndarray], act: Ca
     return states, actions, lengths.astype(np.float64)  # CartPole's return: 1.0 a step
 
 
+class SessionsDiverged(Exception):
+    """The student side's play-ahead of some sessions does not match the grader's replay of them."""
+
+
+class _Replay:
+    """The ``act`` of a grader's replay of sessions the student side played ahead (``cem_play``).
+
+    At every step it compares the states the grader's environments give with those the student side
+    asked its agent about, and takes the probabilities the agent answered, as a round trip per step would
+    have delivered them: validated and sampled here, with the grader's generator, as in
+    :func:`lockstep_sessions`.
+    """
+
+    def __init__(self, played: Any, predict: str, n_actions: int, rng: np.random.Generator, where: str, *,
+                 iteration: int) -> None:
+        if not isinstance(played, dict) or not isinstance(played.get("probs"), list):
+            raise SessionsDiverged("the student side's copy of the sessions sent a malformed transcript")
+        try:
+            self.observations = np.asarray(played["observations"])
+            self.steps = [int(n) for n in played["steps"]]
+        except (KeyError, TypeError, ValueError):
+            raise SessionsDiverged("the student side's copy of the sessions sent a malformed transcript") from None
+        self.probs, self.raised = played["probs"], played.get("raised")
+        if len(self.steps) != len(self.probs) or sum(self.steps) != len(self.observations):
+            raise SessionsDiverged("the student side's copy of the sessions sent a malformed transcript")
+        self.predict, self.n_actions, self.rng, self.where, self.iteration = predict, n_actions, rng, where, iteration
+        self.step, self.row = 0, 0
+
+    def sample(self, batch: np.ndarray) -> np.ndarray:
+        if self.step == len(self.probs):
+            if isinstance(self.raised, dict):
+                raise student_error(self.where, self.raised)
+            raise SessionsDiverged(f"the student side's copy of the sessions of iteration {self.iteration} stopped "
+                                   "before the grader's")
+        seen = self.observations[self.row:self.row + self.steps[self.step]]
+        if seen.dtype != batch.dtype or not np.array_equal(seen, batch):
+            raise SessionsDiverged(f"the student side's copy of the sessions of iteration {self.iteration} "
+                                   "disagreed with the grader's environments")
+        raw = self.probs[self.step]
+        self.step, self.row = self.step + 1, self.row + len(batch)
+        return _sample(_probabilities(raw, len(batch), self.n_actions, self.predict), self.rng)
+
+    def finished(self) -> None:
+        """After the grader's sessions: the student side played no step more than they did."""
+        if self.step != len(self.probs):
+            raise SessionsDiverged(f"the student side's copy of the sessions of iteration {self.iteration} went on "
+                                   "after the grader's ended")
+
+
 @dataclass(frozen=True)
 class MlpCEM:
     """Approximate CEM with the student's agent class: ``predict_probs`` and ``partial_fit`` (module docstring)."""
@@ -392,6 +441,10 @@ class MlpCEM:
     """0: the protocol's own bound (every session at the step limit): a run that never reaches the target
     may use it all, and that must not be a timeout."""
     attempts: int = 2
+    play_ahead: bool | None = field(default=None, metadata={"recorded": False})
+    """``True``: the student side plays each iteration's sessions ahead and the grader replays them (the same
+    training, one round trip per iteration instead of one per step); ``False``: one round trip per step;
+    ``None``: played ahead when the student's code runs in another process (a sandbox). The result is the same."""
 
     kind = "mlp_cem"
 
@@ -399,6 +452,15 @@ class MlpCEM:
         return (self.agent,)
 
     def attempt(self, ctx: Any, side: StudentSide, seed: int, number: int = 1) -> Attempt:
+        ahead = self.play_ahead if self.play_ahead is not None else bool(ctx.student.separate_process)
+        try:
+            return self._attempt(ctx, side, seed, ahead=ahead)
+        except SessionsDiverged as exc:
+            ctx.log(f"In the run with seed {seed}, {exc}; the training was run again from the start, one round "
+                    "trip per step.")
+            return self._attempt(ctx, side, seed, ahead=False)
+
+    def _attempt(self, ctx: Any, side: StudentSide, seed: int, *, ahead: bool) -> Attempt:
         ctx.student.seed(seed)
         envs = fast_env_pool(self.env, self.n_sessions, self.env_kwargs)
         obs_dim, n_actions = int(envs[0].observation_space.shape[0]), int(envs[0].action_space.n)
@@ -410,10 +472,23 @@ class MlpCEM:
             agent = ctx.student.new(self.agent, obs_dim, n_actions, **self.agent_kwargs)
         except CheckFailed as exc:
             raise _in_training(f"Creating {self.agent}({args})", exc) from None
+        if ahead:
+            ready = side.call("cem_play_start", self.env, self.env_kwargs, self.n_sessions,
+                              derive_seed(seed, "actions"), n_actions, where=f"Creating {self.agent}({args})")
+            ahead = not (isinstance(ready, dict) and "unavailable" in ready)
 
         def sample(batch: np.ndarray) -> np.ndarray:
             raw = side.call("probs_of", agent.ref, self.predict, batch, where=where)
             return _sample(_probabilities(raw, len(batch), n_actions, self.predict), rng)
+
+        def sessions(seeds: list[int]) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
+            if not ahead:
+                return lockstep_sessions(ctx, envs, seeds, sample, budget)
+            played = side.call("cem_play", agent.ref, self.predict, seeds, where=where)
+            replay = _Replay(played, self.predict, n_actions, rng, where, iteration=len(curve) + 1)
+            replayed = lockstep_sessions(ctx, envs, seeds, replay.sample, budget)
+            replay.finished()
+            return replayed
 
         curve: list[float] = []
         losses: list[float] = []
@@ -423,8 +498,8 @@ class MlpCEM:
             for it in range(self.max_iterations):
                 where = f"In the grader's CEM training, iteration {it + 1}"
                 try:
-                    states, actions, returns = lockstep_sessions(
-                        ctx, envs, episode_seeds(derive_seed(seed, "iteration", it), self.n_sessions), sample, budget)
+                    states, actions, returns = sessions(
+                        episode_seeds(derive_seed(seed, "iteration", it), self.n_sessions))
                     curve.append(float(returns.mean()))
                     if returns.mean() >= self.target:
                         reached = it + 1
@@ -442,6 +517,9 @@ class MlpCEM:
         except CheckTimeout as exc:
             ctx.details["training_when_stopped"] = {"batch_mean_return": _round(curve)}
             raise CheckTimeout(f"{exc}. Look for slow code in {self.predict} or {self.fit}.") from None
+        except SessionsDiverged:
+            agent.release()
+            raise
         ev = evaluate_policy(greedy_from_probs(lambda o: side.call("probs_of", agent.ref, self.predict, o,
                                                                    where="Evaluating your trained policy"),
                                                who=f"the greedy policy argmax {self.predict}(s)"),

@@ -329,6 +329,82 @@ def probs_of(agent: Any, method: str, states: Any) -> dict[str, Any]:
     return _answer(lambda: _student(method, getattr(agent, method), np.asarray(states, dtype=np.float32)))
 
 
+def _as_sent(value: Any) -> Any:
+    """``value`` as the other side of the wire would receive it (the arrays, types and copies a request makes)."""
+    from grader import wire  # noqa: PLC0415
+
+    return wire.decode_frame_bytes(wire.encode_frame({"v": value}))["v"]
+
+
+class _Invalid(Exception):
+    """Probabilities the grader's replay rejects: the sessions stop at that step (the grader says why)."""
+
+
+def cem_play_start(env_id: str, env_kwargs: dict[str, Any], n_sessions: int, actions_seed: int,
+                   n_actions: int) -> dict[str, Any]:
+    """Start playing an approximate CEM's sessions on this side, ahead of the grader (see ``MlpCEM``).
+
+    Makes this side's copy of the sessions' environments and of the generator the grader samples actions
+    with; ``{"unavailable": reason}`` when the environments cannot be made here (nothing has run).
+    """
+    try:
+        from grader.checks.rl.fastenv import new_env_pool  # noqa: PLC0415
+
+        envs = new_env_pool(env_id, n_sessions, env_kwargs)
+    except Exception as exc:  # e.g. an environment registered only in the grader's process
+        return {"value": {"unavailable": f"{type(exc).__name__}: {exc}"}}
+    _RUN.clear()
+    _RUN.update(cem_envs=envs, cem_rng=np.random.default_rng(actions_seed), cem_actions=n_actions)
+    return {"value": None}
+
+
+def cem_play(agent: Any, method: str, seeds: Any) -> dict[str, Any]:
+    """Play one iteration's sessions (one per seed) in lockstep with the agent's ``method``, as the grader would.
+
+    Every step asks ``method`` for the probabilities of all running sessions' states and samples their
+    actions with the grader's generator. The value is the transcript the grader replays: the states of
+    every step, stacked (``observations``), and what ``method`` returned for each (``probs``, as the wire
+    delivers it). Probabilities the grader would reject end the transcript (the grader says why); when
+    ``method`` raises, the transcript ends before that step and carries the report as ``raised``.
+    """
+    from grader.checks.outcomes import CheckFailed  # noqa: PLC0415
+    from grader.checks.rl.cem import _probabilities, _sample, lockstep_sessions  # noqa: PLC0415
+
+    rng, n_actions, fn = _RUN["cem_rng"], _RUN["cem_actions"], getattr(agent, method)
+    observations: list[np.ndarray] = []
+    probs: list[Any] = []
+
+    def act(batch: np.ndarray) -> np.ndarray:
+        raw = _as_sent(_student(method, fn, np.asarray(_as_sent(batch), dtype=np.float32)))
+        observations.append(batch.copy())
+        probs.append(raw)  # a copy: the agent may reuse the array it returned
+        try:
+            valid = _probabilities(raw, len(batch), n_actions, method)
+        except CheckFailed:
+            raise _Invalid from None
+        return _sample(valid, rng)
+
+    transcript: dict[str, Any] = {}
+    try:
+        lockstep_sessions(None, _RUN["cem_envs"], [int(s) for s in seeds], act, _Unlimited())
+    except _Raised as exc:
+        transcript["raised"] = exc.report
+    except _Invalid:
+        pass
+    width = _RUN["cem_envs"][0].observation_space.shape[0]
+    transcript["observations"] = np.concatenate(observations) if observations else np.zeros((0, width), np.float32)
+    transcript["steps"] = [len(o) for o in observations]
+    transcript["probs"] = probs
+    return {"value": transcript}
+
+
+class _Unlimited:
+    """The step budget of this side's sessions: the grader's replay counts the steps against the real one."""
+
+    def spend(self, n: int = 1) -> None:
+        pass
+
+
 # --------------------------------------------------------------------- policy gradients (torch)
 
 
