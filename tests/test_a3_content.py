@@ -501,3 +501,21 @@ def test_a_policy_that_did_not_learn_earns_nothing_however_its_snapshot_plays() 
     result = grade_check(_scripted_student(good=False), "q6_reinforce_learns")
     assert result.score == 0 and "did not learn" in result.output, result.output
     assert all(a["training"]["best_rolling_mean"] < 100 for a in result.details["attempts"])
+
+
+@pytest.mark.parametrize("check", LEARNING)
+def test_reinforce_played_ahead_is_the_step_by_step_one(check: str) -> None:
+    """The student side plays each batch of sessions and the grader replays it: the same training, call for call,
+    as one round trip per step (the student's own random numbers, drawn by sample_actions, included)."""
+    import dataclasses
+
+    base = dataclasses.replace(ASSIGNMENT.check(check).training, max_episodes=120, eval_episodes=5)
+    runs = []
+    for ahead in (True, False):
+        student = VARIANTS.local_student(VARIANTS.fill({}))
+        run = _run_protocol(student, 5, dataclasses.replace(base, play_ahead=ahead))
+        runs.append((run.fraction, run.message, run.details, student.call("harness:rlgrade_rl.pg_snapshot_state")))
+    assert runs[0][:3] == runs[1][:3]
+    assert runs[0][2]["training"]["episodes"] == 120
+    for k in runs[0][3]["value"]:
+        np.testing.assert_array_equal(runs[0][3]["value"][k], runs[1][3]["value"][k])

@@ -30,10 +30,11 @@ from grader.checks.numeric import as_array, as_number, describe, expect_shape
 from grader.checks.outcomes import CheckFailed, CheckTimeout
 from grader.checks.rl.attempts import Attempt, score_thresholds
 from grader.checks.rl.budget import StepBudget
-from grader.checks.rl.calls import StudentSide, student_error
+from grader.checks.rl.calls import StudentSide
 from grader.checks.rl.curves import add_curve
 from grader.checks.rl.evaluation import EvalResult, evaluate_policy, greedy_from_probs, greedy_from_table
 from grader.checks.rl.fastenv import CartPoleBatch, fast_env_pool, step_all
+from grader.checks.rl.replay import SessionReplay, SessionsDiverged
 from grader.checks.rl.tabular import TabularModel
 from grader.envs import episode_seeds
 from grader.seeding import derive_seed
@@ -368,55 +369,6 @@ def _lockstep_together(together: CartPoleBatch, first: list[np.ndarray], act: Ca
     return states, actions, lengths.astype(np.float64)  # CartPole's return: 1.0 a step
 
 
-class SessionsDiverged(Exception):
-    """The student side's play-ahead of some sessions does not match the grader's replay of them."""
-
-
-class _Replay:
-    """The ``act`` of a grader's replay of sessions the student side played ahead (``cem_play``).
-
-    At every step it compares the states the grader's environments give with those the student side
-    asked its agent about, and takes the probabilities the agent answered, as a round trip per step would
-    have delivered them: validated and sampled here, with the grader's generator, as in
-    :func:`lockstep_sessions`.
-    """
-
-    def __init__(self, played: Any, predict: str, n_actions: int, rng: np.random.Generator, where: str, *,
-                 iteration: int) -> None:
-        if not isinstance(played, dict) or not isinstance(played.get("probs"), list):
-            raise SessionsDiverged("the student side's copy of the sessions sent a malformed transcript")
-        try:
-            self.observations = np.asarray(played["observations"])
-            self.steps = [int(n) for n in played["steps"]]
-        except (KeyError, TypeError, ValueError):
-            raise SessionsDiverged("the student side's copy of the sessions sent a malformed transcript") from None
-        self.probs, self.raised = played["probs"], played.get("raised")
-        if len(self.steps) != len(self.probs) or sum(self.steps) != len(self.observations):
-            raise SessionsDiverged("the student side's copy of the sessions sent a malformed transcript")
-        self.predict, self.n_actions, self.rng, self.where, self.iteration = predict, n_actions, rng, where, iteration
-        self.step, self.row = 0, 0
-
-    def sample(self, batch: np.ndarray) -> np.ndarray:
-        if self.step == len(self.probs):
-            if isinstance(self.raised, dict):
-                raise student_error(self.where, self.raised)
-            raise SessionsDiverged(f"the student side's copy of the sessions of iteration {self.iteration} stopped "
-                                   "before the grader's")
-        seen = self.observations[self.row:self.row + self.steps[self.step]]
-        if seen.dtype != batch.dtype or not np.array_equal(seen, batch):
-            raise SessionsDiverged(f"the student side's copy of the sessions of iteration {self.iteration} "
-                                   "disagreed with the grader's environments")
-        raw = self.probs[self.step]
-        self.step, self.row = self.step + 1, self.row + len(batch)
-        return _sample(_probabilities(raw, len(batch), self.n_actions, self.predict), self.rng)
-
-    def finished(self) -> None:
-        """After the grader's sessions: the student side played no step more than they did."""
-        if self.step != len(self.probs):
-            raise SessionsDiverged(f"the student side's copy of the sessions of iteration {self.iteration} went on "
-                                   "after the grader's ended")
-
-
 @dataclass(frozen=True)
 class MlpCEM:
     """Approximate CEM with the student's agent class: ``predict_probs`` and ``partial_fit`` (module docstring)."""
@@ -473,20 +425,20 @@ class MlpCEM:
         except CheckFailed as exc:
             raise _in_training(f"Creating {self.agent}({args})", exc) from None
         if ahead:
-            ready = side.call("cem_play_start", self.env, self.env_kwargs, self.n_sessions,
-                              derive_seed(seed, "actions"), n_actions, where=f"Creating {self.agent}({args})")
+            ready = side.call("play_start", self.env, self.env_kwargs, self.n_sessions, derive_seed(seed, "actions"),
+                              where=f"Creating {self.agent}({args})")
             ahead = not (isinstance(ready, dict) and "unavailable" in ready)
 
-        def sample(batch: np.ndarray) -> np.ndarray:
-            raw = side.call("probs_of", agent.ref, self.predict, batch, where=where)
-            return _sample(_probabilities(raw, len(batch), n_actions, self.predict), rng)
+        def sample(batch: np.ndarray, probs: Any) -> np.ndarray:
+            return _sample(_probabilities(probs, len(batch), n_actions, self.predict), rng)
 
         def sessions(seeds: list[int]) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
             if not ahead:
-                return lockstep_sessions(ctx, envs, seeds, sample, budget)
-            played = side.call("cem_play", agent.ref, self.predict, seeds, where=where)
-            replay = _Replay(played, self.predict, n_actions, rng, where, iteration=len(curve) + 1)
-            replayed = lockstep_sessions(ctx, envs, seeds, replay.sample, budget)
+                return lockstep_sessions(ctx, envs, seeds, lambda batch: sample(batch, side.call(
+                    "probs_of", agent.ref, self.predict, batch, where=where)), budget)
+            played = side.call("cem_play", agent.ref, self.predict, n_actions, seeds, where=where)
+            replay = SessionReplay(played, where, f"the sessions of iteration {len(curve) + 1}")
+            replayed = lockstep_sessions(ctx, envs, seeds, lambda batch: sample(batch, replay.answer(batch)), budget)
             replay.finished()
             return replayed
 

@@ -32,6 +32,7 @@ from grader.checks.rl.calls import StudentSide
 from grader.checks.rl.curves import add_curve
 from grader.checks.rl.evaluation import evaluate_policy, greedy_from_probs
 from grader.checks.rl.fastenv import CartPoleBatch, fast_env_pool, step_all
+from grader.checks.rl.replay import SessionReplay, SessionsDiverged
 from grader.envs import validate_actions
 from grader.seeding import derive_seed
 from grader.wire import Ref
@@ -75,6 +76,10 @@ class Reinforce:
     max_env_steps: int = 0
     """0: the protocol's own bound (every episode at the step limit)."""
     attempts: int = 2
+    play_ahead: bool | None = field(default=None, metadata={"recorded": False})
+    """``True``: the student side plays each batch of sessions ahead and the grader replays it (the same
+    training, one round trip per batch instead of one per step); ``False``: one round trip per step;
+    ``None``: played ahead when the student's code runs in another process (a sandbox). The result is the same."""
 
     kind = "reinforce"
 
@@ -84,22 +89,39 @@ class Reinforce:
         return tuple(n for n in names if not n.startswith("harness:"))
 
     def _rollout(self, ctx: Any, side: StudentSide, envs: list[Any], seeds: list[int], budget: StepBudget,
-                 trained: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-        """Play one episode in each env in lockstep: one round trip per step for the whole batch."""
+                 trained: int, ahead: bool) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Play one episode in each env in lockstep, the student's ``pg_act`` choosing every step's actions.
+
+        Step by step, one round trip per step for the whole batch; played ahead, the student side plays
+        the batch in its own copy of the environments and the grader replays it
+        (:mod:`grader.checks.rl.replay`): one round trip for the batch, the same episodes.
+        """
+        names = [self.predict, self.sample]
+        where = f"In the grader's training, episodes {trained + 1} to {trained + len(envs)}"
+        if not ahead:
+            return self._lockstep(envs, seeds, budget, lambda batch: side.call(
+                "pg_act", Ref(self.predict), Ref(self.sample), names, batch, where=where))
+        played = side.call("pg_play", Ref(self.predict), Ref(self.sample), names, seeds, where=where)
+        replay = SessionReplay(played, where, f"episodes {trained + 1} to {trained + len(envs)}")
+        sessions = self._lockstep(envs, seeds, budget, replay.answer)
+        replay.finished()
+        return sessions
+
+    def _lockstep(self, envs: list[Any], seeds: list[int], budget: StepBudget,
+                  ask: Any) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """The episodes of :meth:`_rollout`, ``ask(states)`` giving what ``pg_act`` answered for a step."""
         obs = [env.reset(seed=s)[0] for env, s in zip(envs, seeds, strict=True)]
+        space = envs[0].action_space
+        who = f"{self.sample}({self.predict}(states))"
         if CartPoleBatch.fits(envs):
-            return self._rollout_together(side, CartPoleBatch(envs), obs, budget, trained)
+            return self._lockstep_together(CartPoleBatch(envs), obs, budget, ask, space=space, who=who)
         states: list[list[np.ndarray]] = [[] for _ in envs]
         actions: list[list[int]] = [[] for _ in envs]
         rewards: list[list[float]] = [[] for _ in envs]
         active = list(range(len(envs)))
-        space = envs[0].action_space
-        names = [self.predict, self.sample]
-        where = f"In the grader's training, episodes {trained + 1} to {trained + len(envs)}"
         while active:
             batch = np.stack([obs[i] for i in active]).astype(np.float32)
-            chosen = side.call("pg_act", Ref(self.predict), Ref(self.sample), names, batch, where=where)
-            chosen = validate_actions(chosen, space, len(active), who=f"{self.sample}({self.predict}(states))")
+            chosen = validate_actions(ask(batch), space, len(active), who=who)
             budget.spend(len(active))
             still = []
             before = [obs[i] for i in active]
@@ -114,16 +136,13 @@ class Reinforce:
         return [(np.asarray(s, dtype=np.float32), np.asarray(a, dtype=np.int64), np.asarray(r, dtype=np.float32))
                 for s, a, r in zip(states, actions, rewards, strict=True)]
 
-    def _rollout_together(self, side: StudentSide, together: CartPoleBatch, first: list[np.ndarray],
-                          budget: StepBudget, trained: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-        """:meth:`_rollout` on a :class:`CartPoleBatch`: the same episodes, with no loop over them."""
-        space = together.envs[0].action_space
-        names = [self.predict, self.sample]
-        where = f"In the grader's training, episodes {trained + 1} to {trained + len(first)}"
+    @staticmethod
+    def _lockstep_together(together: CartPoleBatch, first: list[np.ndarray], budget: StepBudget, ask: Any, *,
+                           space: Any, who: str) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """:meth:`_lockstep` on a :class:`CartPoleBatch`: the same episodes, with no loop over them."""
 
         def choose(batch: np.ndarray) -> np.ndarray:
-            chosen = side.call("pg_act", Ref(self.predict), Ref(self.sample), names, batch, where=where)
-            chosen = validate_actions(chosen, space, len(batch), who=f"{self.sample}({self.predict}(states))")
+            chosen = validate_actions(ask(batch), space, len(batch), who=who)
             budget.spend(len(batch))
             return chosen
 
@@ -132,6 +151,15 @@ class Reinforce:
         return [(s, a, np.ones(len(a), dtype=np.float32)) for s, a in zip(states, actions, strict=True)]
 
     def attempt(self, ctx: Any, side: StudentSide, seed: int, number: int = 1) -> Attempt:
+        ahead = self.play_ahead if self.play_ahead is not None else bool(ctx.student.separate_process)
+        try:
+            return self._attempt(ctx, side, seed, number, ahead=ahead)
+        except SessionsDiverged as exc:
+            ctx.log(f"In the run with seed {seed}, {exc}; the training was run again from the start, one round "
+                    "trip per step.")
+            return self._attempt(ctx, side, seed, number, ahead=False)
+
+    def _attempt(self, ctx: Any, side: StudentSide, seed: int, number: int, *, ahead: bool) -> Attempt:
         ctx.student.seed(derive_seed(seed, "student-rng"))
         started = side.call("pg_start", Ref(self.model), self.model, Ref(self.model_factory),
                             self.model_factory.removeprefix("harness:"), derive_seed(seed, "init"), self.lr,
@@ -141,6 +169,10 @@ class Reinforce:
         if started.get("problem"):
             raise CheckFailed(str(started["problem"]))
         envs = fast_env_pool(self.env, self.sessions_per_update, self.env_kwargs)
+        if ahead:
+            ready = side.call("play_start", self.env, self.env_kwargs, self.sessions_per_update, None,
+                              where="While the grader set up training")
+            ahead = not (isinstance(ready, dict) and "unavailable" in ready)
         step_limit = int(envs[0].spec.max_episode_steps or 10**4)
         budget = StepBudget(ctx, self.max_env_steps or self.max_episodes * step_limit)
         returns: list[float] = []
@@ -148,7 +180,7 @@ class Reinforce:
         best, best_at = -math.inf, 0
         while len(returns) < self.max_episodes:
             seeds = [derive_seed(seed, "train-episode", len(returns) + i) for i in range(self.sessions_per_update)]
-            sessions = self._rollout(ctx, side, envs, seeds, budget, len(returns))
+            sessions = self._rollout(ctx, side, envs, seeds, budget, len(returns), ahead)
             returns.extend(float(np.sum(r)) for _, _, r in sessions)
             new_best = False
             if len(returns) >= self.window:

@@ -337,15 +337,15 @@ def _as_sent(value: Any) -> Any:
 
 
 class _Invalid(Exception):
-    """Probabilities the grader's replay rejects: the sessions stop at that step (the grader says why)."""
+    """An answer the grader's replay rejects: the episodes stop at that step (the grader says why)."""
 
 
-def cem_play_start(env_id: str, env_kwargs: dict[str, Any], n_sessions: int, actions_seed: int,
-                   n_actions: int) -> dict[str, Any]:
-    """Start playing an approximate CEM's sessions on this side, ahead of the grader (see ``MlpCEM``).
+def play_start(env_id: str, env_kwargs: dict[str, Any], n_sessions: int, actions_seed: int | None) -> dict[str, Any]:
+    """Make this side's copy of a protocol's lockstep episodes, to play them ahead of the grader.
 
-    Makes this side's copy of the sessions' environments and of the generator the grader samples actions
-    with; ``{"unavailable": reason}`` when the environments cannot be made here (nothing has run).
+    The environments, and with ``actions_seed`` a copy of the generator the grader samples actions
+    with. ``{"unavailable": reason}`` when the environments cannot be made here (nothing has run: the
+    grader plays step by step instead).
     """
     try:
         from grader.checks.rl.fastenv import new_env_pool  # noqa: PLC0415
@@ -353,53 +353,60 @@ def cem_play_start(env_id: str, env_kwargs: dict[str, Any], n_sessions: int, act
         envs = new_env_pool(env_id, n_sessions, env_kwargs)
     except Exception as exc:  # e.g. an environment registered only in the grader's process
         return {"value": {"unavailable": f"{type(exc).__name__}: {exc}"}}
-    _RUN.clear()
-    _RUN.update(cem_envs=envs, cem_rng=np.random.default_rng(actions_seed), cem_actions=n_actions)
+    _RUN.update(play_envs=envs, play_rng=None if actions_seed is None else np.random.default_rng(actions_seed))
     return {"value": None}
 
 
-def cem_play(agent: Any, method: str, seeds: Any) -> dict[str, Any]:
-    """Play one iteration's sessions (one per seed) in lockstep with the agent's ``method``, as the grader would.
+def _play_sessions(seeds: Any, ask: Any, accept: Any) -> dict[str, Any]:
+    """Play one episode per seed in lockstep, as the grader's loop would (see :mod:`grader.checks.rl.replay`).
 
-    Every step asks ``method`` for the probabilities of all running sessions' states and samples their
-    actions with the grader's generator. The value is the transcript the grader replays: the states of
-    every step, stacked (``observations``), and what ``method`` returned for each (``probs``, as the wire
-    delivers it). Probabilities the grader would reject end the transcript (the grader says why); when
-    ``method`` raises, the transcript ends before that step and carries the report as ``raised``.
+    ``ask(states)`` is the student's answer for a step's batch of states, ``accept(answer, states)`` the
+    actions the grader would take from it (its validation: a ``CheckFailed`` ends the transcript there).
+    The transcript: every step's states, stacked (``observations``), their counts (``steps``) and the
+    answers as the wire delivers them (``answers``); when the student's code raises, it ends before that
+    step and carries the report as ``raised``.
     """
     from grader.checks.outcomes import CheckFailed  # noqa: PLC0415
-    from grader.checks.rl.cem import _probabilities, _sample, lockstep_sessions  # noqa: PLC0415
+    from grader.checks.rl.cem import lockstep_sessions  # noqa: PLC0415
 
-    rng, n_actions, fn = _RUN["cem_rng"], _RUN["cem_actions"], getattr(agent, method)
+    envs = _RUN["play_envs"]
     observations: list[np.ndarray] = []
-    probs: list[Any] = []
+    answers: list[Any] = []
 
     def act(batch: np.ndarray) -> np.ndarray:
-        raw = _as_sent(_student(method, fn, np.asarray(_as_sent(batch), dtype=np.float32)))
+        answer = _as_sent(ask(np.asarray(_as_sent(batch), dtype=np.float32)))
         observations.append(batch.copy())
-        probs.append(raw)  # a copy: the agent may reuse the array it returned
+        answers.append(answer)  # a copy: the student's code may reuse the array it returned
         try:
-            valid = _probabilities(raw, len(batch), n_actions, method)
+            return accept(answer, batch)
         except CheckFailed:
             raise _Invalid from None
-        return _sample(valid, rng)
 
     transcript: dict[str, Any] = {}
     try:
-        lockstep_sessions(None, _RUN["cem_envs"], [int(s) for s in seeds], act, _Unlimited())
+        lockstep_sessions(None, envs[:len(seeds)], [int(s) for s in seeds], act, _Unlimited())
     except _Raised as exc:
         transcript["raised"] = exc.report
     except _Invalid:
         pass
-    width = _RUN["cem_envs"][0].observation_space.shape[0]
-    transcript["observations"] = np.concatenate(observations) if observations else np.zeros((0, width), np.float32)
-    transcript["steps"] = [len(o) for o in observations]
-    transcript["probs"] = probs
+    width = envs[0].observation_space.shape[0]
+    transcript.update(observations=np.concatenate(observations) if observations else np.zeros((0, width), np.float32),
+                      steps=[len(o) for o in observations], answers=answers)
     return {"value": transcript}
 
 
+def cem_play(agent: Any, method: str, n_actions: int, seeds: Any) -> dict[str, Any]:
+    """One approximate-CEM iteration's sessions: the agent's ``method`` (``predict_probs``) at every step, the
+    actions sampled with this side's copy of the grader's generator."""
+    from grader.checks.rl.cem import _probabilities, _sample  # noqa: PLC0415
+
+    fn, rng = getattr(agent, method), _RUN["play_rng"]
+    return _play_sessions(seeds, lambda states: _student(method, fn, states),
+                          lambda probs, states: _sample(_probabilities(probs, len(states), n_actions, method), rng))
+
+
 class _Unlimited:
-    """The step budget of this side's sessions: the grader's replay counts the steps against the real one."""
+    """The step budget of this side's episodes: the grader's replay counts the steps against the real one."""
 
     def spend(self, n: int = 1) -> None:
         pass
@@ -456,6 +463,19 @@ def pg_act(predict_probs: Any, sample_actions: Any, names: list[str], states: An
         return np.asarray(_student(names[1], sample_actions, probs))
 
     return _answer(act)
+
+
+def pg_play(predict_probs: Any, sample_actions: Any, names: list[str], seeds: Any) -> dict[str, Any]:
+    """One batch of sessions, :func:`pg_act` choosing every step's actions (see :func:`_play_sessions`)."""
+    from grader.envs import validate_actions  # noqa: PLC0415
+
+    space = _RUN["play_envs"][0].action_space
+
+    def ask(states: np.ndarray) -> np.ndarray:
+        return np.asarray(_student(names[1], sample_actions, _student(names[0], predict_probs, states)))
+
+    return _play_sessions(seeds, ask, lambda chosen, states: validate_actions(
+        chosen, space, len(states), who=f"{names[1]}({names[0]}(states))"))
 
 
 def _scalar(loss: Any, what: str) -> Any:
