@@ -519,3 +519,42 @@ def test_reinforce_played_ahead_is_the_step_by_step_one(check: str) -> None:
     assert runs[0][2]["training"]["episodes"] == 120
     for k in runs[0][3]["value"]:
         np.testing.assert_array_equal(runs[0][3]["value"][k], runs[1][3]["value"][k])
+
+
+def test_reinforce_sessions_played_in_changed_environments_are_caught(monkeypatch: pytest.MonkeyPatch) -> None:
+    import dataclasses
+
+    from grader.checks.rl import fastenv
+
+    protocol = dataclasses.replace(ASSIGNMENT.check("q6_reinforce_learns").training, max_episodes=120,
+                                   eval_episodes=5)
+
+    logged: list[str] = []
+
+    def run(ahead: bool) -> Any:
+        from grader.checks.rl import StudentSide
+
+        spec = ASSIGNMENT.check("q6_reinforce_learns")
+        ctx = CheckContext(spec=spec, student=VARIANTS.local_student(VARIANTS.fill({})), seed=5,
+                           assignment=ASSIGNMENT.name, deadline=time.monotonic() + 120, data_dir=ASSIGNMENT.public_dir)
+        attempt = dataclasses.replace(protocol, play_ahead=ahead).attempt(ctx, StudentSide(ctx, protocol.harness), 5)
+        logged.extend(ctx.messages)
+        return attempt
+
+    honest = run(False)
+    made, calls = fastenv.new_env_pool, []
+
+    def shifted_pool(*args: Any, **kwargs: Any) -> list[Any]:
+        calls.append(args)
+        envs = made(*args, **kwargs)
+        for env in envs:
+            reset = env.reset
+            env.reset = lambda *, seed, reset=reset: (lambda o, i: (o + np.float32(0.01), i))(*reset(seed=seed))
+        return envs
+
+    monkeypatch.setattr(fastenv, "new_env_pool", shifted_pool)
+    caught = run(True)
+    # The student side played in its shifted copy; the grader found out at the first step and trained again.
+    assert calls and any("episodes 1 to 10 disagreed with the grader's environments; the training was run again"
+                         in line for line in logged), logged
+    assert (caught.fraction, caught.message, caught.details) == (honest.fraction, honest.message, honest.details)

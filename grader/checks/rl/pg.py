@@ -5,7 +5,9 @@ The notebook's instructor cells define the networks (a factory such as
 re-initialises ``model`` in place from the factory, seeded, and makes the Adam
 optimisers itself. Sessions are played in the grader's environments,
 ``sessions_per_update`` in lockstep, with the student's ``predict_probs`` and
-``sample_actions`` (one round trip per step for the whole batch); one Adam
+``sample_actions`` (in process one call per step for the whole batch; through
+the sandbox the student side plays the batch ahead and the grader replays
+it, :mod:`grader.checks.rl.replay`); one Adam
 step follows on the mean of the student's per-session losses (``compute_loss``,
 or with a baseline ``compute_baseline_losses`` returning ``(policy_loss,
 value_loss)``). Training stops as soon as the mean of the last ``window``
