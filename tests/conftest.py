@@ -253,3 +253,27 @@ def unprivileged_python() -> Iterator[UnprivilegedPython]:
         yield candidate
     finally:
         shutil.rmtree(mirror, ignore_errors=True)
+
+
+def shift_student_side_environments(monkeypatch: pytest.MonkeyPatch) -> list[tuple[object, ...]]:
+    """Make the student side's copies of a training's environments (``new_env_pool``) start 0.01 off.
+
+    What student code that patched its copy would do; the grader's environments are untouched. Returns
+    the list of the pools' arguments, one entry per pool made.
+    """
+    import numpy as np
+
+    from grader.checks.rl import fastenv
+
+    made, calls = fastenv.new_env_pool, []
+
+    def shifted_pool(*args: object, **kwargs: object) -> list[object]:
+        calls.append(args)
+        envs = made(*args, **kwargs)
+        for env in envs:
+            reset = env.reset
+            env.reset = lambda *, seed, reset=reset: (lambda o, i: (o + np.float32(0.01), i))(*reset(seed=seed))
+        return envs
+
+    monkeypatch.setattr(fastenv, "new_env_pool", shifted_pool)
+    return calls

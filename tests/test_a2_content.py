@@ -521,20 +521,12 @@ def test_approximate_cem_played_ahead_is_the_step_by_step_one(broken: str | None
 
 
 def test_approximate_cem_sessions_played_in_changed_environments_are_caught(monkeypatch: pytest.MonkeyPatch) -> None:
-    from grader.checks.rl import fastenv
+    from conftest import shift_student_side_environments
 
     honest = _run_mlp_cem(_mlp_cem(play_ahead=False), V.namespace())
-    made = fastenv.new_env_pool
-
-    def shifted_pool(*args: Any, **kwargs: Any) -> list[Any]:
-        envs = made(*args, **kwargs)
-        for env in envs:
-            reset = env.reset
-            env.reset = lambda *, seed, reset=reset: (lambda o, i: (o + np.float32(0.01), i))(*reset(seed=seed))
-        return envs
-
-    monkeypatch.setattr(fastenv, "new_env_pool", shifted_pool)
+    calls = shift_student_side_environments(monkeypatch)
     caught = _run_mlp_cem(_mlp_cem(play_ahead=True), V.namespace())
+    assert calls  # the student side played in its shifted copy
     assert "the student side's copy of the sessions of iteration 1 disagreed with the grader's environments; " \
            "the training was run again from the start, one round trip per step" in caught.output
     assert (caught.status, caught.score, caught.details) == (honest.status, honest.score, honest.details)

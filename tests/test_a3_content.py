@@ -524,7 +524,7 @@ def test_reinforce_played_ahead_is_the_step_by_step_one(check: str) -> None:
 def test_reinforce_sessions_played_in_changed_environments_are_caught(monkeypatch: pytest.MonkeyPatch) -> None:
     import dataclasses
 
-    from grader.checks.rl import fastenv
+    from conftest import shift_student_side_environments
 
     protocol = dataclasses.replace(ASSIGNMENT.check("q6_reinforce_learns").training, max_episodes=120,
                                    eval_episodes=5)
@@ -542,17 +542,7 @@ def test_reinforce_sessions_played_in_changed_environments_are_caught(monkeypatc
         return attempt
 
     honest = run(False)
-    made, calls = fastenv.new_env_pool, []
-
-    def shifted_pool(*args: Any, **kwargs: Any) -> list[Any]:
-        calls.append(args)
-        envs = made(*args, **kwargs)
-        for env in envs:
-            reset = env.reset
-            env.reset = lambda *, seed, reset=reset: (lambda o, i: (o + np.float32(0.01), i))(*reset(seed=seed))
-        return envs
-
-    monkeypatch.setattr(fastenv, "new_env_pool", shifted_pool)
+    calls = shift_student_side_environments(monkeypatch)
     caught = run(True)
     # The student side played in its shifted copy; the grader found out at the first step and trained again.
     assert calls and any("episodes 1 to 10 disagreed with the grader's environments; the training was run again"
