@@ -15,7 +15,7 @@ from typing import Any
 
 from grader.budgets import Budget, Expiry
 from grader.checks.context import CodeRun, PendingCall, RemoteObject, StudentProxy
-from grader.checks.outcomes import CheckFailed, CheckTimeout, MissingName, StudentCodeError
+from grader.checks.outcomes import CheckTimeout, MissingName, StudentCodeError, UnanswerableCall
 from grader.errors import ProtocolError, SandboxError
 from grader.notebook import CodeCell
 from grader.results import CellRun
@@ -58,7 +58,7 @@ class SandboxStudent(StudentProxy):
             raise StudentCodeError(what, str(reply.get("ename")), str(reply.get("evalue")),
                                    [str(x) for x in reply.get("traceback") or []])
         if status != "ok":
-            raise CheckFailed(f"{what} could not be answered: {reply.get('error', 'unknown error')}")
+            raise UnanswerableCall(what, str(reply.get("error", "unknown error")))
         return reply
 
     @staticmethod

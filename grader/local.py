@@ -15,7 +15,7 @@ from typing import Any
 
 from grader import targets, wire
 from grader.checks.context import CodeRun, RemoteObject, StudentProxy
-from grader.checks.outcomes import MissingName, StudentCodeError
+from grader.checks.outcomes import MissingName, StudentCodeError, UnanswerableCall
 
 
 def _roundtrip(value: Any) -> Any:
@@ -62,7 +62,11 @@ class LocalStudent(StudentProxy):
         return _roundtrip(self._resolve(name))
 
     def call(self, name: str, *args: Any, **kwargs: Any) -> Any:
-        return _roundtrip(self._invoke(name, args, kwargs))
+        value = self._invoke(name, args, kwargs)
+        try:
+            return _roundtrip(value)
+        except wire.WireError as exc:  # as the sandbox's worker answers a value it cannot send
+            raise UnanswerableCall(f"`{name.lstrip('@')}(...)`", f"{wire.NOT_PLAIN_DATA}: {exc}") from None
 
     def new(self, name: str, *args: Any, **kwargs: Any) -> RemoteObject:
         self._n += 1

@@ -38,6 +38,8 @@ if TYPE_CHECKING:
 MAX_HEADER_BYTES = 32 * 1024 * 1024
 MAX_BUFFER_BYTES = 512 * 1024 * 1024
 MAX_DEPTH = 64
+NOT_PLAIN_DATA = "the reply could not be sent as plain data"
+"""How the student side says a value cannot cross to the grader (followed by the wire's reason)."""
 MAX_INT_DIGITS = 4000
 OPAQUE_REPR_CHARS = 300
 _MAX_INT_BITS = int(MAX_INT_DIGITS * 3.3219)  # about MAX_INT_DIGITS decimal digits

@@ -200,7 +200,7 @@ class Worker:
             data = wire.encode_frame(message)
         except (wire.WireError, TypeError, ValueError, RecursionError) as exc:
             data = wire.encode_frame({"id": message.get("id"), "status": "error",
-                                      "error": f"the reply could not be sent as plain data: {exc}"})
+                                      "error": f"{wire.NOT_PLAIN_DATA}: {exc}"})
         self.channel.write(data)
         self.channel.flush()
 

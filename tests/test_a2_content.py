@@ -501,7 +501,8 @@ def _all_of(result: Any) -> tuple[Any, ...]:
     "        if self.calls > 40:\n            raise KeyError('no')\n        return probs\n",
     "        return probs if self.calls < 60 else probs * 2\n",
     "        return 'probabilities'\n",
-], ids=["correct", "predict-raises", "not-probabilities", "not-numbers"])
+    "        for _ in range(80):\n            probs = [probs]\n        return probs\n",
+], ids=["correct", "predict-raises", "not-probabilities", "not-numbers", "not-plain-data"])
 def test_approximate_cem_played_ahead_is_the_step_by_step_one(broken: str | None) -> None:
     """The student side plays each iteration's sessions and the grader replays them: the same training, call for
     call, as one round trip per step, also when predict_probs fails (the same message)."""
@@ -530,3 +531,36 @@ def test_approximate_cem_sessions_played_in_changed_environments_are_caught(monk
     assert "the student side's copy of the sessions of iteration 1 disagreed with the grader's environments; " \
            "the training was run again from the start, one round trip per step" in caught.output
     assert (caught.status, caught.score, caught.details) == (honest.status, honest.score, honest.details)
+
+
+@pytest.mark.slow
+def test_a_value_that_cannot_cross_to_the_grader_is_a_clear_result_both_ways(tmp_path: Path) -> None:
+    """predict_probs returning a list nested too deeply for the wire: through the sandbox, played ahead or step by
+    step, the same message, which names neither the helpers nor the wire's internals."""
+    from grader.grading import AssignmentGrader
+
+    nb = read_nb(EXAMPLES / "full_marks.ipynb")
+    nb.cells.append(nbformat.v4.new_code_cell(
+        "_Reference = MLPPolicy\n"
+        "class MLPPolicy(_Reference):\n"
+        "    def predict_probs(self, states):\n"
+        "        probs = super().predict_probs(states)\n"
+        "        for _ in range(80):\n"
+        "            probs = [probs]\n"
+        "        return probs\n"))
+    path = tmp_path / "nested.ipynb"
+    nbformat.write(nb, path)
+    name = "deep_cem_cartpole"
+    outputs = []
+    for ahead in (True, False):
+        a = dataclasses.replace(ASSIGNMENT, checks=tuple(
+            dataclasses.replace(c, training=dataclasses.replace(c.training, play_ahead=ahead)) if c.name == name
+            else c for c in ASSIGNMENT.checks))
+        with AssignmentGrader(a, only={name}) as grader:
+            test = next(t for t in grader.grade_file(path, "student").tests if t.name == name)
+        assert test.status == "failed" and test.internal_error is None, test.output
+        outputs.append(test.output)
+    assert outputs[0] == outputs[1]
+    assert outputs[0].startswith("In the grader's CEM training, iteration 1: your code gave the grader a value it "
+                                 "cannot receive (the reply could not be sent as plain data: value nested too deeply)")
+    assert "harness" not in outputs[0] and "rlgrade_rl" not in outputs[0]

@@ -341,6 +341,16 @@ def test_a_student_side_that_plays_other_transitions_is_caught_and_trained_again
     assert everything(grade(td(play_ahead=True), namespace(Q_AGENT))) == everything(honest)  # nothing to say
 
 
+def test_a_value_in_process_that_cannot_cross_the_wire_is_the_students_failure() -> None:
+    """LocalStudent answers a value the wire refuses as the sandbox's worker does, not with the wire's exception."""
+    from grader.checks.outcomes import UnanswerableCall
+
+    student = LocalStudent(namespace("def nested():\n    x = 1\n    for _ in range(80):\n        x = [x]\n"
+                                     "    return x\n"))
+    with pytest.raises(UnanswerableCall, match="could not be sent as plain data: value nested too deeply"):
+        student.call("nested")
+
+
 # --------------------------------------------------------------------- tabular CEM on a stochastic environment
 
 CEM_FUNCTIONS = '''

@@ -39,6 +39,14 @@ class StudentCodeError(CheckFailed):
         self.traceback = traceback
 
 
+class UnanswerableCall(CheckFailed):
+    """The student side could not answer a call: its value is not plain data the grader can receive."""
+
+    def __init__(self, call: str, error: str) -> None:
+        super().__init__(f"{call} could not be answered: {error}")
+        self.error = error
+
+
 class CheckTimeout(Exception):
     """The check used up its time budget (reported with status ``timeout``)."""
 

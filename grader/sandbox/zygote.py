@@ -307,8 +307,8 @@ def _preload(modules: list[str]) -> dict[str, str]:
         except Exception as exc:  # noqa: BLE001 - report, do not die
             loaded["torch warm-up"] = f"failed: {type(exc).__name__}: {exc}"
     if "gymnasium" in sys.modules:
-        # The student side of the grader's tabular trainings plays them ahead in its own copy of the
-        # environments (grader.checks.rl.td): their modules, 0.1 s of imports, once here, not in every sandbox.
+        # The student side plays the grader's trainings ahead in its own copy of the environments
+        # (grader.checks.rl.replay): their modules, 0.1 s of imports, once here, not in every sandbox.
         try:
             import grader.checks.rl.fastenv  # noqa: F401, PLC0415
             import grader.checks.rl.streams  # noqa: PLC0415

@@ -14,9 +14,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from grader.checks.outcomes import CheckFailed, StudentCodeError
+from grader.checks.outcomes import CheckFailed, StudentCodeError, UnanswerableCall
 
-__all__ = ["SOURCE", "StudentSide", "student_error"]
+__all__ = ["SOURCE", "StudentSide", "student_error", "unsendable_error"]
 
 SOURCE = (Path(__file__).resolve().parent / "student_side.py").read_text(encoding="utf-8")
 """The helpers' source, sent to the sandbox (it holds no secrets)."""
@@ -33,6 +33,11 @@ def _rlgrade_install(source):
 {MODULE} = _rlgrade_install({SOURCE!r})
 del _rlgrade_install
 """
+
+
+def unsendable_error(where: str, error: str) -> CheckFailed:
+    """The message for a student function whose value cannot cross to the grader while it trained with it."""
+    return CheckFailed(f"{where}: your code gave the grader a value it cannot receive ({error}).")
 
 
 def student_error(where: str, report: dict[str, Any]) -> CheckFailed:
@@ -81,6 +86,8 @@ class StudentSide:
     def _value(wait: Callable[[], Any], where: Callable[[], str]) -> Any:
         try:
             reply = wait()
+        except UnanswerableCall as exc:
+            raise unsendable_error(where(), exc.error) from None
         except StudentCodeError as exc:
             # Student code raised outside a named call (a missing method, a property): say so, plainly.
             tb = "\n".join(exc.traceback)

@@ -34,7 +34,7 @@ from grader.checks.rl.calls import StudentSide
 from grader.checks.rl.curves import add_curve
 from grader.checks.rl.evaluation import EvalResult, evaluate_policy, greedy_from_probs, greedy_from_table
 from grader.checks.rl.fastenv import CartPoleBatch, fast_env_pool, step_all
-from grader.checks.rl.replay import SessionReplay, SessionsDiverged
+from grader.checks.rl.replay import Diverged, SessionReplay, play_ahead_field, start_playing, with_play_ahead
 from grader.checks.rl.tabular import TabularModel
 from grader.envs import episode_seeds
 from grader.seeding import derive_seed
@@ -393,10 +393,9 @@ class MlpCEM:
     """0: the protocol's own bound (every session at the step limit): a run that never reaches the target
     may use it all, and that must not be a timeout."""
     attempts: int = 2
-    play_ahead: bool | None = field(default=None, metadata={"recorded": False})
-    """``True``: the student side plays each iteration's sessions ahead and the grader replays them (the same
-    training, one round trip per iteration instead of one per step); ``False``: one round trip per step;
-    ``None``: played ahead when the student's code runs in another process (a sandbox). The result is the same."""
+    play_ahead: bool | None = play_ahead_field()
+    """Each iteration's sessions played ahead by the student side and replayed (one round trip per iteration
+    instead of one per step; :mod:`grader.checks.rl.replay`)."""
 
     kind = "mlp_cem"
 
@@ -404,13 +403,7 @@ class MlpCEM:
         return (self.agent,)
 
     def attempt(self, ctx: Any, side: StudentSide, seed: int, number: int = 1) -> Attempt:
-        ahead = self.play_ahead if self.play_ahead is not None else bool(ctx.student.separate_process)
-        try:
-            return self._attempt(ctx, side, seed, ahead=ahead)
-        except SessionsDiverged as exc:
-            ctx.log(f"In the run with seed {seed}, {exc}; the training was run again from the start, one round "
-                    "trip per step.")
-            return self._attempt(ctx, side, seed, ahead=False)
+        return with_play_ahead(ctx, seed, self.play_ahead, lambda ahead: self._attempt(ctx, side, seed, ahead=ahead))
 
     def _attempt(self, ctx: Any, side: StudentSide, seed: int, *, ahead: bool) -> Attempt:
         ctx.student.seed(seed)
@@ -424,10 +417,8 @@ class MlpCEM:
             agent = ctx.student.new(self.agent, obs_dim, n_actions, **self.agent_kwargs)
         except CheckFailed as exc:
             raise _in_training(f"Creating {self.agent}({args})", exc) from None
-        if ahead:
-            ready = side.call("play_start", self.env, self.env_kwargs, self.n_sessions, derive_seed(seed, "actions"),
-                              where=f"Creating {self.agent}({args})")
-            ahead = not (isinstance(ready, dict) and "unavailable" in ready)
+        ahead = ahead and start_playing(side, self.env, self.env_kwargs, self.n_sessions, derive_seed(seed, "actions"),
+                                        where=f"Creating {self.agent}({args})")
 
         def sample(batch: np.ndarray, probs: Any) -> np.ndarray:
             return _sample(_probabilities(probs, len(batch), n_actions, self.predict), rng)
@@ -469,7 +460,7 @@ class MlpCEM:
         except CheckTimeout as exc:
             ctx.details["training_when_stopped"] = {"batch_mean_return": _round(curve)}
             raise CheckTimeout(f"{exc}. Look for slow code in {self.predict} or {self.fit}.") from None
-        except SessionsDiverged:
+        except Diverged:
             agent.release()
             raise
         ev = evaluate_policy(greedy_from_probs(lambda o: side.call("probs_of", agent.ref, self.predict, o,

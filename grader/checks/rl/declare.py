@@ -99,8 +99,9 @@ def train(ctx: Any, protocol: Any) -> Partial:
             raise MissingName(name)
     side = StudentSide(ctx, getattr(protocol, "harness", None))
     # What was graded; a field marked ``recorded: False`` says how the grader ran it, which changes no result.
-    ctx.details["protocol"] = {"name": protocol.kind, **{f.name: v for f, v in zip(
-        dataclasses.fields(protocol), dataclasses.astuple(protocol), strict=True) if f.metadata.get("recorded", True)}}
+    unrecorded = {f.name for f in dataclasses.fields(protocol) if not f.metadata.get("recorded", True)}
+    ctx.details["protocol"] = {"name": protocol.kind, **{k: v for k, v in dataclasses.asdict(protocol).items()
+                                                         if k not in unrecorded}}
     numbers = itertools.count(1)
     try:
         return best_of_attempts(ctx, lambda seed: protocol.attempt(ctx, side, seed, next(numbers)),

@@ -34,7 +34,7 @@ from grader.checks.rl.calls import StudentSide
 from grader.checks.rl.curves import add_curve
 from grader.checks.rl.evaluation import evaluate_policy, greedy_from_probs
 from grader.checks.rl.fastenv import CartPoleBatch, fast_env_pool, step_all
-from grader.checks.rl.replay import SessionReplay, SessionsDiverged
+from grader.checks.rl.replay import SessionReplay, play_ahead_field, start_playing, with_play_ahead
 from grader.envs import validate_actions
 from grader.seeding import derive_seed
 from grader.wire import Ref
@@ -78,10 +78,9 @@ class Reinforce:
     max_env_steps: int = 0
     """0: the protocol's own bound (every episode at the step limit)."""
     attempts: int = 2
-    play_ahead: bool | None = field(default=None, metadata={"recorded": False})
-    """``True``: the student side plays each batch of sessions ahead and the grader replays it (the same
-    training, one round trip per batch instead of one per step); ``False``: one round trip per step;
-    ``None``: played ahead when the student's code runs in another process (a sandbox). The result is the same."""
+    play_ahead: bool | None = play_ahead_field()
+    """Each batch of sessions played ahead by the student side and replayed (one round trip per batch instead
+    of one per step; :mod:`grader.checks.rl.replay`)."""
 
     kind = "reinforce"
 
@@ -153,13 +152,8 @@ class Reinforce:
         return [(s, a, np.ones(len(a), dtype=np.float32)) for s, a in zip(states, actions, strict=True)]
 
     def attempt(self, ctx: Any, side: StudentSide, seed: int, number: int = 1) -> Attempt:
-        ahead = self.play_ahead if self.play_ahead is not None else bool(ctx.student.separate_process)
-        try:
-            return self._attempt(ctx, side, seed, number, ahead=ahead)
-        except SessionsDiverged as exc:
-            ctx.log(f"In the run with seed {seed}, {exc}; the training was run again from the start, one round "
-                    "trip per step.")
-            return self._attempt(ctx, side, seed, number, ahead=False)
+        return with_play_ahead(ctx, seed, self.play_ahead,
+                               lambda ahead: self._attempt(ctx, side, seed, number, ahead=ahead))
 
     def _attempt(self, ctx: Any, side: StudentSide, seed: int, number: int, *, ahead: bool) -> Attempt:
         ctx.student.seed(derive_seed(seed, "student-rng"))
@@ -171,10 +165,8 @@ class Reinforce:
         if started.get("problem"):
             raise CheckFailed(str(started["problem"]))
         envs = fast_env_pool(self.env, self.sessions_per_update, self.env_kwargs)
-        if ahead:
-            ready = side.call("play_start", self.env, self.env_kwargs, self.sessions_per_update, None,
-                              where="While the grader set up training")
-            ahead = not (isinstance(ready, dict) and "unavailable" in ready)
+        ahead = ahead and start_playing(side, self.env, self.env_kwargs, self.sessions_per_update, None,
+                                        where="While the grader set up training")
         step_limit = int(envs[0].spec.max_episode_steps or 10**4)
         budget = StepBudget(ctx, self.max_env_steps or self.max_episodes * step_limit)
         returns: list[float] = []

@@ -59,7 +59,6 @@ class EpisodeStreams:
         self.obs: list[int | None] = [None] * len(self.envs)
         self.returns: list[float] = []
         """The return of every finished episode, in the order they finished."""
-        self.env_steps = 0
         self._episode_return = [0.0] * len(self.envs)
         self._started = 0
         for i in range(len(self.envs)):
@@ -98,5 +97,4 @@ class EpisodeStreams:
             else:
                 self.obs[i] = int(s2)
                 done.position[i] = len(done.states) - 1
-        self.env_steps += len(done.states)
         return done

@@ -67,6 +67,111 @@ def _answer(fn: Any, *args: Any) -> dict[str, Any]:
         return {"raised": exc.report}
 
 
+# --------------------------------------------------------------------- playing a training ahead of the grader
+
+
+def _training_step(fn: Any) -> dict[str, Any]:
+    """Run one step of a training in progress, as :func:`_answer` does.
+
+    The grader may send the next steps before it has read this one's reply
+    (pipelining). Once a student function has raised, or a step was
+    interrupted by the grader's time limit, the steps already sent run no
+    student code and report the same failure: the student's code runs exactly
+    as far as it would if the grader had waited for every reply.
+    """
+    if "raised" in _RUN:
+        return {"raised": _RUN["raised"]}
+    try:
+        reply = _answer(fn)
+    except BaseException as exc:  # the grader's KeyboardInterrupt (its time limit): nothing more runs
+        _RUN["raised"] = _report("training", exc)
+        raise
+    if "raised" in reply:
+        _RUN["raised"] = reply["raised"]
+    return reply
+
+
+def _as_sent(value: Any) -> Any:
+    """``value`` as the other side of the wire would receive it (the arrays, types and copies a request makes)."""
+    from grader import wire  # noqa: PLC0415
+
+    return wire.decode_frame_bytes(wire.encode_frame({"v": value}))["v"]
+
+
+class _Invalid(Exception):
+    """An answer the grader's replay rejects: the episodes stop at that step (the grader says why)."""
+
+
+def play_start(env_id: str, env_kwargs: dict[str, Any], n_sessions: int, actions_seed: int | None) -> dict[str, Any]:
+    """Make this side's copy of a protocol's lockstep environments, to play its training ahead of the grader.
+
+    The environments, and with ``actions_seed`` a copy of the generator the grader samples actions
+    with. ``{"unavailable": reason}`` when the environments cannot be made here (nothing has run: the
+    grader plays step by step instead).
+    """
+    try:
+        from grader.checks.rl.fastenv import new_env_pool  # noqa: PLC0415
+
+        envs = new_env_pool(env_id, n_sessions, env_kwargs)
+    except Exception as exc:  # e.g. an environment registered only in the grader's process
+        return {"value": {"unavailable": f"{type(exc).__name__}: {exc}"}}
+    _RUN.update(play_envs=envs, play_rng=None if actions_seed is None else np.random.default_rng(actions_seed))
+    return {"value": None}
+
+
+def _play_sessions(seeds: Any, ask: Any, accept: Any) -> dict[str, Any]:
+    """Play one episode per seed in lockstep, as the grader's loop would (see :mod:`grader.checks.rl.replay`).
+
+    ``ask(states)`` is the student's answer for a step's batch of states, ``accept(answer, states)`` the
+    actions the grader would take from it (its validation: a ``CheckFailed`` ends the transcript there).
+    The transcript: every step's states, stacked (``observations``), their counts (``steps``) and the
+    answers as the wire delivers them (``answers``); when the student's code raises, it ends before that
+    step and carries the report as ``raised``, and when an answer is not plain data, the reason as
+    ``unsendable``.
+    """
+    from grader.checks.outcomes import CheckFailed  # noqa: PLC0415
+    from grader.checks.rl.cem import lockstep_sessions  # noqa: PLC0415
+
+    envs = _RUN["play_envs"]
+    observations: list[np.ndarray] = []
+    answers: list[Any] = []
+    transcript: dict[str, Any] = {}
+
+    def act(batch: np.ndarray) -> np.ndarray:
+        raw = ask(np.asarray(_as_sent(batch), dtype=np.float32))
+        try:
+            answer = _as_sent(raw)
+        except ValueError as exc:  # the wire's WireError: the round trip's reply could not be sent either
+            from grader import wire  # noqa: PLC0415
+
+            transcript["unsendable"] = f"{wire.NOT_PLAIN_DATA}: {exc}"
+            raise _Invalid from None
+        observations.append(batch.copy())
+        answers.append(answer)  # a copy: the student's code may reuse the array it returned
+        try:
+            return accept(answer, batch)
+        except CheckFailed:
+            raise _Invalid from None
+
+    try:
+        lockstep_sessions(None, envs[:len(seeds)], [int(s) for s in seeds], act, _Unlimited())
+    except _Raised as exc:
+        transcript["raised"] = exc.report
+    except _Invalid:
+        pass
+    width = envs[0].observation_space.shape[0]
+    transcript.update(observations=np.concatenate(observations) if observations else np.zeros((0, width), np.float32),
+                      steps=[len(o) for o in observations], answers=answers)
+    return {"value": transcript}
+
+
+class _Unlimited:
+    """The step budget of this side's episodes: the grader's replay counts the steps against the real one."""
+
+    def spend(self, n: int = 1) -> None:
+        pass
+
+
 # --------------------------------------------------------------------- tabular TD agents
 
 
@@ -112,27 +217,6 @@ def _action(value: Any, function: str = "get_action") -> int:
 
 def _act(agent: Any, states: Any) -> np.ndarray:
     return np.asarray([_action(_student("get_action", agent.get_action, int(s))) for s in states], dtype=np.int64)
-
-
-def _training_step(fn: Any) -> dict[str, Any]:
-    """Run one step of a training in progress, as :func:`_answer` does.
-
-    The grader may send the next steps before it has read this one's reply
-    (pipelining). Once a student function has raised, or a step was
-    interrupted by the grader's time limit, the steps already sent run no
-    student code and report the same failure: the student's code runs exactly
-    as far as it would if the grader had waited for every reply.
-    """
-    if "raised" in _RUN:
-        return {"raised": _RUN["raised"]}
-    try:
-        reply = _answer(fn)
-    except BaseException as exc:  # the grader's KeyboardInterrupt (its time limit): nothing more runs
-        _RUN["raised"] = _report("training", exc)
-        raise
-    if "raised" in reply:
-        _RUN["raised"] = reply["raised"]
-    return reply
 
 
 def td_actions(states: Any, epsilon: float) -> dict[str, Any]:
@@ -184,32 +268,23 @@ def _feed_and_choose(states: Any, actions: Any, rewards: Any, next_states: Any, 
                        for o, k in zip(next_obs, from_transition, strict=True)], dtype=np.int64)
 
 
-def td_play_start(env_id: str, env_kwargs: dict[str, Any], n_streams: int, n_episodes: int, seed: int,
-                  max_env_steps: int, epsilon: float, epsilon_decay: float, epsilon_min: float) -> dict[str, Any]:
-    """Start playing the whole training on this side, ahead of the grader (see ``TabularTD`` in the grader).
+def td_play_start(n_episodes: int, seed: int, max_env_steps: int, epsilon: float, epsilon_decay: float,
+                  epsilon_min: float) -> dict[str, Any]:
+    """Start playing the whole training ahead of the grader, in the environments of :func:`play_start`.
 
-    This side makes its own copy of the training's environments and runs the
-    grader's lockstep loop with them (:func:`td_play`); the grader replays every
-    step in its own environments and compares. The value is ``{"unavailable":
-    reason}`` when the environments cannot be made here (nothing has run: the
-    grader trains step by step instead), else ``None`` once the first actions
-    are chosen.
+    This side runs the grader's lockstep loop (``TabularTD._train_lockstep``) with its own copy of the
+    environments, :func:`td_play` a chunk at a time; the grader replays every step in its own and compares.
+    Chooses the first actions.
     """
-    try:
-        from grader.checks.rl.fastenv import new_env_pool  # noqa: PLC0415
-        from grader.checks.rl.streams import EpisodeStreams  # noqa: PLC0415
-
-        streams = EpisodeStreams(new_env_pool(env_id, n_streams, env_kwargs), n_episodes, seed)
-        space = streams.envs[0].action_space
-        low, high = int(space.start), int(space.start) + int(space.n)
-    except Exception as exc:  # e.g. an environment registered only in the grader's process
-        return {"value": {"unavailable": f"{type(exc).__name__}: {exc}"}}
+    from grader.checks.rl.streams import EpisodeStreams  # noqa: PLC0415
 
     def start() -> None:
+        streams = EpisodeStreams(_RUN["play_envs"], n_episodes, seed)
+        space = streams.envs[0].action_space
         agent = _RUN["agent"]
         setattr(agent, _RUN["epsilon_attr"], epsilon)
-        _RUN.update(streams=streams, actions_ok=(low, high), env_steps_left=max_env_steps,
-                    schedule=(epsilon, epsilon_decay, epsilon_min),
+        _RUN.update(streams=streams, actions_ok=(int(space.start), int(space.start) + int(space.n)),
+                    env_steps_left=max_env_steps, schedule=(epsilon, epsilon_decay, epsilon_min),
                     chosen=_act(agent, streams.observations(streams.active())))
 
     return _training_step(start)
@@ -228,25 +303,25 @@ def td_play(n_steps: int) -> dict[str, Any]:
     raises, the transcript ends with the step before it and carries the
     report as ``raised``.
     """
-    if "raised" in _RUN:
-        return {"raised": _RUN["raised"]}
-    streams = _RUN["streams"]
-    low, high = _RUN["actions_ok"]
-    epsilon, decay, floor = _RUN["schedule"]
     actions: list[int] = []
     next_states: list[int] = []
     rewards: list[float] = []
     ends: list[int] = []
-    played, raised = 0, None
-    try:
+    played = 0
+
+    def play() -> bool:
+        nonlocal played
+        streams = _RUN["streams"]
+        low, high = _RUN["actions_ok"]
+        epsilon, decay, floor = _RUN["schedule"]
         while played < n_steps:
             active = streams.active()
             if not active:
-                break
+                return False
             chosen = [int(a) for a in _RUN["chosen"]]
             actions.extend(chosen)
             if any(not low <= a < high for a in chosen) or len(chosen) > _RUN["env_steps_left"]:
-                break
+                return False
             _RUN["env_steps_left"] -= len(chosen)
             done = streams.play(active, chosen)
             played += 1
@@ -257,18 +332,15 @@ def td_play(n_steps: int) -> dict[str, Any]:
             _RUN["chosen"] = _feed_and_choose(*done.arrays(), streams.observations(following),
                                               np.asarray([done.position.get(i, -1) for i in following]),
                                               max(floor, epsilon * decay ** len(streams.returns)))
-    except _Raised as exc:
-        raised = _RUN["raised"] = exc.report
-    except BaseException as exc:  # the grader's KeyboardInterrupt (its time limit): nothing more runs
-        _RUN["raised"] = _report("training", exc)
-        raise
+        return bool(streams.active())
+
+    reply = _training_step(play)
     transcript: dict[str, Any] = {
         "actions": np.asarray(actions, dtype=np.int64), "steps": played,
         "next_states": np.asarray(next_states, dtype=np.int64), "rewards": np.asarray(rewards, dtype=np.float64),
-        "ends": np.asarray(ends, dtype=np.int8), "more": bool(played == n_steps and streams.active())}
-    if raised is not None:
-        transcript["raised"] = raised
-        transcript["more"] = False
+        "ends": np.asarray(ends, dtype=np.int8), "more": reply.get("value") is True}
+    if "raised" in reply:
+        transcript["raised"] = reply["raised"]
     return {"value": transcript}
 
 
@@ -329,72 +401,6 @@ def probs_of(agent: Any, method: str, states: Any) -> dict[str, Any]:
     return _answer(lambda: _student(method, getattr(agent, method), np.asarray(states, dtype=np.float32)))
 
 
-def _as_sent(value: Any) -> Any:
-    """``value`` as the other side of the wire would receive it (the arrays, types and copies a request makes)."""
-    from grader import wire  # noqa: PLC0415
-
-    return wire.decode_frame_bytes(wire.encode_frame({"v": value}))["v"]
-
-
-class _Invalid(Exception):
-    """An answer the grader's replay rejects: the episodes stop at that step (the grader says why)."""
-
-
-def play_start(env_id: str, env_kwargs: dict[str, Any], n_sessions: int, actions_seed: int | None) -> dict[str, Any]:
-    """Make this side's copy of a protocol's lockstep episodes, to play them ahead of the grader.
-
-    The environments, and with ``actions_seed`` a copy of the generator the grader samples actions
-    with. ``{"unavailable": reason}`` when the environments cannot be made here (nothing has run: the
-    grader plays step by step instead).
-    """
-    try:
-        from grader.checks.rl.fastenv import new_env_pool  # noqa: PLC0415
-
-        envs = new_env_pool(env_id, n_sessions, env_kwargs)
-    except Exception as exc:  # e.g. an environment registered only in the grader's process
-        return {"value": {"unavailable": f"{type(exc).__name__}: {exc}"}}
-    _RUN.update(play_envs=envs, play_rng=None if actions_seed is None else np.random.default_rng(actions_seed))
-    return {"value": None}
-
-
-def _play_sessions(seeds: Any, ask: Any, accept: Any) -> dict[str, Any]:
-    """Play one episode per seed in lockstep, as the grader's loop would (see :mod:`grader.checks.rl.replay`).
-
-    ``ask(states)`` is the student's answer for a step's batch of states, ``accept(answer, states)`` the
-    actions the grader would take from it (its validation: a ``CheckFailed`` ends the transcript there).
-    The transcript: every step's states, stacked (``observations``), their counts (``steps``) and the
-    answers as the wire delivers them (``answers``); when the student's code raises, it ends before that
-    step and carries the report as ``raised``.
-    """
-    from grader.checks.outcomes import CheckFailed  # noqa: PLC0415
-    from grader.checks.rl.cem import lockstep_sessions  # noqa: PLC0415
-
-    envs = _RUN["play_envs"]
-    observations: list[np.ndarray] = []
-    answers: list[Any] = []
-
-    def act(batch: np.ndarray) -> np.ndarray:
-        answer = _as_sent(ask(np.asarray(_as_sent(batch), dtype=np.float32)))
-        observations.append(batch.copy())
-        answers.append(answer)  # a copy: the student's code may reuse the array it returned
-        try:
-            return accept(answer, batch)
-        except CheckFailed:
-            raise _Invalid from None
-
-    transcript: dict[str, Any] = {}
-    try:
-        lockstep_sessions(None, envs[:len(seeds)], [int(s) for s in seeds], act, _Unlimited())
-    except _Raised as exc:
-        transcript["raised"] = exc.report
-    except _Invalid:
-        pass
-    width = envs[0].observation_space.shape[0]
-    transcript.update(observations=np.concatenate(observations) if observations else np.zeros((0, width), np.float32),
-                      steps=[len(o) for o in observations], answers=answers)
-    return {"value": transcript}
-
-
 def cem_play(agent: Any, method: str, n_actions: int, seeds: Any) -> dict[str, Any]:
     """One approximate-CEM iteration's sessions: the agent's ``method`` (``predict_probs``) at every step, the
     actions sampled with this side's copy of the grader's generator."""
@@ -403,13 +409,6 @@ def cem_play(agent: Any, method: str, n_actions: int, seeds: Any) -> dict[str, A
     fn, rng = getattr(agent, method), _RUN["play_rng"]
     return _play_sessions(seeds, lambda states: _student(method, fn, states),
                           lambda probs, states: _sample(_probabilities(probs, len(states), n_actions, method), rng))
-
-
-class _Unlimited:
-    """The step budget of this side's episodes: the grader's replay counts the steps against the real one."""
-
-    def spend(self, n: int = 1) -> None:
-        pass
 
 
 # --------------------------------------------------------------------- policy gradients (torch)

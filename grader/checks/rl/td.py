@@ -40,6 +40,7 @@ from grader.checks.rl.calls import StudentSide, student_error
 from grader.checks.rl.curves import add_curve
 from grader.checks.rl.evaluation import evaluate_policy, greedy_from_table
 from grader.checks.rl.fastenv import fast_env_pool
+from grader.checks.rl.replay import Diverged, play_ahead_field, start_playing, with_play_ahead
 from grader.checks.rl.streams import EpisodeStreams
 from grader.seeding import derive_seed
 from grader.wire import Ref
@@ -85,11 +86,9 @@ class TabularTD:
     eval_epsilon: float = 0.0
     """Exploration while evaluating (0: greedy); random actions are drawn by the grader."""
     attempts: int = 2
-    play_ahead: bool | None = field(default=None, metadata={"recorded": False})
-    """``True``: the student side plays the training ahead and the grader replays every step (the same training,
-    far fewer round trips); ``False``: one round trip per step; ``None``: played ahead when the student's code runs
-    in another process (a sandbox), where round trips cost; in process the step-by-step loop is faster. Either way
-    the result is the same."""
+    play_ahead: bool | None = play_ahead_field()
+    """The training played ahead by the student side, a chunk of :data:`PLAY_AHEAD_ENV_STEPS` per round trip,
+    and replayed (:meth:`_train_ahead`); in process the step-by-step loop is faster."""
 
     kind = "tabular_td"
 
@@ -105,13 +104,8 @@ class TabularTD:
         envs = fast_env_pool(self.env, self.n_streams, self.env_kwargs)
         space, obs_space = envs[0].action_space, envs[0].observation_space
         n_actions, n_states = int(space.n), int(obs_space.n)
-        ahead = self.play_ahead if self.play_ahead is not None else bool(ctx.student.separate_process)
-        try:
-            streams, budget = self._training(ctx, side, envs, seed, n_actions, ahead=ahead)
-        except _Diverged as exc:
-            ctx.log(f"In the run with seed {seed}, {exc}; the training was run again from the start, one round "
-                    "trip per step.")
-            streams, budget = self._training(ctx, side, envs, seed, n_actions, ahead=False)
+        streams, budget = with_play_ahead(ctx, seed, self.play_ahead, lambda ahead: self._training(
+            ctx, side, envs, seed, n_actions, ahead=ahead))
         returns = streams.returns
         table = np.asarray(side.call("td_table", n_states, n_actions, self.table_method,
                                      where="Reading your agent's Q-values after training"), dtype=float)
@@ -210,21 +204,21 @@ class TabularTD:
         own, and equals what one round trip per step would give, without the
         ~6,000 round trips of a Taxi training. While the grader replays a chunk
         the student side already plays the next. A transcript that disagrees
-        with the grader's environments raises :class:`_Diverged`. Returns
+        with the grader's environments raises :class:`~grader.checks.rl.replay.Diverged`. Returns
         ``False`` when the student side cannot make the environments (nothing
         has run: train step by step).
         """
         where = self._where(streams)
-        ready = side.call("td_play_start", self.env, self.env_kwargs, self.n_streams, self.n_episodes, seed,
-                          self.max_env_steps, self.epsilon, self.epsilon_decay, self.epsilon_min, where=where())
-        if isinstance(ready, dict) and "unavailable" in ready:
+        if not start_playing(side, self.env, self.env_kwargs, self.n_streams, None, where=where()):
             return False
+        side.call("td_play_start", self.n_episodes, seed, self.max_env_steps, self.epsilon, self.epsilon_decay,
+                  self.epsilon_min, where=where())
         chunk = max(1, PLAY_AHEAD_ENV_STEPS // self.n_streams)
         pending = side.send("td_play", chunk, where=where)
         while True:
             transcript = pending()
             if not isinstance(transcript, dict):
-                raise _Diverged("the student side's copy of the training sent no transcript")
+                raise Diverged("the student side's copy of the training sent no transcript")
             if transcript.get("more") is True:
                 pending = side.send("td_play", chunk, where=where)  # played while this chunk is replayed
             self._replay(transcript, streams, budget)
@@ -232,49 +226,47 @@ class TabularTD:
                 raise student_error(where(), transcript["raised"] if isinstance(transcript["raised"], dict) else {})
             if transcript.get("more") is not True:
                 if streams.active():
-                    raise _Diverged(f"the student side's copy of the training stopped at episode "
+                    raise Diverged(f"the student side's copy of the training stopped at episode "
                                     f"{len(streams.returns) + 1}, before the grader's")
                 return True
 
     def _replay(self, transcript: dict[str, Any], streams: EpisodeStreams, budget: StepBudget) -> None:
-        """Play a chunk's actions in the grader's environments; raise :class:`_Diverged` where they disagree."""
+        """Play a chunk's actions in the grader's environments; :class:`Diverged` where the transcript disagrees."""
         from grader.envs import validate_actions  # noqa: PLC0415
 
-        space = streams.envs[0].action_space
+        malformed = Diverged("the student side's copy of the training sent a malformed transcript")
         try:
             actions, next_states, rewards, ends = (np.asarray(transcript[k]) for k in
                                                    ("actions", "next_states", "rewards", "ends"))
             steps = int(transcript["steps"])
         except (KeyError, TypeError, ValueError):
-            raise _Diverged("the student side's copy of the training sent a malformed transcript") from None
-        if actions.ndim != 1 or not len(next_states) == len(rewards) == len(ends) <= len(actions):
-            raise _Diverged("the student side's copy of the training sent a malformed transcript")
+            raise malformed from None
+        if any(a.ndim != 1 for a in (actions, next_states, rewards, ends)) or \
+                not len(next_states) == len(rewards) == len(ends) <= len(actions):
+            raise malformed
+        # Compared as lists, a step at a time (the grader's side of a step is lists): per step, no numpy call.
+        next_states, rewards, ends = next_states.tolist(), rewards.tolist(), ends.tolist()
+        space = streams.envs[0].action_space
         taken = 0
-        for step in range(steps + 1):
+        for _ in range(steps):
             active = streams.active()
-            if step == steps:
-                if taken == len(actions):
-                    return
-                if len(actions) - taken != len(active):
-                    break
-                # A step the student side did not play: its actions fail validation or the budget here too.
-                validate_actions(actions[taken:taken + len(active)], space, len(active), who="get_action")
-                budget.spend(len(active))
-                break
             n = len(active)
             if n == 0 or taken + n > len(next_states):
                 break
             acts = validate_actions(actions[taken:taken + n], space, n, who="get_action")
-            budget.spend(n)
+            budget.spend(n)  # before the step, as in _train_lockstep
             done = streams.play(active, acts)
-            got = slice(taken, taken + n)
-            if not (np.array_equal(next_states[got], done.next_states) and np.array_equal(rewards[got], done.rewards)
-                    and np.array_equal(ends[got], done.ends)):
+            if (next_states[taken:taken + n], rewards[taken:taken + n], ends[taken:taken + n]) != \
+                    (done.next_states, done.rewards, done.ends):
                 break
             taken += n
-        raise _Diverged(f"the student side's copy of the training disagreed with the grader's environments at "
-                        f"episode {len(streams.returns) + 1}")
-
-
-class _Diverged(Exception):
-    """The student side's play-ahead does not match the grader's replay (a changed environment, or tampering)."""
+        else:
+            left, active = len(actions) - taken, streams.active()
+            if left == 0:
+                return
+            if left == len(active):
+                # A step the student side did not play: its actions fail validation or the budget here too.
+                validate_actions(actions[taken:], space, left, who="get_action")
+                budget.spend(left)
+        raise Diverged(f"the student side's copy of the training disagreed with the grader's environments at "
+                       f"episode {len(streams.returns) + 1}")
