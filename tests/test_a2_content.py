@@ -426,6 +426,14 @@ def test_sandboxed_grader_agrees_with_the_in_process_checks() -> None:
     assert len(skipped) == 5
 
 
+def _full_marks_and(cell: str, path: Path) -> Path:
+    """The full-marks example with ``cell`` appended, written to ``path``."""
+    nb = read_nb(EXAMPLES / "full_marks.ipynb")
+    nb.cells.append(nbformat.v4.new_code_cell(cell))
+    nbformat.write(nb, path)
+    return path
+
+
 @pytest.mark.slow
 def test_a_notebook_that_changes_the_training_environments_on_its_side_gains_nothing(tmp_path: Path) -> None:
     """The student side plays a training ahead in its own copy of the environments; patching that copy is caught.
@@ -435,16 +443,13 @@ def test_a_notebook_that_changes_the_training_environments_on_its_side_gains_not
     """
     from grader.grading import AssignmentGrader
 
-    nb = read_nb(EXAMPLES / "full_marks.ipynb")
-    nb.cells.append(nbformat.v4.new_code_cell(
+    tampered = _full_marks_and(
         "import grader.checks.rl.fastenv as _fastenv\n"
         "_real_step = _fastenv.FastEnv.step\n"
         "def _generous_step(self, action):\n"
         "    s, r, terminated, truncated, info = _real_step(self, action)\n"
         "    return s, r + 1.0, terminated, truncated, info\n"
-        "_fastenv.FastEnv.step = _generous_step\n"))
-    tampered = tmp_path / "tampered.ipynb"
-    nbformat.write(nb, tampered)
+        "_fastenv.FastEnv.step = _generous_step\n", tmp_path / "tampered.ipynb")
     name = "ev_sarsa_cliffwalking"
     with AssignmentGrader(ASSIGNMENT, only={name}) as grader:
         # One student id for both: the seeds are the same.
@@ -539,17 +544,14 @@ def test_a_value_that_cannot_cross_to_the_grader_is_a_clear_result_both_ways(tmp
     step, the same message, which names neither the helpers nor the wire's internals."""
     from grader.grading import AssignmentGrader
 
-    nb = read_nb(EXAMPLES / "full_marks.ipynb")
-    nb.cells.append(nbformat.v4.new_code_cell(
+    path = _full_marks_and(
         "_Reference = MLPPolicy\n"
         "class MLPPolicy(_Reference):\n"
         "    def predict_probs(self, states):\n"
         "        probs = super().predict_probs(states)\n"
         "        for _ in range(80):\n"
         "            probs = [probs]\n"
-        "        return probs\n"))
-    path = tmp_path / "nested.ipynb"
-    nbformat.write(nb, path)
+        "        return probs\n", tmp_path / "nested.ipynb")
     name = "deep_cem_cartpole"
     outputs = []
     for ahead in (True, False):

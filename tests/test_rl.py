@@ -341,6 +341,29 @@ def test_a_student_side_that_plays_other_transitions_is_caught_and_trained_again
     assert everything(grade(td(play_ahead=True), namespace(Q_AGENT))) == everything(honest)  # nothing to say
 
 
+@pytest.mark.parametrize("transcript", [
+    {"actions": 3, "next_states": 1, "rewards": 0.0, "ends": 0, "steps": 1},  # scalars, not arrays
+    {"actions": [0], "next_states": 1, "rewards": [0.0], "ends": [0], "steps": 1},
+    {"actions": [0, 1], "next_states": [[1]], "rewards": [0.0], "ends": [0], "steps": 1},
+    {"actions": [0], "next_states": [1, 2], "rewards": [0.0], "ends": [0], "steps": 1},
+    {"actions": [0], "steps": "many"},
+    {"actions": [0] * 10, "next_states": [999] * 10, "rewards": [0.0] * 10, "ends": [0] * 10,
+     "steps": 1},  # states the grader's environments never give
+], ids=["scalars", "a-scalar", "nested", "lengths", "no-steps", "other-states"])
+def test_a_forged_td_transcript_is_a_divergence_never_a_grader_error(transcript: dict[str, Any]) -> None:
+    from grader.checks.rl.budget import StepBudget
+    from grader.checks.rl.fastenv import new_env_pool
+    from grader.checks.rl.replay import Diverged
+    from grader.checks.rl.streams import EpisodeStreams
+
+    protocol = td()
+    spec = CheckSpec("training", "q", 10.0, "visible", "training", kind="performance", training=protocol)
+    ctx = CheckContext(spec=spec, student=LocalStudent({}), seed=1, assignment="x", deadline=time.monotonic() + 60)
+    streams = EpisodeStreams(new_env_pool(protocol.env, protocol.n_streams, protocol.env_kwargs), 20, 1)
+    with pytest.raises(Diverged):
+        protocol._replay(transcript, streams, StepBudget(ctx, 1000))
+
+
 def test_a_value_in_process_that_cannot_cross_the_wire_is_the_students_failure() -> None:
     """LocalStudent answers a value the wire refuses as the sandbox's worker does, not with the wire's exception."""
     from grader.checks.outcomes import UnanswerableCall
