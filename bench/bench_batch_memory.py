@@ -21,8 +21,8 @@ import threading
 import time
 from pathlib import Path
 
-from grader.batch import BatchGrader, collect_submissions, default_workers
-from grader.config import find_course
+from grader.runners.batch import BatchGrader, collect_submissions, default_workers
+from grader.course.config import find_course
 
 
 def rss(pid: int) -> int:

@@ -21,7 +21,7 @@ import time
 import numpy as np
 
 from grader.checks.rl import evaluate_policy, greedy_from_probs
-from grader.config import Limits
+from grader.course.config import Limits
 from grader.sandbox.host import SandboxHost, SandboxPolicy
 
 POLICY_CODE = '''

@@ -22,8 +22,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_workers import make_batch  # noqa: E402
 
-from grader.batch import BatchGrader
-from grader.config import find_course
+from grader.runners.batch import BatchGrader
+from grader.course.config import find_course
 
 
 def main() -> None:

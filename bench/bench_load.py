@@ -22,10 +22,10 @@ import sys
 import time
 from typing import Any
 
-from grader.budgets import Budget, CpuMeter
+from grader.core.budgets import Budget, CpuMeter
 from grader.checks.context import CheckContext
-from grader.config import CheckSpec, find_course
-from grader.grading import AssignmentGrader
+from grader.course.config import CheckSpec, find_course
+from grader.engine.grading import AssignmentGrader
 
 
 def per_call_ns(fn: Any, n: int) -> float:

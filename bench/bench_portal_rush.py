@@ -58,7 +58,7 @@ from pathlib import Path
 from urllib.parse import urlsplit
 
 import grader
-from grader.config import find_course
+from grader.course.config import find_course
 
 PACKAGE_ROOT = Path(grader.__file__).resolve().parent.parent
 CSRF_RE = re.compile(r'name="csrf_token" value="([^"]+)"')
@@ -353,7 +353,7 @@ def pct(values: list[float], q: float) -> float:
 
 
 def run_rush(args: argparse.Namespace, course: Path, tmp: Path, books: dict[str, bytes]) -> dict[str, float]:
-    from grader.portal.store import PortalStore, iso, now_utc  # noqa: PLC0415
+    from grader.records.portal_store import PortalStore, iso, now_utc  # noqa: PLC0415
 
     db = tmp / "rush.db"
     with PortalStore(db) as store:
@@ -456,8 +456,8 @@ def run_batch(course: Path, subs_dir: Path, out: Path, n: int) -> float:
 
 def fill_gradebook(db: Path, course: Path, size: int, template_db: Path) -> str:
     """``size`` students, each with one portal upload (graded) and one real result copied from the rush."""
-    from grader.gradebook import Gradebook  # noqa: PLC0415
-    from grader.portal.store import PortalStore  # noqa: PLC0415
+    from grader.records.gradebook import Gradebook  # noqa: PLC0415
+    from grader.records.portal_store import PortalStore  # noqa: PLC0415
 
     with Gradebook(template_db) as src:
         row = src.current(ASSIGNMENT)[0]

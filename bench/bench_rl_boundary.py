@@ -1,7 +1,7 @@
 """The boundary cost of grader-run training: the same check in process and through the sandbox, in one run.
 
 1. ``a2_cem_qlearning``'s Q-learning check on Taxi (3000 episodes in lockstep, played ahead by the student side)
-   on the reference solution: in process (``grader.local.LocalStudent``: values still cross the wire
+   on the reference solution: in process (``grader.boundary.local.LocalStudent``: values still cross the wire
    format) and through the sandbox (``AssignmentGrader`` grading the full-marks example with only that
    check). Goal: the sandbox within 1.5x of in process.
 2. One a2 full-marks submission graded whole through the sandbox (goal: 20 s on an idle 2-core machine).
@@ -41,10 +41,10 @@ CHECK = "qlearning_taxi"
 def in_process() -> Callable[[], tuple[float, str]]:
     """A function that runs the check once in process: its time and output."""
     from grader.checks.context import CheckContext
-    from grader.config import Course
-    from grader.grading import load_checks, run_check
-    from grader.local import LocalStudent, namespace_of_notebook
-    from grader.seeding import SeedPlan
+    from grader.course.config import Course
+    from grader.engine.grading import load_checks, run_check
+    from grader.boundary.local import LocalStudent, namespace_of_notebook
+    from grader.core.seeding import SeedPlan
 
     course = Course(ROOT)
     a2 = course.load("a2_cem_qlearning")
@@ -68,8 +68,8 @@ def in_process() -> Callable[[], tuple[float, str]]:
 def through_sandbox(only: set[str] | None) -> Iterator[Callable[[], tuple[float, float, str]]]:
     """A function that grades the full-marks notebook once: the check's time (as its result records it), the
     whole grading's, and the check's output."""
-    from grader.config import Course
-    from grader.grading import AssignmentGrader
+    from grader.course.config import Course
+    from grader.engine.grading import AssignmentGrader
 
     a2 = Course(ROOT).load("a2_cem_qlearning")
     notebook = a2.private_dir / "examples" / "full_marks.ipynb"

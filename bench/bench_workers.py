@@ -18,8 +18,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from grader.batch import BatchGrader, collect_submissions
-from grader.config import find_course
+from grader.runners.batch import BatchGrader, collect_submissions
+from grader.course.config import find_course
 
 
 def make_batch(assignment, n: int, where: Path) -> list:

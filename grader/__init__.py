@@ -21,11 +21,11 @@ __version__ = "0.1.0"
 
 def __getattr__(name: str) -> Any:
     if name in ("AssignmentGrader", "grade_submission"):
-        from grader import grading  # noqa: PLC0415
+        from grader.engine import grading  # noqa: PLC0415
 
         return getattr(grading, name)
     if name == "load_assignment":
-        from grader.config import load_assignment  # noqa: PLC0415
+        from grader.course.config import load_assignment  # noqa: PLC0415
 
         return load_assignment
     raise AttributeError(name)
@@ -42,6 +42,6 @@ def check(question: str | None = None, notebook: str | None = None) -> Any:
 
     if os.environ.get("RLGRADE_SANDBOX") == "1":
         return None
-    from grader.student import check_in_notebook  # noqa: PLC0415
+    from grader.student.check import check_in_notebook  # noqa: PLC0415
 
     return check_in_notebook(question, notebook)

@@ -1,7 +1,7 @@
 """The ``rlgrade`` command: argument parsing and printing only.
 
-Every command calls into the library (``grader.batch``, ``grader.grading``,
-``grader.validate``); errors the user can fix are one-line messages with a
+Every command calls into the library (``grader.runners.batch``, ``grader.engine.grading``,
+``grader.authoring.validate``); errors the user can fix are one-line messages with a
 non-zero exit status, never tracebacks.
 """
 
@@ -15,8 +15,8 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from grader.config import Course, find_course
-from grader.errors import GraderError, UsageError
+from grader.course.config import Course, find_course
+from grader.core.errors import GraderError, UsageError
 
 def _console(stderr: bool = False) -> Console:
     """A console that never cuts text: without a terminal (a log, a CI job, a pipe) lines are as long as they need."""
@@ -64,8 +64,8 @@ def _score_table(rows: list[tuple[str, float, float, str]], title: str) -> Table
 
 
 def cmd_grade(args: argparse.Namespace) -> int:
-    from grader.batch import BatchGrader, collect_submissions  # noqa: PLC0415
-    from grader.progress import Progress  # noqa: PLC0415
+    from grader.runners.batch import BatchGrader, collect_submissions  # noqa: PLC0415
+    from grader.runners.progress import Progress  # noqa: PLC0415
 
     course = _course(args)
     assignment = course.load(args.assignment)
@@ -74,7 +74,7 @@ def cmd_grade(args: argparse.Namespace) -> int:
     if args.student:
         subs = collect_submissions([Path(p) for p in args.paths], args.student)
     else:
-        from grader.intake import collect  # noqa: PLC0415
+        from grader.intake.downloads import collect  # noqa: PLC0415
 
         subs = collect([Path(p) for p in args.paths], out / "intake", lms=args.lms,
                        notebook_name=assignment.template_notebook.name)
@@ -101,13 +101,13 @@ def cmd_grade(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     """Grade the bundled example submissions of every assignment (the README's main job).
 
-    All the assignments' examples go to one worker pool (grader.batch.grade_batches), so that a worker
+    All the assignments' examples go to one worker pool (grader.runners.batch.grade_batches), so that a worker
     done with one assignment's examples starts on the next one's while the others still train.
     """
     import dataclasses  # noqa: PLC0415
 
-    from grader.batch import BatchGrader, collect_submissions, grade_batches  # noqa: PLC0415
-    from grader.progress import Progress  # noqa: PLC0415
+    from grader.runners.batch import BatchGrader, collect_submissions, grade_batches  # noqa: PLC0415
+    from grader.runners.progress import Progress  # noqa: PLC0415
 
     course = _course(args)
     out = Path(args.out)
@@ -146,7 +146,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _rows_from_gradebook(batch: object) -> list[tuple[str, float, float, str]]:
-    from grader.gradebook import Gradebook  # noqa: PLC0415
+    from grader.records.gradebook import Gradebook  # noqa: PLC0415
 
     with Gradebook(batch.db_path) as book:  # type: ignore[attr-defined]
         return [(r["student"], r["score"], r["max_score"], r["status"])
@@ -159,24 +159,24 @@ def _check_workers(workers: int | None) -> None:
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
-    from grader.validate import validate_assignment  # noqa: PLC0415
+    from grader.authoring.validate import validate_assignment  # noqa: PLC0415
 
     course = _course(args)
     assignment = course.load(args.assignment)
     report = validate_assignment(assignment, require_isolation=not args.allow_weak_sandbox)
     if args.seeds:
-        from grader.validate import seed_sweep  # noqa: PLC0415
+        from grader.authoring.validate import seed_sweep  # noqa: PLC0415
 
         sweep = seed_sweep(assignment, args.seeds, console=console)
         report.items.extend(sweep)
         _print_sweep([item.figures for item in sweep if item.figures], args.seeds)
     if args.variants:
-        from grader.validate import parameter_sweep  # noqa: PLC0415
+        from grader.authoring.validate import parameter_sweep  # noqa: PLC0415
 
         report.items.extend(parameter_sweep(assignment, args.variants, require_isolation=not args.allow_weak_sandbox,
                                             console=console))
     if args.mutants:
-        from grader.mutants import mutation_report  # noqa: PLC0415
+        from grader.authoring.mutants import mutation_report  # noqa: PLC0415
 
         sources = {"auto": None, "both": ("reference", "notebook")}.get(args.mutate, (args.mutate,))
         mutants = mutation_report(assignment, max_mutants=args.max_mutants, time_budget_s=args.mutants_budget,
@@ -219,13 +219,13 @@ def _authoring_root(args: argparse.Namespace) -> Path:
     """Course root for commands that may create it (new, import-nbgrader)."""
     import os  # noqa: PLC0415
 
-    from grader.config import COURSE_ENV_VAR  # noqa: PLC0415
+    from grader.course.config import COURSE_ENV_VAR  # noqa: PLC0415
 
     return Path(getattr(args, "course", None) or os.environ.get(COURSE_ENV_VAR) or Path.cwd())
 
 
 def cmd_new(args: argparse.Namespace) -> int:
-    from grader.scaffold import KINDS, new_assignment  # noqa: PLC0415
+    from grader.authoring.scaffold import KINDS, new_assignment  # noqa: PLC0415
 
     root = _authoring_root(args)
     path = new_assignment(root, args.name, args.kind)
@@ -236,19 +236,19 @@ def cmd_new(args: argparse.Namespace) -> int:
 
 
 def _kind_names() -> list[str]:
-    from grader.scaffold import KINDS  # noqa: PLC0415
+    from grader.authoring.scaffold import KINDS  # noqa: PLC0415
 
     return list(KINDS)
 
 
 def _kinds_help() -> str:
-    from grader.scaffold import KINDS  # noqa: PLC0415
+    from grader.authoring.scaffold import KINDS  # noqa: PLC0415
 
     return "kinds:\n" + "\n".join(f"  {k.name:16} {k.summary}" for k in KINDS.values())
 
 
 def cmd_import_nbgrader(args: argparse.Namespace) -> int:
-    from grader.nbgrader_compat import import_nbgrader  # noqa: PLC0415
+    from grader.authoring.nbgrader_import import import_nbgrader  # noqa: PLC0415
 
     root = _authoring_root(args)
     imported = import_nbgrader(Path(args.source), args.name, root, overwrite=args.force)
@@ -259,13 +259,13 @@ def cmd_import_nbgrader(args: argparse.Namespace) -> int:
 
 
 def cmd_release(args: argparse.Namespace) -> int:
-    from grader.release import release_assignment  # noqa: PLC0415
+    from grader.release.bundle import release_assignment  # noqa: PLC0415
 
     assignment = _course(args).load(args.assignment)
     out = Path(args.out) if args.out else Path("release") / assignment.name
     students = None
-    if args.roster:  # per-student notebooks (grader.student_notebooks)
-        from grader.student_notebooks import roster_ids  # noqa: PLC0415
+    if args.roster:  # per-student notebooks (grader.release.student_notebooks)
+        from grader.release.student_notebooks import roster_ids  # noqa: PLC0415
 
         students = roster_ids(Path(args.roster))
     elif assignment.parameters is not None:
@@ -280,8 +280,8 @@ def cmd_release(args: argparse.Namespace) -> int:
 
 
 def cmd_submit(args: argparse.Namespace) -> int:
-    from grader.config import find_course_of_notebook  # noqa: PLC0415
-    from grader.submit import submit_notebook  # noqa: PLC0415
+    from grader.course.config import find_course_of_notebook  # noqa: PLC0415
+    from grader.student.submit import submit_notebook  # noqa: PLC0415
 
     path = Path(args.notebook)
     out = Path(args.out) if args.out else path.resolve().parent
@@ -307,8 +307,8 @@ def cmd_submit(args: argparse.Namespace) -> int:
 
 
 def cmd_check(args: argparse.Namespace) -> int:
-    from grader.config import find_course_of_notebook  # noqa: PLC0415
-    from grader.student import HIDDEN_CHECKS_NOTE, check_notebook, infer_assignment  # noqa: PLC0415
+    from grader.course.config import find_course_of_notebook  # noqa: PLC0415
+    from grader.student.check import HIDDEN_CHECKS_NOTE, check_notebook, infer_assignment  # noqa: PLC0415
 
     path = Path(args.notebook)
     course = find_course_of_notebook(path, getattr(args, "course", None))
@@ -362,8 +362,8 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from grader.exports import export_all  # noqa: PLC0415
-    from grader.gradebook import Gradebook  # noqa: PLC0415
+    from grader.outputs.exports import export_all  # noqa: PLC0415
+    from grader.records.gradebook import Gradebook  # noqa: PLC0415
 
     course = _course(args)
     assignment = course.load(args.assignment)
@@ -395,8 +395,8 @@ def cmd_export(args: argparse.Namespace) -> int:
 def cmd_override(args: argparse.Namespace) -> int:
     import getpass  # noqa: PLC0415
 
-    from grader.exports import write_grades_csv  # noqa: PLC0415
-    from grader.gradebook import Gradebook  # noqa: PLC0415
+    from grader.outputs.exports import write_grades_csv  # noqa: PLC0415
+    from grader.records.gradebook import Gradebook  # noqa: PLC0415
 
     course = _course(args)
     assignment = course.load(args.assignment)
@@ -416,7 +416,7 @@ def cmd_override(args: argparse.Namespace) -> int:
 
 
 def cmd_backup(args: argparse.Namespace) -> int:
-    from grader.backup import backup  # noqa: PLC0415
+    from grader.records.backup import backup  # noqa: PLC0415
 
     info = backup(Path(args.db), args.out)  # a str: a trailing / (a folder) must survive
     console.print(f"Backed up {escape(args.db)} to {escape(info.summary())}.")
@@ -424,7 +424,7 @@ def cmd_backup(args: argparse.Namespace) -> int:
 
 
 def cmd_restore(args: argparse.Namespace) -> int:
-    from grader.backup import restore  # noqa: PLC0415
+    from grader.records.backup import restore  # noqa: PLC0415
 
     info, kept = restore(Path(args.backup), Path(args.db))
     console.print(f"Restored {escape(args.db)} from {escape(info.summary())}.")
@@ -440,9 +440,9 @@ def cmd_manual(args: argparse.Namespace) -> int:
     """`rlgrade manual status|export|import|rubric`: manual parts graded by TAs, offline."""
     import getpass  # noqa: PLC0415
 
-    from grader.gradebook import Gradebook  # noqa: PLC0415
+    from grader.records.gradebook import Gradebook  # noqa: PLC0415
     from grader.manual.offline import export_csv, import_csv  # noqa: PLC0415
-    from grader.manual.store import ManualBook  # noqa: PLC0415
+    from grader.records.manual_store import ManualBook  # noqa: PLC0415
 
     assignment = _course(args).load(args.assignment)
     if not assignment.manual:
@@ -467,7 +467,7 @@ def cmd_manual(args: argparse.Namespace) -> int:
             for line in report.skipped:
                 console.print(f"  skipped: {escape(line)}")
             if args.out:
-                from grader.exports import write_grades_csv  # noqa: PLC0415
+                from grader.outputs.exports import write_grades_csv  # noqa: PLC0415
 
                 write_grades_csv(book, assignment, Path(args.out) / "grades.csv")
         elif args.manual_command == "rubric":

@@ -117,7 +117,7 @@ def build_course(root: Path, *, cell_timeout: float = 10, check_timeout: float =
     (private / "hidden_checks.py").write_text(DEMO_HIDDEN)
     (private / "reference.py").write_text(DEMO_REFERENCE + "\nSECRET_MARKER = 'hidden-material-7f3a'\n")
     make_notebook([(k, s.replace("\\n", "\n")) for k, s in SOLUTION_CELLS], private / "demo_solution.ipynb")
-    from grader.transforms.strip_solutions import write_template
+    from grader.authoring.strip_solutions import write_template
 
     write_template(private / "demo_solution.ipynb", public / "demo.ipynb")
     return root
@@ -130,7 +130,7 @@ def course_dir(tmp_path: Path) -> Path:
 
 @pytest.fixture
 def demo(course_dir: Path):
-    from grader.config import Course
+    from grader.course.config import Course
 
     return Course(course_dir).load("demo")
 
@@ -204,7 +204,7 @@ def _mirror_tree(src: Path, dst: Path) -> None:
 
 def _probe_unprivileged(candidate: UnprivilegedPython) -> str:
     """Empty when uid ``NOBODY`` can import the grader with ``candidate``; else what went wrong."""
-    code = "import grader.grading, grader.sandbox.zygote, nbformat, numpy"
+    code = "import grader.engine.grading, grader.sandbox.zygote, nbformat, numpy"
     try:
         proc = subprocess.run(["setpriv", f"--reuid={NOBODY}", f"--regid={NOBODY}", "--clear-groups",
                                candidate.python, "-c", code], capture_output=True, text=True, timeout=120,
@@ -263,7 +263,7 @@ def shift_student_side_environments(monkeypatch: pytest.MonkeyPatch) -> list[tup
     """
     import numpy as np
 
-    from grader.checks.rl import fastenv
+    from grader.envs.make import fast as fastenv
 
     made, calls = fastenv.new_env_pool, []
 

@@ -37,7 +37,7 @@ MODEL_ANSWER = "Because $a + b = b + a$ for real numbers, e.g. $1 + 2 = 2 + 1$."
 
 def build_manual_course(root: Path) -> Path:
     """``build_course`` plus question 3: a markdown answer cell marked ``q3_explain``, 2 points, three items."""
-    from grader.transforms.strip_solutions import write_template
+    from grader.authoring.strip_solutions import write_template
 
     build_course(root)
     public, private = root / "assignments" / "demo", root / "reference_solutions" / "demo"

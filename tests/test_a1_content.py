@@ -21,8 +21,8 @@ import numpy as np
 import pytest
 
 from grader.checks import CheckContext, CheckFailed, MissingName, Partial, StudentCodeError, StudentProxy
-from grader.config import Assignment, CheckSpec, load_assignment
-from grader.wire import decode_frame_bytes, encode_frame
+from grader.course.config import Assignment, CheckSpec, load_assignment
+from grader.core.wire import decode_frame_bytes, encode_frame
 
 ROOT = Path(__file__).resolve().parent.parent
 PUBLIC = ROOT / "assignments" / "a1_math"
@@ -111,7 +111,7 @@ def _run_cell(source: str, ns: dict[str, Any], label: str) -> None:
 def run_check(spec: CheckSpec, proxy: StudentProxy, seed: int = 123,
               variant: dict[str, Any] | None = None) -> tuple[float, str]:
     """The fraction of ``spec``'s points ``proxy`` earns against ``variant`` (default: the template's), and the message."""
-    from grader.parameters import Parameters
+    from grader.course.parameters import Parameters
 
     module = HIDDEN_CHECKS if spec.hidden else PUBLIC_CHECKS
     ctx = CheckContext(spec=spec, student=proxy, seed=seed, assignment="a1_math",
@@ -575,7 +575,7 @@ def test_check_fails_on_a_wrong_variant(name: str, variant: int) -> None:
 
 
 def test_template_is_current_and_scores_zero() -> None:
-    from grader.transforms.strip_solutions import template_is_current
+    from grader.authoring.strip_solutions import template_is_current
 
     current, diff = template_is_current(PRIVATE / "a1_math_solution.ipynb", ASSIGNMENT.template_notebook)
     assert current, f"run reference_solutions/a1_math/build_solution.py:\n{diff}"
@@ -675,7 +675,7 @@ def test_expected_md_states_the_scores() -> None:
 @pytest.mark.slow
 def test_sandboxed_grader_agrees_with_the_in_process_checks() -> None:
     """The real grader (sandbox, wire, seeds) gives every check the score the fake proxy predicts."""
-    from grader.grading import AssignmentGrader
+    from grader.engine.grading import AssignmentGrader
     from grader.sandbox.host import probe_isolation
 
     if not probe_isolation().full:
@@ -704,13 +704,13 @@ VARIANT_CHECKS = ("q1_value_correct", "q3_steps_correct", "q5_value_correct", "q
 
 
 def _drawn(student: str) -> dict[str, Any]:
-    from grader.parameters import ParameterSource
+    from grader.course.parameters import ParameterSource
 
     return ParameterSource(ASSIGNMENT).draw(student).as_dict()
 
 
 def _rendered(path: Path, variant: dict[str, Any]) -> nbformat.NotebookNode:
-    from grader.transforms.per_student import render_parameters
+    from grader.course.per_student import render_parameters
 
     return render_parameters(read_nb(path), variant)
 
@@ -724,7 +724,7 @@ def test_parameters_are_well_posed_and_drawn_deterministically() -> None:
 
 
 def test_template_data_cells_are_rendered_from_the_defaults() -> None:
-    from grader.transforms.per_student import parameterised_cells, render_text
+    from grader.course.per_student import parameterised_cells, render_text
 
     template = read_nb(ASSIGNMENT.template_notebook)
     cells = parameterised_cells(template)

@@ -1,6 +1,6 @@
 """Assignment 2 (a2_cem_qlearning): the reference, the notebooks, the protocols and the example submissions.
 
-Checks run in-process through ``grader.local.LocalStudent`` (every value still crosses the wire format),
+Checks run in-process through ``grader.boundary.local.LocalStudent`` (every value still crosses the wire format),
 as the calibration does; one slow test grades an example in the real sandbox and compares. The known-wrong
 variants are in ``tests/test_a2_variants.py``.
 """
@@ -22,7 +22,7 @@ import pytest
 import torch
 
 from grader.checks.rl import TabularModel, linear_actions
-from grader.envs import make_env
+from grader.envs.make import make_env
 
 ROOT = Path(__file__).resolve().parent.parent
 PUBLIC = ROOT / "assignments" / "a2_cem_qlearning"
@@ -103,11 +103,11 @@ def test_assignment_shape() -> None:
 
 
 def test_env_ids_resolve_and_old_ids_get_a_clear_message() -> None:
-    from grader.errors import ConfigError
+    from grader.core.errors import ConfigError
 
     assert {CHECKS.env_id(k) for k in CHECKS.ENV_IDS} == {"Taxi-v4", "CartPole-v1", "CliffWalking-v1"}
     with pytest.raises(ConfigError, match="Taxi-v4"):
-        from grader.envs import resolve_env_id
+        from grader.envs.make import resolve_env_id
 
         resolve_env_id("Taxi-v3")
 
@@ -233,7 +233,7 @@ def test_solution_notebook_is_what_build_solution_writes() -> None:
 
 
 def test_template_is_current_and_marks_the_training_cells() -> None:
-    from grader.transforms.strip_solutions import template_is_current
+    from grader.authoring.strip_solutions import template_is_current
 
     current, diff = template_is_current(SOLUTION_PATH, ASSIGNMENT.template_notebook)
     assert current, f"run reference_solutions/a2_cem_qlearning/build_solution.py:\n{diff}"
@@ -408,7 +408,7 @@ def test_example_scores(name: str) -> None:
 @pytest.mark.slow
 def test_sandboxed_grader_agrees_with_the_in_process_checks() -> None:
     """The real grader (sandbox, wire, seeds) gives every check of an example the in-process score."""
-    from grader.grading import AssignmentGrader
+    from grader.engine.grading import AssignmentGrader
     from grader.sandbox.host import probe_isolation
 
     if not probe_isolation().full:
@@ -441,10 +441,10 @@ def test_a_notebook_that_changes_the_training_environments_on_its_side_gains_not
     The grader replays every step in its own environments; a transcript they disagree with is trained again
     one round trip per step, where the student side steps no environment: the grade is the honest one.
     """
-    from grader.grading import AssignmentGrader
+    from grader.engine.grading import AssignmentGrader
 
     tampered = _full_marks_and(
-        "import grader.checks.rl.fastenv as _fastenv\n"
+        "import grader.envs.fast as _fastenv\n"
         "_real_step = _fastenv.FastEnv.step\n"
         "def _generous_step(self, action):\n"
         "    s, r, terminated, truncated, info = _real_step(self, action)\n"
@@ -464,7 +464,7 @@ def test_a_notebook_that_changes_the_training_environments_on_its_side_gains_not
 def test_a_training_stopped_by_its_time_leaves_the_sandbox_to_the_next_checks() -> None:
     """A played-ahead training that runs out of CPU time (with its next chunk already sent) is a timeout, and the
     next training in the same sandbox gets the result it gets when nothing timed out."""
-    from grader.grading import AssignmentGrader
+    from grader.engine.grading import AssignmentGrader
 
     only = {"qlearning_taxi", "ev_sarsa_cliffwalking"}
     short = dataclasses.replace(ASSIGNMENT, checks=tuple(
@@ -542,7 +542,7 @@ def test_approximate_cem_sessions_played_in_changed_environments_are_caught(monk
 def test_a_value_that_cannot_cross_to_the_grader_is_a_clear_result_both_ways(tmp_path: Path) -> None:
     """predict_probs returning a list nested too deeply for the wire: through the sandbox, played ahead or step by
     step, the same message, which names neither the helpers nor the wire's internals."""
-    from grader.grading import AssignmentGrader
+    from grader.engine.grading import AssignmentGrader
 
     path = _full_marks_and(
         "_Reference = MLPPolicy\n"

@@ -2,8 +2,8 @@
 
 The variants live in ``reference_solutions/a2_cem_qlearning/variants.py`` (the calibration script uses the
 same ones): the reference with one definition swapped. Every check runs as the grader runs it
-(``grader.grading.run_check``, the real check functions, the seeds the grader derives for a student),
-in-process through ``grader.local.LocalStudent``.
+(``grader.engine.grading.run_check``, the real check functions, the seeds the grader derives for a student),
+in-process through ``grader.boundary.local.LocalStudent``.
 
 A check can only change when it uses a swapped name. The reference run records which notebook names
 every check looks up; ``test_usage_table_is_complete`` proves that ``variants.CHECKS_USING`` lists them
@@ -22,7 +22,7 @@ from typing import Any
 import pytest
 import torch
 
-from grader.local import LocalStudent
+from grader.boundary.local import LocalStudent
 
 ROOT = Path(__file__).resolve().parent.parent
 PRIVATE = ROOT / "reference_solutions" / "a2_cem_qlearning"

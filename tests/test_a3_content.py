@@ -1,8 +1,8 @@
 """Assignment 3 (a3_policy_gradient): the reference is right, the checks tell right from wrong, the
 learning protocol grades the snapshot it says it grades, and the example submissions get their scores.
 
-The checks run in-process, exactly as the grader runs them (``grader.grading.load_checks`` and
-``run_check``), against notebooks executed behind ``grader.local.LocalStudent``. The known-wrong
+The checks run in-process, exactly as the grader runs them (``grader.engine.grading.load_checks`` and
+``run_check``), against notebooks executed behind ``grader.boundary.local.LocalStudent``. The known-wrong
 variants of the issue are in ``tests/test_a3_variants.py``.
 """
 
@@ -23,11 +23,11 @@ import pytest
 import torch
 
 from grader.checks.context import CheckContext
-from grader.config import Assignment, load_assignment
-from grader.grading import LoadedChecks, load_checks, run_check
-from grader.local import LocalStudent
-from grader.results import CheckResult
-from grader.seeding import SeedPlan, derive_seed
+from grader.course.config import Assignment, load_assignment
+from grader.engine.grading import LoadedChecks, load_checks, run_check
+from grader.boundary.local import LocalStudent
+from grader.core.results import CheckResult
+from grader.core.seeding import SeedPlan, derive_seed
 
 ROOT = Path(__file__).resolve().parent.parent
 PUBLIC = ROOT / "assignments" / "a3_policy_gradient"
@@ -219,7 +219,7 @@ def test_solution_notebook_is_current_and_well_formed() -> None:
 
 
 def test_template_is_current_and_scores_zero() -> None:
-    from grader.transforms.strip_solutions import template_is_current
+    from grader.authoring.strip_solutions import template_is_current
 
     current, diff = template_is_current(SOLUTION, ASSIGNMENT.template_notebook)
     assert current, f"run reference_solutions/a3_policy_gradient/build_solution.py:\n{diff}"
@@ -475,7 +475,7 @@ def test_expected_md_states_the_scores() -> None:
 @pytest.mark.slow
 def test_sandboxed_grader_agrees_with_the_in_process_checks() -> None:
     """The real grader (sandbox, wire, seeds) gives every check of two examples the in-process score."""
-    from grader.grading import AssignmentGrader
+    from grader.engine.grading import AssignmentGrader
     from grader.sandbox.host import probe_isolation
 
     if not probe_isolation().full:

@@ -1,8 +1,8 @@
 """Assignment 3: the known-wrong variants of the issue fail the checks that should catch them.
 
 Each variant (``reference_solutions/a3_policy_gradient/variants.py``) is the solution notebook with a
-few answer cells replaced, executed in-process behind ``grader.local.LocalStudent`` and graded by
-the real check functions through ``grader.grading.run_check``. A variant must fail every check in its
+few answer cells replaced, executed in-process behind ``grader.boundary.local.LocalStudent`` and graded by
+the real check functions through ``grader.engine.grading.run_check``. A variant must fail every check in its
 ``fails`` set and pass every other unit check: each check catches its mistake, and only its mistake.
 The learning checks are slow; the variants that stop the policy from learning must fail them (the
 others still learn CartPole: see ``docs/calibration/a3_policy_gradient.md``).
@@ -21,11 +21,11 @@ import pytest
 import torch
 
 from grader.checks.context import CheckContext
-from grader.config import load_assignment
-from grader.grading import load_checks, run_check
-from grader.local import LocalStudent
-from grader.results import CheckResult
-from grader.seeding import SeedPlan
+from grader.course.config import load_assignment
+from grader.engine.grading import load_checks, run_check
+from grader.boundary.local import LocalStudent
+from grader.core.results import CheckResult
+from grader.core.seeding import SeedPlan
 
 ROOT = Path(__file__).resolve().parent.parent
 PUBLIC = ROOT / "assignments" / "a3_policy_gradient"

@@ -11,10 +11,10 @@ from pathlib import Path
 import pytest
 
 from conftest import build_course, make_notebook
-from grader.backup import backup, describe, restore
-from grader.errors import GradebookError, UsageError
-from grader.gradebook import Gradebook
-from grader.results import CheckResult, SubmissionResult
+from grader.records.backup import backup, describe, restore
+from grader.core.errors import GradebookError, UsageError
+from grader.records.gradebook import Gradebook
+from grader.core.results import CheckResult, SubmissionResult
 from test_cli import rlgrade
 
 
@@ -75,7 +75,7 @@ def test_backup_during_a_rush_then_restore_finds_every_graded_submission_and_ove
     from portal.conftest import add_people, start_portal
     from portal.httpclient import Browser, submission_id
 
-    from grader.portal.store import PortalStore
+    from grader.records.portal_store import PortalStore
 
     course = build_course(tmp_path / "course")  # one small assignment: one sandbox host to warm
     db, files = tmp_path / "portal.db", tmp_path / "files"

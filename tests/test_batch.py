@@ -13,10 +13,10 @@ from typing import Any
 import pytest
 
 from conftest import build_course, make_notebook
-from grader.batch import BatchGrader, BatchSummary, Submission, collect_submissions
-from grader.config import Assignment, Course
-from grader.errors import UsageError
-from grader.gradebook import Gradebook
+from grader.runners.batch import BatchGrader, BatchSummary, Submission, collect_submissions
+from grader.course.config import Assignment, Course
+from grader.core.errors import UsageError
+from grader.records.gradebook import Gradebook
 
 RIGHT_ADD = "def add(a, b):\n    return a + b"
 EXPECTED = {"alice": (4.0, "graded"), "bob": (0.0, "graded"), "carol": (3.0, "graded"), "dave": (0.0, "failed")}
@@ -219,7 +219,7 @@ def test_submission_ids_are_file_names(tmp_path: Path, assignment: Assignment) -
 def test_submit_zips_are_graded_as_their_students_with_the_intakes_notes(tmp_path: Path,
                                                                           assignment: Assignment) -> None:
     """A TA's folder of `rlgrade submit` zips: ids from the manifests; a damaged zip is that student's result."""
-    from grader.intake import collect
+    from grader.intake.downloads import collect
     from test_intake import make_zip, submit_zip
 
     uploads = tmp_path / "uploads"
@@ -242,18 +242,18 @@ def test_submit_zips_are_graded_as_their_students_with_the_intakes_notes(tmp_pat
 def test_batch_workers_are_forked_from_the_batch_before_it_starts_a_thread(
         tmp_path: Path, assignment: Assignment, subs: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """The pool starts before the batch's own thread (output imports), so on Linux its workers are forked."""
-    import grader.pool  # noqa: PLC0415
+    import grader.runners.pool  # noqa: PLC0415
 
     if threading.active_count() > 1:
         pytest.skip(f"another test left {threading.active_count() - 1} thread(s) running in this process")
     methods: list[str] = []
-    real = grader.pool.start_method
+    real = grader.runners.pool.start_method
 
     def recording() -> str:
         methods.append(real())
         return methods[-1]
 
-    monkeypatch.setattr(grader.pool, "start_method", recording)
+    monkeypatch.setattr(grader.runners.pool, "start_method", recording)
     summary = BatchGrader(assignment, tmp_path / "out", workers=2).run(collect_submissions([subs]))
     assert scores(summary) == EXPECTED
     # Asked once by the batch (to start the sandbox probe early when it will fork), then once per worker.
@@ -261,7 +261,7 @@ def test_batch_workers_are_forked_from_the_batch_before_it_starts_a_thread(
 
 
 def test_workers_are_spawned_beside_another_thread() -> None:
-    from grader.pool import start_method  # noqa: PLC0415
+    from grader.runners.pool import start_method  # noqa: PLC0415
 
     stop = threading.Event()
     other = threading.Thread(target=stop.wait)
@@ -276,9 +276,9 @@ def test_workers_are_spawned_beside_another_thread() -> None:
 def test_spawned_workers_grade_as_forked_ones(tmp_path: Path, assignment: Assignment, subs: Path,
                                               first_run: tuple[Path, BatchSummary, list],
                                               monkeypatch: pytest.MonkeyPatch) -> None:
-    import grader.pool  # noqa: PLC0415
+    import grader.runners.pool  # noqa: PLC0415
 
-    monkeypatch.setattr(grader.pool, "start_method", lambda: "spawn")
+    monkeypatch.setattr(grader.runners.pool, "start_method", lambda: "spawn")
     spawned = BatchGrader(assignment, tmp_path / "out", workers=2).run(collect_submissions([subs]))
     assert scores(spawned) == scores(first_run[1]) == EXPECTED
     for student in EXPECTED:
@@ -291,7 +291,7 @@ def test_spawned_workers_grade_as_forked_ones(tmp_path: Path, assignment: Assign
 
 def test_the_next_submission_goes_out_before_a_result_is_handed_over(assignment: Assignment, subs: Path) -> None:
     """While the batch stores one result (feedback page, gradebook), the worker already grades the next."""
-    from grader.pool import WorkerPool  # noqa: PLC0415
+    from grader.runners.pool import WorkerPool  # noqa: PLC0415
 
     files = sorted(subs.glob("*.ipynb"))[:3]
     pool = WorkerPool(assignment, 1, forbidden=(subs.resolve(),), require_isolation=True)
@@ -302,17 +302,17 @@ def test_the_next_submission_goes_out_before_a_result_is_handed_over(assignment:
 def test_batches_of_two_assignments_share_one_pool_and_grade_as_alone(
         tmp_path: Path, assignment: Assignment, subs: Path, first_run: tuple[Path, BatchSummary, list],
         monkeypatch: pytest.MonkeyPatch) -> None:
-    import grader.pool  # noqa: PLC0415
-    from grader.batch import grade_batches  # noqa: PLC0415
+    import grader.runners.pool  # noqa: PLC0415
+    from grader.runners.batch import grade_batches  # noqa: PLC0415
 
     pools: list[int] = []
-    real_init = grader.pool.WorkerPool.__init__
+    real_init = grader.runners.pool.WorkerPool.__init__
 
-    def counting_init(pool: grader.pool.WorkerPool, *args: Any, **kwargs: Any) -> None:
+    def counting_init(pool: grader.runners.pool.WorkerPool, *args: Any, **kwargs: Any) -> None:
         real_init(pool, *args, **kwargs)
         pools.append(len(pool.parts))
 
-    monkeypatch.setattr(grader.pool.WorkerPool, "__init__", counting_init)
+    monkeypatch.setattr(grader.runners.pool.WorkerPool, "__init__", counting_init)
     other = Course(build_course(tmp_path / "course2")).load("demo")
     events: list[tuple[str, str]] = []
     one, two = grade_batches(
@@ -340,7 +340,7 @@ def test_the_live_progress_bar_starts_its_thread_only_once_grading_starts() -> N
     """Its refresh thread must not exist when the batch forks its workers (after the skips, before 'start')."""
     import io  # noqa: PLC0415
 
-    from grader.progress import Progress  # noqa: PLC0415
+    from grader.runners.progress import Progress  # noqa: PLC0415
 
     class Terminal(io.StringIO):
         def isatty(self) -> bool:

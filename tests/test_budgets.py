@@ -1,4 +1,4 @@
-"""Budgets in CPU time with a wall-clock safety cap (grader/budgets.py), alone and through the sandbox.
+"""Budgets in CPU time with a wall-clock safety cap (grader/core/budgets.py), alone and through the sandbox.
 
 The point of it all: a busy machine must not change a grade. CPU-bound code
 still times out within its CPU seconds; code that waits is stopped by the
@@ -26,10 +26,10 @@ from typing import Any
 import pytest
 
 from conftest import NOBODY, REPO, build_course, make_notebook
-from grader import budgets
-from grader.budgets import Budget, CpuMeter
-from grader.config import Assignment, Course
-from grader.grading import AssignmentGrader
+from grader.core import budgets
+from grader.core.budgets import Budget, CpuMeter
+from grader.course.config import Assignment, Course
+from grader.engine.grading import AssignmentGrader
 
 RIGHT_ADD = "def add(a, b):\n    return a + b"
 ANSWER = "ANSWER = 42"
@@ -296,8 +296,8 @@ def test_the_sandbox_cpu_time_is_read_when_the_grader_is_not_root(request: pytes
     make_notebook(["while True:\n    pass", RIGHT_ADD, ANSWER], base / "subs" / "loop.ipynb")
     for path in [base, *base.rglob("*")]:
         path.chmod(0o755 if path.is_dir() else 0o644)
-    script = ("import sys; from pathlib import Path; from grader.config import Course\n"
-              "from grader.grading import AssignmentGrader\n"
+    script = ("import sys; from pathlib import Path; from grader.course.config import Course\n"
+              "from grader.engine.grading import AssignmentGrader\n"
               "with AssignmentGrader(Course(Path(sys.argv[1])).load('demo'), forbidden=(Path(sys.argv[2]).parent,)) "
               "as g:\n    print(g.grade_file(Path(sys.argv[2])).cells[0].error)\n")
     args = [str(base / "course"), str(base / "subs" / "loop.ipynb")]
@@ -335,7 +335,7 @@ def test_threads_of_a_dask_worker_do_not_count_each_others_cpu_time(tmp_path: Pa
     Were the process's CPU time counted, each would see both threads' work (about 1.2 s) and time out.
     """
     distributed = pytest.importorskip("distributed")
-    from grader.distributed import run_on_dask
+    from grader.runners.distributed import run_on_dask
 
     assignment = course_with_limits(tmp_path / "course", check_timeout=1, wall_cap_factor=60)
     assignment.public_checks_file.write_text(GRADER_BURN)

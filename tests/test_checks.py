@@ -1,7 +1,7 @@
 """Check primitives (numeric, exact, function equivalence) against an in-process student.
 
 Values given to the primitives are what the wire delivers (see ``test_wire``);
-the fake student below sends everything through :mod:`grader.wire` too, so the
+the fake student below sends everything through :mod:`grader.core.wire` too, so the
 checks see exactly the plain data they would see across the sandbox boundary.
 """
 
@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from grader import wire
+from grader.core import wire
 from grader.checks import (
     CheckContext,
     CheckFailed,
@@ -32,8 +32,8 @@ from grader.checks import (
     expect_equivalent,
     expect_shape,
 )
-from grader.config import CheckSpec
-from grader.wire import Opaque
+from grader.course.config import CheckSpec
+from grader.core.wire import Opaque
 
 
 def _wire(value: Any) -> Any:

@@ -14,7 +14,7 @@ from rich.console import Console
 
 import grader.cli as cli
 from conftest import SOLUTION_CELLS, build_course, make_notebook
-from grader.transforms.strip_solutions import write_template
+from grader.authoring.strip_solutions import write_template
 
 RIGHT_ADD = "def add(a, b):\n    return a + b"
 
@@ -385,8 +385,8 @@ def run_rlgrade(*args: str, cwd: Path, env_extra: dict[str, str] | None = None) 
 
 @pytest.fixture(scope="module")
 def bundle(tmp_path_factory: pytest.TempPathFactory, course: Path) -> Path:
-    from grader.config import Course
-    from grader.release import release_assignment
+    from grader.course.config import Course
+    from grader.release.bundle import release_assignment
 
     return release_assignment(Course(course).load("demo"), tmp_path_factory.mktemp("download") / "demo").out_dir
 

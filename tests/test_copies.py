@@ -1,4 +1,4 @@
-"""Copying through per-student parameters (``grader.copies``) and the class report's section on it.
+"""Copying through per-student parameters (``grader.outputs.copies``) and the class report's section on it.
 
 The unit tests use the small ``vary`` course of ``test_parameters``; the last test is the issue's end-to-end
 case on ``a1_math``: two students, two sets of parameters, each full marks on their own notebook; a third
@@ -14,10 +14,10 @@ from pathlib import Path
 import nbformat
 import pytest
 
-from grader.config import Course
-from grader.copies import ClassParameters, class_parameters
-from grader.parameters import ParameterSource
-from grader.results import SubmissionResult
+from grader.course.config import Course
+from grader.outputs.copies import ClassParameters, class_parameters
+from grader.course.parameters import ParameterSource
+from grader.core.results import SubmissionResult
 from test_parameters import build_vary_course
 
 REPO = Path(__file__).resolve().parent.parent
@@ -30,7 +30,7 @@ def vary(tmp_path_factory: pytest.TempPathFactory):
 
 def record(assignment, student: str, *, data_of: str | None = None, answer: float | None = None) -> dict:
     """A result's ``parameters`` record: data cells rendered for ``data_of`` (default: own), ``ANSWER``."""
-    from grader.transforms.per_student import rendered_fingerprint
+    from grader.course.per_student import rendered_fingerprint
 
     source = ParameterSource(assignment)
     template = nbformat.read(assignment.template_notebook, as_version=4)
@@ -75,7 +75,7 @@ class _FewValues:
     """A stand-in parameter source whose answer ``steps`` takes only 10 values (like a number of steps)."""
 
     def draw(self, student: str):
-        from grader.parameters import Parameters
+        from grader.course.parameters import Parameters
 
         n = int(student[1:])
         return Parameters({"n": n}, student=student)
@@ -109,9 +109,9 @@ def test_annotate_notes_the_result_without_naming_the_other_student(vary) -> Non
 
 
 def test_the_class_report_lists_who_holds_whose_numbers(vary, tmp_path: Path) -> None:
-    from grader.report import render_class_report, write_class_report
-    from grader.copies import ParameterMatch
-    from grader.gradebook import Gradebook
+    from grader.outputs.report import render_class_report, write_class_report
+    from grader.outputs.copies import ParameterMatch
+    from grader.records.gradebook import Gradebook
 
     page = render_class_report(vary, [], parameter_matches=[ParameterMatch("<b>", "alice", ("data cells",))])
     assert "Holds the parameters of" in page and "&lt;b&gt;" in page and "<b>" not in page.split("<body>")[1]
@@ -128,9 +128,9 @@ def test_the_class_report_lists_who_holds_whose_numbers(vary, tmp_path: Path) ->
 @pytest.mark.slow
 def test_two_students_two_variants_copying_flagged_regrades_identical(tmp_path: Path) -> None:
     """The issue's test, on a1_math, through the batch grader with the real sandbox."""
-    from grader.batch import BatchGrader, Submission
-    from grader.notebook import file_sha256
-    from grader.student_notebooks import student_notebook
+    from grader.runners.batch import BatchGrader, Submission
+    from grader.course.notebook import file_sha256
+    from grader.release.student_notebooks import student_notebook
 
     a1 = Course(REPO).load("a1_math")
     solution = nbformat.read(a1.solution_notebook, as_version=4)

@@ -5,10 +5,10 @@ from __future__ import annotations
 import pytest
 
 from conftest import REPO
-from grader.config import Course
-from grader.grading import load_checks
-from grader.transforms.strip_solutions import template_is_current
-from grader.validate import validate_assignment
+from grader.course.config import Course
+from grader.engine.grading import load_checks
+from grader.authoring.strip_solutions import template_is_current
+from grader.authoring.validate import validate_assignment
 
 COURSE = Course(REPO)
 NAMES = COURSE.assignment_names()

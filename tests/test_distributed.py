@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 
 from conftest import make_notebook
-from grader.batch import BatchGrader, collect_submissions
-from grader.gradebook import Gradebook
+from grader.runners.batch import BatchGrader, collect_submissions
+from grader.records.gradebook import Gradebook
 
 distributed = pytest.importorskip("distributed", reason="Dask is not installed: pip install -e '.[dask]' (or .[test])")
 

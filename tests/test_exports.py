@@ -1,4 +1,4 @@
-"""Tests for grader/exports.py: grades.csv, Gradescope results.json and Canvas CSV from a temporary gradebook."""
+"""Tests for grader/outputs/exports.py: grades.csv, Gradescope results.json and Canvas CSV from a temporary gradebook."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from grader.errors import ConfigError, UsageError
-from grader.exports import (
+from grader.core.errors import ConfigError, UsageError
+from grader.outputs.exports import (
     CANVAS_COLUMNS,
     GRADESCOPE_VISIBILITIES,
     export_all,
@@ -20,8 +20,8 @@ from grader.exports import (
     final_score,
     write_grades_csv,
 )
-from grader.gradebook import Gradebook
-from grader.results import CheckResult, SubmissionResult
+from grader.records.gradebook import Gradebook
+from grader.core.results import CheckResult, SubmissionResult
 
 SECRET_OUTPUT = "expected 0.8731, got 0.5"
 

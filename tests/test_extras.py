@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from grader.errors import MissingDependency
-from grader.extras import install_hint, missing_extra, require
+from grader.core.errors import MissingDependency
+from grader.core.extras import install_hint, missing_extra, require
 from test_cli import rlgrade
 
 
@@ -54,9 +54,9 @@ def test_serve_without_the_extra(monkeypatch: pytest.MonkeyPatch, course_dir: Pa
 
 
 def test_a_check_module_that_needs_torch_says_which_extra(monkeypatch: pytest.MonkeyPatch, course_dir: Path) -> None:
-    from grader.config import Course
-    from grader.errors import ConfigError
-    from grader.grading import load_checks
+    from grader.course.config import Course
+    from grader.core.errors import ConfigError
+    from grader.engine.grading import load_checks
 
     _hide(monkeypatch, "torch")
     checks = course_dir / "assignments" / "demo" / "checks.py"

@@ -12,9 +12,9 @@ from pathlib import Path
 import pytest
 
 from conftest import REPO, build_course, make_notebook
-from grader.batch import BatchGrader, collect_submissions
+from grader.runners.batch import BatchGrader, collect_submissions
 from grader.cli import main
-from grader.config import Course
+from grader.course.config import Course
 
 
 def _subs(tmp_path: Path, n: int = 2) -> Path:
@@ -117,7 +117,7 @@ def test_hung_worker_is_replaced_and_the_batch_goes_on(tmp_path: Path) -> None:
     by_student = {s: (score, status) for s, score, _, status in summary.results}
     assert by_student["fine"] == (4.0, "graded")
     assert by_student["hangs"][1] == "failed"
-    from grader.gradebook import Gradebook
+    from grader.records.gradebook import Gradebook
 
     with Gradebook(tmp_path / "out" / "gradebook.db") as book:
         assert book.students("demo") == ["fine"]  # the hung one will be graded again on the next run

@@ -1,4 +1,4 @@
-"""Tests for grader/feedback.py: pages built from hand-made results."""
+"""Tests for grader/outputs/feedback.py: pages built from hand-made results."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from grader.feedback import MAX_OUTPUT_CHARS, render_feedback, write_feedback
-from grader.results import Artifact, CellRun, CheckResult, SubmissionResult
+from grader.outputs.feedback import MAX_OUTPUT_CHARS, render_feedback, write_feedback
+from grader.core.results import Artifact, CellRun, CheckResult, SubmissionResult
 
 XSS = '<script>alert("pwned")</script><img src=x onerror=alert(1)>'
 SECRET = "EXPECTED_VALUE_0.8731"

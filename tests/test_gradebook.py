@@ -1,4 +1,4 @@
-"""Tests for grader/gradebook.py: idempotent records, history, overrides, export, locking."""
+"""Tests for grader/records/gradebook.py: idempotent records, history, overrides, export, locking."""
 
 from __future__ import annotations
 
@@ -14,9 +14,9 @@ from pathlib import Path
 
 import pytest
 
-from grader.errors import GradebookError
-from grader.gradebook import SCHEMA_VERSION, Gradebook
-from grader.results import CheckResult, SubmissionResult
+from grader.core.errors import GradebookError
+from grader.records.gradebook import SCHEMA_VERSION, Gradebook
+from grader.core.results import CheckResult, SubmissionResult
 
 # Holds a write lock on the gradebook from another process: it says "locked" once
 # it has the lock, then keeps it for HOLD seconds, or until stdin is closed.

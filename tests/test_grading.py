@@ -21,10 +21,10 @@ import pytest
 
 from conftest import SOLUTION_CELLS, build_course, make_notebook
 from grader.checks.numeric import describe
-from grader.config import Assignment, Course
-from grader.grading import AssignmentGrader, grade_submission
-from grader.notebook import MAX_NOTEBOOK_BYTES, file_sha256
-from grader.results import SubmissionResult
+from grader.course.config import Assignment, Course
+from grader.engine.grading import AssignmentGrader, grade_submission
+from grader.course.notebook import MAX_NOTEBOOK_BYTES, file_sha256
+from grader.core.results import SubmissionResult
 
 pytestmark = pytest.mark.slow
 
@@ -182,7 +182,7 @@ def test_executed_notebook_holds_this_runs_outputs(grader: AssignmentGrader, sub
 
 
 def test_the_first_cell_finds_a_fresh_shell_after_the_zygotes_warm_up(grader: AssignmentGrader, subs: Path) -> None:
-    """The zygote runs a silent cell before forking (grader.worker.warm_up): no trace of it reaches a submission."""
+    """The zygote runs a silent cell before forking (grader.inside.shell.warm_up): no trace of it reaches a submission."""
     probe = ("import sys\n"
              "print(len(In), [k for k in globals() if k.startswith('_') and k[1:].isdigit()], repr(_),"
              " 'numpy.random' in sys.modules)\n"
@@ -420,7 +420,7 @@ def test_hidden_checks_do_not_reveal_reference_values(grader: AssignmentGrader, 
 
 
 def test_a_missing_hidden_checks_module_is_named(tmp_path: Path) -> None:
-    from grader.errors import ConfigError
+    from grader.core.errors import ConfigError
 
     assignment = course_with(tmp_path / "course")
     (assignment.private_dir / "hidden_checks.py").unlink()
@@ -606,8 +606,8 @@ def test_closing_a_grader_is_quick(assignment: Assignment) -> None:
 
 def test_a_missing_name_points_at_the_cell_that_should_define_it(tmp_path):
     """The a1 template: every answer cell still raises; each message names that question's cell, not cell [4]."""
-    from grader.config import Course
-    from grader.student import check_notebook
+    from grader.course.config import Course
+    from grader.student.check import check_notebook
 
     repo = Path(__file__).resolve().parent.parent
     course = Course(repo)

@@ -1,4 +1,4 @@
-"""Tests for grader/intake.py: plain inputs, LMS exports built in the test, and hostile zips."""
+"""Tests for grader/intake/downloads.py: plain inputs, LMS exports built in the test, and hostile zips."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ from pathlib import Path, PurePosixPath
 import nbformat
 import pytest
 
-from grader.errors import UsageError
-from grader.intake import collect, detect_format, parse_yaml_subset, safe_extract
+from grader.core.errors import UsageError
+from grader.intake.downloads import collect, detect_format, parse_yaml_subset, safe_extract
 
 GRADESCOPE_METADATA = """\
 ---

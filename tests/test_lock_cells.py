@@ -7,8 +7,8 @@ import copy
 import nbformat
 from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook, new_output
 
-from grader.notebook import cell_checksum
-from grader.transforms.lock_cells import is_locked, restore_locked_cells
+from grader.course.notebook import cell_checksum
+from grader.engine.lock_cells import is_locked, restore_locked_cells
 
 LOCKED = {"rlgrade": {"locked": True}}
 

@@ -15,16 +15,16 @@ from pathlib import Path
 import pytest
 from manual_course import MODEL_ANSWER, build_manual_course, student_notebook
 
-from grader.config import Course
-from grader.errors import ConfigError, UsageError
-from grader.exports import export_canvas_csv, gradescope_results, write_grades_csv
-from grader.gradebook import Gradebook
+from grader.course.config import Course
+from grader.core.errors import ConfigError, UsageError
+from grader.outputs.exports import export_canvas_csv, gradescope_results, write_grades_csv
+from grader.records.gradebook import Gradebook
 from grader.manual.answers import answer_cell_ids, extract_answer, pending_result
 from grader.manual.offline import export_csv, import_csv
 from grader.manual.render import math_to_mathml, render_answer, render_markdown
-from grader.manual.store import GradingConflict, ManualBook
-from grader.report import write_class_report
-from grader.results import CheckResult, SubmissionResult
+from grader.records.manual_store import GradingConflict, ManualBook
+from grader.outputs.report import write_class_report
+from grader.core.results import CheckResult, SubmissionResult
 
 PART = "q3_explain"
 
@@ -112,7 +112,7 @@ def test_a_private_rubric_adds_items_students_never_see(tmp_path: Path) -> None:
 
 
 def test_the_course_keeps_rubrics_that_name_answers_private() -> None:
-    from grader.config import find_course
+    from grader.course.config import find_course
 
     for name in ("a1_math", "a3_policy_gradient"):
         assignment = find_course().load(name)
@@ -365,7 +365,7 @@ def test_regrade_requests_accept_as_override_or_decline_with_a_reply(book: Grade
 
 
 def test_grading_a_notebook_records_the_written_answer_as_pending(course: Path, demo, tmp_path: Path) -> None:
-    from grader.grading import AssignmentGrader
+    from grader.engine.grading import AssignmentGrader
     from grader.sandbox.host import probe_isolation
 
     if not probe_isolation().full:

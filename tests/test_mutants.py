@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from grader.config import Course
-from grader.errors import UsageError
-from grader.mutants import _mutated, _sites, generate_mutations, mutation_report
+from grader.course.config import Course
+from grader.core.errors import UsageError
+from grader.authoring.mutants import _mutated, _sites, generate_mutations, mutation_report
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -207,7 +207,7 @@ def test_budget_and_missing_reference(tmp_path):
 
 @pytest.fixture(scope="module")
 def lake(tmp_path_factory):
-    from grader.scaffold import new_assignment
+    from grader.authoring.scaffold import new_assignment
 
     root = tmp_path_factory.mktemp("lake") / "course"
     new_assignment(root, "m_lake", "tabular-rl")

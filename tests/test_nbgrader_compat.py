@@ -11,12 +11,12 @@ import pytest
 from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
 
 from grader.checks.context import CheckContext, CodeRun
-from grader.checks.outcomes import CheckFailed, Partial
-from grader.config import CheckSpec, Course
-from grader.errors import ConfigError, UsageError
-from grader.grading import AssignmentGrader
-from grader.local import LocalStudent
-from grader.nbgrader_compat import (
+from grader.core.outcomes import CheckFailed, Partial
+from grader.course.config import CheckSpec, Course
+from grader.core.errors import ConfigError, UsageError
+from grader.engine.grading import AssignmentGrader
+from grader.boundary.local import LocalStudent
+from grader.authoring.nbgrader_import import (
     TRUST_NOTE,
     PartialCreditAboveMaximum,
     import_nbgrader,
@@ -25,8 +25,8 @@ from grader.nbgrader_compat import (
     run_test_cell,
     score_test_outputs,
 )
-from grader.transforms.strip_solutions import template_is_current
-from grader.validate import validate_assignment
+from grader.authoring.strip_solutions import template_is_current
+from grader.authoring.validate import validate_assignment
 
 # --------------------------------------------------------------------- scoring rules (nbgrader 0.9's determine_grade)
 

@@ -1,4 +1,4 @@
-"""Tests for grader.notebook: reading damaged notebooks, cell roles, ids, checksums."""
+"""Tests for grader.course.notebook: reading damaged notebooks, cell roles, ids, checksums."""
 
 from __future__ import annotations
 
@@ -15,9 +15,9 @@ import pytest
 from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook, new_output
 from nbformat.validator import iter_validate
 
-from grader import notebook
-from grader.errors import NotebookError
-from grader.notebook import (
+from grader.course import notebook
+from grader.core.errors import NotebookError
+from grader.course.notebook import (
     MAX_NOTEBOOK_BYTES,
     CodeCell,
     cell_checksum,
@@ -762,7 +762,7 @@ def test_cell_checksum_notices_real_changes() -> None:
 
 
 def test_imported_modules_reads_cells_with_magics() -> None:
-    from grader.notebook import imported_modules
+    from grader.course.notebook import imported_modules
 
     cell = "%matplotlib inline\nimport numpy as np\nfrom torch import nn\nimport os.path\nfrom . import local\n!ls"
     assert imported_modules(cell) == {"numpy", "torch", "os"}

@@ -1,4 +1,4 @@
-"""Per-student parameters (``grader.parameters``, ``grader.transforms.per_student``), on a small throwaway course.
+"""Per-student parameters (``grader.course.parameters``, ``grader.course.per_student``), on a small throwaway course.
 
 ``vary`` asks for ``triple(v)`` and for ``ANSWER``, three times the student's own ``X``. ``X`` and the public
 example (``k`` and its result ``k_times_3``) are per-student parameters drawn by the course's private
@@ -16,10 +16,10 @@ import numpy as np
 import pytest
 
 from conftest import make_notebook
-from grader.config import Course
-from grader.errors import ConfigError
-from grader.parameters import Parameters, ParameterSource, normalise
-from grader.transforms.per_student import (
+from grader.course.config import Course
+from grader.core.errors import ConfigError
+from grader.course.parameters import Parameters, ParameterSource, normalise
+from grader.course.per_student import (
     data_fingerprint,
     format_value,
     placeholders,
@@ -111,7 +111,7 @@ def build_vary_course(root: Path, *, answer: str = SOLUTION_ANSWER) -> Course:
     nb.cells[2].metadata["rlgrade"] = {"locked": True, "parameterised_source": nb.cells[2].source}
     nb = render_parameters(nb, {"x": 1.5, "k": 2, "k_times_3": 6})
     nbformat.write(nb, str(private / "vary_solution.ipynb"))
-    from grader.transforms.strip_solutions import write_template
+    from grader.authoring.strip_solutions import write_template
 
     write_template(private / "vary_solution.ipynb", public / "vary.ipynb")
     return Course(root)
@@ -141,7 +141,7 @@ def course(tmp_path_factory: pytest.TempPathFactory) -> Course:
 
 @pytest.fixture(scope="module")
 def grader(course: Course):
-    from grader.grading import AssignmentGrader
+    from grader.engine.grading import AssignmentGrader
 
     with AssignmentGrader(course.load("vary")) as grader:
         yield grader
@@ -340,7 +340,7 @@ def test_stripping_the_metadata_cannot_choose_parameters(grader, course: Course)
 
 
 def test_public_checks_on_a_laptop_read_the_notebooks_own_parameters(course: Course, tmp_path: Path) -> None:
-    from grader.student import check_notebook
+    from grader.student.check import check_notebook
 
     path = tmp_path / "vary_alice.ipynb"
     nbformat.write(own_notebook(course, "alice"), str(path))
@@ -358,7 +358,7 @@ def test_public_checks_on_a_laptop_read_the_notebooks_own_parameters(course: Cou
 
 
 def test_validate_variants_reports_the_students_whose_parameters_the_solution_fails(tmp_path: Path) -> None:
-    from grader.validate import parameter_sweep
+    from grader.authoring.validate import parameter_sweep
 
     course = build_vary_course(tmp_path / "c", answer="### BEGIN SOLUTION\nANSWER = triple(X) if X < 6 else 0.0\n"
                                                       "### END SOLUTION")
@@ -375,7 +375,7 @@ def test_validate_variants_reports_the_students_whose_parameters_the_solution_fa
 
 
 def test_validate_variants_on_the_solution(course: Course) -> None:
-    from grader.validate import parameter_sweep
+    from grader.authoring.validate import parameter_sweep
 
     items = parameter_sweep(course.load("vary"), 3)
     assert all(item.ok for item in items) and len(items) == 2
@@ -384,8 +384,8 @@ def test_validate_variants_on_the_solution(course: Course) -> None:
 
 def test_check_in_a_kernel_reads_the_parameters_of_its_notebook(course: Course, tmp_path: Path,
                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
-    from grader.parameters import UnknownParameters
-    from grader.student import _kernel_parameters
+    from grader.course.parameters import UnknownParameters
+    from grader.student.check import _kernel_parameters
 
     spec = course.load("vary")
     monkeypatch.chdir(tmp_path)
@@ -404,7 +404,7 @@ def test_check_in_a_kernel_reads_the_parameters_of_its_notebook(course: Course, 
 @pytest.mark.slow
 def test_validate_variants_on_a1_with_its_written_part() -> None:
     """a1's written answer 4b waits for a TA: full marks are its automatic points, for every student's numbers."""
-    from grader.validate import parameter_sweep
+    from grader.authoring.validate import parameter_sweep
 
     summary, deterministic = parameter_sweep(Course(Path(__file__).resolve().parent.parent).load("a1_math"), 2)
     assert summary.ok and deterministic.ok, summary.details

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from grader.errors import ConfigError
-from grader.public_toml import public_toml, strip_comments
+from grader.core.errors import ConfigError
+from grader.release.public_toml import public_toml, strip_comments
 
 REPO = Path(__file__).resolve().parent.parent
 

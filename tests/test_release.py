@@ -12,11 +12,11 @@ import nbformat
 import pytest
 from nbformat.v4 import new_code_cell
 
-from grader.config import Course
-from grader.errors import UsageError
-from grader.release import MARKER_FILE, ReleaseLeakError, release_assignment
-from grader.scaffold import new_assignment
-from grader.student import check_notebook
+from grader.course.config import Course
+from grader.core.errors import UsageError
+from grader.release.bundle import MARKER_FILE, ReleaseLeakError, release_assignment
+from grader.authoring.scaffold import new_assignment
+from grader.student.check import check_notebook
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -149,7 +149,7 @@ def test_hidden_tests_in_a_data_file_are_a_leak(tmp_path):
                                   "assert discounted_return([2.0, 4.0], 0.25) == 3.0\n### END HIDDEN TESTS",
                                   id="tests"))
     nbformat.write(nb, str(solution))
-    from grader.transforms.strip_solutions import write_template
+    from grader.authoring.strip_solutions import write_template
 
     write_template(solution, root / "assignments/a9/a9.ipynb")
     (root / "assignments/a9/notes.txt").write_text("assert discounted_return([2.0, 4.0], 0.25) == 3.0\n")

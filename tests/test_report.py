@@ -1,4 +1,4 @@
-"""Tests for grader/report.py: the class report from hand-made results and a temporary gradebook."""
+"""Tests for grader/outputs/report.py: the class report from hand-made results and a temporary gradebook."""
 
 from __future__ import annotations
 
@@ -9,11 +9,11 @@ from pathlib import Path
 
 import pytest
 
-from grader.errors import ConfigError
-from grader.gradebook import Gradebook
-from grader.report import failure_kind, render_class_report, similarity_settings, write_class_report
-from grader.results import CheckResult, SubmissionResult
-from grader.similarity import Fragment, Pair
+from grader.core.errors import ConfigError
+from grader.records.gradebook import Gradebook
+from grader.outputs.report import failure_kind, render_class_report, similarity_settings, write_class_report
+from grader.core.results import CheckResult, SubmissionResult
+from grader.outputs.similarity import Fragment, Pair
 
 XSS = '<script>alert("pwned")</script><img src=x onerror=alert(1)>'
 GENERATED_RE = re.compile(r'<p class="generated">Generated at [^<]*</p>')

@@ -1,6 +1,6 @@
 """The framework's training protocols (grader/checks/rl), on small environments, in-process.
 
-The student is a namespace behind :class:`grader.local.LocalStudent` (every value still crosses the
+The student is a namespace behind :class:`grader.boundary.local.LocalStudent` (every value still crosses the
 wire format); the sandboxed runs are the course's (tests/test_a2_content.py, tests/test_a3_content.py)
 and the scaffolds' (tests/test_scaffold.py).
 """
@@ -27,11 +27,11 @@ from grader.checks.rl import (
     declared_check,
     protocol_from_table,
 )
-from grader.config import CheckSpec, load_assignment
-from grader.errors import ConfigError
-from grader.grading import run_check
-from grader.local import LocalStudent
-from grader.results import CheckResult
+from grader.course.config import CheckSpec, load_assignment
+from grader.core.errors import ConfigError
+from grader.engine.grading import run_check
+from grader.boundary.local import LocalStudent
+from grader.core.results import CheckResult
 
 Q_AGENT = '''
 import random
@@ -313,7 +313,7 @@ def test_a_training_out_of_env_steps_played_ahead_stops_where_the_step_by_step_o
 def test_a_student_side_that_plays_other_transitions_is_caught_and_trained_again_step_by_step(
         monkeypatch: pytest.MonkeyPatch) -> None:
     """The student side's copy of the environments is the student's to change: the grader's replay finds out."""
-    from grader.checks.rl import fastenv
+    from grader.envs.make import fast as fastenv
 
     honest = grade(td(play_ahead=False), namespace(Q_AGENT))
     made = fastenv.new_env_pool
@@ -351,10 +351,10 @@ def test_a_student_side_that_plays_other_transitions_is_caught_and_trained_again
      "steps": 1},  # states the grader's environments never give
 ], ids=["scalars", "a-scalar", "nested", "lengths", "no-steps", "other-states"])
 def test_a_forged_td_transcript_is_a_divergence_never_a_grader_error(transcript: dict[str, Any]) -> None:
-    from grader.checks.rl.budget import StepBudget
-    from grader.checks.rl.fastenv import new_env_pool
+    from grader.core.step_budget import StepBudget
+    from grader.envs.fast import new_env_pool
     from grader.checks.rl.replay import Diverged
-    from grader.checks.rl.streams import EpisodeStreams
+    from grader.envs.streams import EpisodeStreams
 
     protocol = td()
     spec = CheckSpec("training", "q", 10.0, "visible", "training", kind="performance", training=protocol)
@@ -366,7 +366,7 @@ def test_a_forged_td_transcript_is_a_divergence_never_a_grader_error(transcript:
 
 def test_a_value_in_process_that_cannot_cross_the_wire_is_the_students_failure() -> None:
     """LocalStudent answers a value the wire refuses as the sandbox's worker does, not with the wire's exception."""
-    from grader.checks.outcomes import UnanswerableCall
+    from grader.core.outcomes import UnanswerableCall
 
     student = LocalStudent(namespace("def nested():\n    x = 1\n    for _ in range(80):\n        x = [x]\n"
                                      "    return x\n"))
@@ -424,7 +424,7 @@ def test_tabular_cem_samples_a_stochastic_environment_in_the_grader() -> None:
 def test_the_seed_sweep_reports_pass_rate_spread_and_margin_in_standard_errors(tmp_path: Path) -> None:
     from conftest import make_notebook
 
-    from grader.validate import seed_sweep
+    from grader.authoring.validate import seed_sweep
 
     public, private = tmp_path / "assignments" / "fl", tmp_path / "reference_solutions" / "fl"
     public.mkdir(parents=True)
@@ -472,7 +472,7 @@ thresholds = [0.5, 0.9]
                                                 ("FrozenLake-v1", {"is_slippery": False})])
 def test_fast_environments_give_the_episodes_of_the_real_ones(env_id: str, kwargs: dict[str, Any]) -> None:
     from grader.checks.rl import fast_env_pool
-    from grader.envs import make_env
+    from grader.envs.make import make_env
 
     fast = fast_env_pool(env_id, 2, kwargs)[1]
     real = make_env(env_id, 0, **kwargs)
@@ -496,8 +496,8 @@ def test_fast_environments_give_the_episodes_of_the_real_ones(env_id: str, kwarg
 @pytest.mark.parametrize(("env_id", "kwargs"), [("Taxi-v4", {}), ("CliffWalking-v1", {}),
                                                  ("FrozenLake-v1", {"is_slippery": False})])
 def test_toy_text_resets_drawn_from_the_seed_are_gymnasiums(env_id: str, kwargs: dict[str, Any]) -> None:
-    from grader.checks.rl.fastenv import fast_env_pool
-    from grader.envs import make_env
+    from grader.envs.fast import fast_env_pool
+    from grader.envs.make import make_env
 
     fast = fast_env_pool(env_id, 1, kwargs)[0]
     assert fast._start_cdf is not None  # the path under test
@@ -513,8 +513,8 @@ def test_toy_text_resets_drawn_from_the_seed_are_gymnasiums(env_id: str, kwargs:
 def test_cartpole_episodes_stepped_together_are_bit_for_bit_gymnasiums() -> None:
     """step_all's one numpy computation for a CartPole pool: every observation, state, reward and end as
     gymnasium's CartPoleEnv.step gives them one by one, over 160 long episodes (20,000+ steps)."""
-    from grader.checks.rl.fastenv import fast_env_pool, step_all
-    from grader.envs import make_env
+    from grader.envs.fast import fast_env_pool, step_all
+    from grader.envs.make import make_env
 
     n = 40
     pool = fast_env_pool("CartPole-v1", n)
@@ -554,8 +554,8 @@ def test_cartpole_episodes_stepped_together_are_bit_for_bit_gymnasiums() -> None
 def test_a_cartpole_batch_is_bit_for_bit_gymnasiums_and_writes_its_state_back() -> None:
     """CartPoleBatch (lockstep loops' array stepping): every observation and end as gymnasium's CartPoleEnv.step
     gives them, over 160 long episodes; after sync() each environment holds gymnasium's state and step count."""
-    from grader.checks.rl.fastenv import CartPoleBatch, fast_env_pool
-    from grader.envs import make_env
+    from grader.envs.fast import CartPoleBatch, fast_env_pool
+    from grader.envs.make import make_env
 
     n = 40
     pool = fast_env_pool("CartPole-v1", n)
@@ -599,8 +599,8 @@ def test_lockstep_sessions_on_arrays_give_the_sessions_of_the_loop_over_episodes
                                                                                 ) -> None:
     """MlpCEM's sessions: with CartPoleBatch and with step_all's loop, the same states, actions and returns."""
     from grader.checks.rl import cem
-    from grader.checks.rl.budget import StepBudget
-    from grader.checks.rl.fastenv import CartPoleBatch, fast_env_pool
+    from grader.core.step_budget import StepBudget
+    from grader.envs.fast import CartPoleBatch, fast_env_pool
 
     class Ctx:
         deadline = float("inf")

@@ -17,11 +17,11 @@ from pathlib import Path
 import pytest
 from conftest import make_notebook
 
-from grader.config import Course
-from grader.errors import SandboxError
-from grader.grading import AssignmentGrader
+from grader.course.config import Course
+from grader.core.errors import SandboxError
+from grader.engine.grading import AssignmentGrader
 from grader.sandbox import host as host_module
-from grader.sandbox.process import ProcessHost
+from grader.sandbox.portable import ProcessHost
 
 REPO = Path(__file__).resolve().parent.parent
 PLATFORMS = REPO / "tests" / "files" / "platforms"

@@ -10,11 +10,11 @@ from pathlib import Path
 import nbformat
 import pytest
 
-from grader.config import Course
-from grader.errors import UsageError
-from grader.scaffold import new_assignment
-from grader.transforms.strip_solutions import template_is_current
-from grader.validate import validate_assignment
+from grader.course.config import Course
+from grader.core.errors import UsageError
+from grader.authoring.scaffold import new_assignment
+from grader.authoring.strip_solutions import template_is_current
+from grader.authoring.validate import validate_assignment
 
 
 @pytest.fixture(scope="module")
@@ -181,7 +181,7 @@ def test_the_public_checks_literal_values_are_the_references(rl_course):
 
 
 def test_each_rl_scaffold_releases_through_its_leak_check(rl_course, tmp_path):
-    from grader.release import release_assignment
+    from grader.release.bundle import release_assignment
 
     for name in ("a8_lake", "a8_pole"):
         report = release_assignment(Course(rl_course).load(name), tmp_path / name)
@@ -190,7 +190,7 @@ def test_each_rl_scaffold_releases_through_its_leak_check(rl_course, tmp_path):
 
 def validated_then_graded(course: Path, name: str, right: dict[str, str], wrong: dict[str, str], tmp_path: Path):
     """Validate the assignment, grade a right and a wrong submission (the right one must get full marks)."""
-    from grader.grading import AssignmentGrader
+    from grader.engine.grading import AssignmentGrader
 
     assignment = Course(course).load(name)
     report = validate_assignment(assignment)

@@ -1,4 +1,4 @@
-"""Tests for grader/scoring.py: the [late] table and late penalties."""
+"""Tests for grader/records/scoring.py: the [late] table and late penalties."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import tomllib
 
 import pytest
 
-from grader.errors import ConfigError, UsageError
-from grader.results import CheckResult, SubmissionResult
-from grader.scoring import LatePolicy, apply_late_policy, format_duration, late_policy, with_late_note
+from grader.core.errors import ConfigError, UsageError
+from grader.core.results import CheckResult, SubmissionResult
+from grader.records.scoring import LatePolicy, apply_late_policy, format_duration, late_policy, with_late_note
 
 DEADLINE = "2025-03-07T23:59:00+00:00"
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from conftest import REPO
-from grader.seeding import RESERVED_NAMES, SEED_BITS, SeedPlan, derive_seed
+from grader.core.seeding import RESERVED_NAMES, SEED_BITS, SeedPlan, derive_seed
 
 
 def test_derive_seed_is_deterministic() -> None:
@@ -27,7 +27,7 @@ def test_derive_seed_is_stable_across_versions_and_machines() -> None:
 
 def test_derive_seed_does_not_depend_on_the_hash_seed() -> None:
     """``hash()`` of a str changes with PYTHONHASHSEED; the derived seeds must not."""
-    code = "from grader.seeding import derive_seed; print(derive_seed(7, 'a1_math', 'q1', 'alice'))"
+    code = "from grader.core.seeding import derive_seed; print(derive_seed(7, 'a1_math', 'q1', 'alice'))"
     outs = set()
     for hash_seed in ("0", "1", "12345"):
         env = {**os.environ, "PYTHONHASHSEED": hash_seed, "PYTHONPATH": str(REPO)}
@@ -142,8 +142,8 @@ DRAWS = "import random\nimport numpy as np\nimport torch\nDRAWS = [random.random
 def test_a_cell_draws_the_same_numbers_whatever_the_zygote_preloaded(tmp_path: Path, preload: list[str]) -> None:
     """numpy and torch imported by the notebook itself are seeded on import, as preloaded ones are before it runs."""
     from conftest import build_course, make_notebook  # noqa: PLC0415
-    from grader.config import Course  # noqa: PLC0415
-    from grader.grading import AssignmentGrader  # noqa: PLC0415
+    from grader.course.config import Course  # noqa: PLC0415
+    from grader.engine.grading import AssignmentGrader  # noqa: PLC0415
 
     # The assignments' default memory: torch imported by a cell counts its address space against the limit.
     root = build_course(tmp_path / "course", memory_mb=2048)
@@ -185,7 +185,7 @@ def _expected_draws(notebook_seed: int, check_seed: int) -> tuple[list[float], l
 def test_a_students_own_module_named_like_a_seeded_library_imports_as_theirs(tmp_path: Path) -> None:
     """The seed-on-import hook seeds numpy and torch; a file of the student's called torch.py just imports."""
     (tmp_path / "torch.py").write_text("X = 1\n")
-    code = ("import sys\nsys.path.insert(0, sys.argv[1])\nfrom grader.worker import seed_everything\n"
+    code = ("import sys\nsys.path.insert(0, sys.argv[1])\nfrom grader.inside.shell import seed_everything\n"
             "seed_everything(3)\nimport torch\nprint(torch.X)\n")
     out = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True, text=True, cwd=REPO)
     assert (out.returncode, out.stdout.strip()) == (0, "1"), out.stderr

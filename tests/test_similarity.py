@@ -1,4 +1,4 @@
-"""Tests for grader/similarity.py: normalisation, winnowing, template exclusion, fragments, scale."""
+"""Tests for grader/outputs/similarity.py: normalisation, winnowing, template exclusion, fragments, scale."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import nbformat
 import pytest
 
 from conftest import make_notebook
-from grader.similarity import (
+from grader.outputs.similarity import (
     collect_solution_code,
     fingerprints,
     find_similar,

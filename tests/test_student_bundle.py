@@ -30,8 +30,8 @@ from pathlib import Path
 
 import pytest
 
-from grader.config import Course
-from grader.release import release_assignment
+from grader.course.config import Course
+from grader.release.bundle import release_assignment
 
 REPO = Path(__file__).resolve().parent.parent
 HIDE = REPO / "tests" / "files" / "platforms" / "rlgrade_hide_linux.py"

@@ -9,10 +9,10 @@ import nbformat
 import pytest
 
 from grader.cli import main
-from grader.config import Course
-from grader.parameters import ParameterSource
-from grader.release import MARKER_FILE, ReleaseLeakError, release_assignment
-from grader.student_notebooks import student_notebook
+from grader.course.config import Course
+from grader.course.parameters import ParameterSource
+from grader.release.bundle import MARKER_FILE, ReleaseLeakError, release_assignment
+from grader.release.student_notebooks import student_notebook
 from test_parameters import build_vary_course
 
 REPO = Path(__file__).resolve().parent.parent

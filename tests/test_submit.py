@@ -13,10 +13,10 @@ import nbformat
 import pytest
 from nbformat.v4 import new_code_cell
 
-from grader.config import Course
-from grader.errors import NotebookError
-from grader.scaffold import new_assignment
-from grader.submit import MANIFEST_NAME, SubmissionRefused, read_submission_zip, run_notebook, submit_notebook
+from grader.course.config import Course
+from grader.core.errors import NotebookError
+from grader.authoring.scaffold import new_assignment
+from grader.student.submit import MANIFEST_NAME, SubmissionRefused, read_submission_zip, run_notebook, submit_notebook
 
 
 @pytest.fixture(scope="module")

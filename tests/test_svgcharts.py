@@ -6,7 +6,7 @@ import re
 import subprocess
 import sys
 
-from grader import svgcharts
+from grader.core import svgcharts
 
 
 def _rects(svg: str) -> list[dict[str, float]]:
@@ -49,7 +49,7 @@ def test_same_data_same_bytes() -> None:
 
 def test_a_batch_and_its_report_import_no_plotting_or_ml_library() -> None:
     """Starting ``rlgrade grade`` must not pay for matplotlib, torch or gymnasium (they load where used)."""
-    code = ("import sys, grader.cli, grader.batch, grader.report, grader.feedback; "
+    code = ("import sys, grader.cli, grader.runners.batch, grader.outputs.report, grader.outputs.feedback; "
             "print(sorted(m for m in ('matplotlib', 'torch', 'gymnasium') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120)
     assert out.stdout.strip() == "[]", out.stdout + out.stderr

@@ -1,4 +1,4 @@
-"""Tests for grader.transforms: generating the student template from a solution."""
+"""Tests for grader.authoring.strip_solutions: generating the student template from a solution."""
 
 from __future__ import annotations
 
@@ -12,9 +12,9 @@ import pytest
 from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook, new_output, new_raw_cell
 from nbformat.validator import iter_validate
 
-from grader.errors import ConfigError
-from grader.notebook import read_notebook
-from grader.transforms import make_template, template_is_current, write_template
+from grader.core.errors import ConfigError
+from grader.course.notebook import read_notebook
+from grader.authoring.strip_solutions import make_template, template_is_current, write_template
 
 FILES = Path(__file__).parent / "files" / "notebooks"
 SOLUTION = FILES / "solution.ipynb"

@@ -7,7 +7,7 @@ import hashlib
 import zipfile
 from pathlib import Path
 
-from grader.wheel import build_wheel, package_digest
+from grader.release.wheel import build_wheel, package_digest
 
 REPO = Path(__file__).resolve().parent.parent
 

@@ -22,8 +22,8 @@ import pytest
 
 from conftest import REPO
 
-from grader import wire
-from grader.wire import MAX_BUFFER_BYTES, MAX_DEPTH, MAX_HEADER_BYTES, Opaque, Ref, WireError
+from grader.core import wire
+from grader.core.wire import MAX_BUFFER_BYTES, MAX_DEPTH, MAX_HEADER_BYTES, Opaque, Ref, WireError
 
 
 def roundtrip(value: Any) -> Any:

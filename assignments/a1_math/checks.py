@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from grader.checks import CheckContext, CheckFailed, StudentCodeError, as_array, as_number, describe
-from grader.wire import Opaque
+from grader.core.wire import Opaque
 
 # ----------------------------------------------------------------- helpers
 

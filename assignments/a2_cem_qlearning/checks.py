@@ -23,9 +23,9 @@ import numpy as np
 
 from grader.checks import CheckContext, CheckFailed, MissingName, as_array, as_number, describe
 from grader.checks.rl import TabularModel, env_pool
-from grader.envs import resolve_env_id
-from grader.seeding import derive_seed
-from grader.wire import Ref
+from grader.envs.make import resolve_env_id
+from grader.core.seeding import derive_seed
+from grader.core.wire import Ref
 
 # ====================================================================== environments
 

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from grader.checks import CheckContext, CheckFailed, MissingName, StudentCodeError, describe
-from grader.wire import Opaque, Ref
+from grader.core.wire import Opaque, Ref
 
 # ----------------------------------------------------------------- the harness
 

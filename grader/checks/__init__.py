@@ -9,7 +9,7 @@ gives their points.
 from grader.checks.context import CheckContext, PendingCall, RemoteObject, StudentProxy, harness_ref
 from grader.checks.equivalence import expect_equivalent
 from grader.checks.numeric import as_array, as_number, describe, expect_close, expect_equal, expect_shape
-from grader.checks.outcomes import CheckFailed, CheckTimeout, MissingName, Partial, StudentCodeError
+from grader.core.outcomes import CheckFailed, CheckTimeout, MissingName, Partial, StudentCodeError
 
 __all__ = [
     "CheckContext", "CheckFailed", "CheckTimeout", "MissingName", "Partial", "PendingCall", "RemoteObject",

@@ -3,7 +3,7 @@
 A check is a plain function ``def check_x(ctx: CheckContext)`` written by the
 instructor. It runs in the grader process. It reaches the student's code only
 through ``ctx.student`` (call a function, read a variable, create an object),
-and receives only plain data back (see :mod:`grader.wire`). It signals the
+and receives only plain data back (see :mod:`grader.core.wire`). It signals the
 outcome by returning (full marks), returning a fraction in ``[0, 1]`` or a
 :class:`Partial`, or raising :class:`CheckFailed`.
 
@@ -23,11 +23,11 @@ from typing import Any
 
 import numpy as np
 
-from grader.budgets import Budget
+from grader.core.budgets import Budget
 from grader.checks import numeric
-from grader.checks.outcomes import CheckTimeout
-from grader.config import CheckSpec
-from grader.wire import Ref
+from grader.core.outcomes import CheckTimeout
+from grader.course.config import CheckSpec
+from grader.core.wire import Ref
 
 
 class StudentProxy:
@@ -174,7 +174,7 @@ def harness_ref(name: str) -> Ref:
 
 
 def _no_parameters() -> Mapping[str, Any]:
-    from grader.parameters import Parameters  # noqa: PLC0415 - grader.parameters imports this package
+    from grader.course.parameters import Parameters  # noqa: PLC0415 - grader.course.parameters imports this package
 
     return Parameters({})
 
@@ -193,7 +193,7 @@ class CheckContext:
     reference_module: ModuleType | None = None
     data_dir: Any = None
     variant: Mapping[str, Any] = field(default_factory=_no_parameters)
-    """The student's per-student parameters (:class:`grader.parameters.Parameters`; empty when the
+    """The student's per-student parameters (:class:`grader.course.parameters.Parameters`; empty when the
     assignment declares none). Hidden checks compute expected values from them through the reference;
     public checks read stored values (an example and its result) from them."""
     messages: list[str] = field(default_factory=list)
@@ -201,7 +201,7 @@ class CheckContext:
     artifacts: list[Any] = field(default_factory=list)
     budget: Budget | None = None
     """The check's budget when it is graded: CPU time of the sandbox and of the grading thread, with a
-    wall-clock safety cap, inside the submission's budget (:mod:`grader.budgets`). ``None``: ``deadline``."""
+    wall-clock safety cap, inside the submission's budget (:mod:`grader.core.budgets`). ``None``: ``deadline``."""
     rng: np.random.Generator = field(init=False)
 
     def __post_init__(self) -> None:
@@ -250,7 +250,7 @@ class CheckContext:
         """
         import base64  # noqa: PLC0415
 
-        from grader.results import Artifact  # noqa: PLC0415
+        from grader.core.results import Artifact  # noqa: PLC0415
 
         self.artifacts.append(Artifact(name, mime, base64.b64encode(data).decode(), caption))
 

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from grader.checks.numeric import describe, expect_close, expect_equal
-from grader.checks.outcomes import CheckFailed
+from grader.core.outcomes import CheckFailed
 
 if TYPE_CHECKING:
     from grader.checks.context import CheckContext

@@ -1,7 +1,7 @@
 """Numeric and exact comparison primitives.
 
 They take values that came across the boundary (plain data) and raise
-:class:`~grader.checks.outcomes.CheckFailed` with a message for the student.
+:class:`~grader.core.outcomes.CheckFailed` with a message for the student.
 With ``reveal=False`` (hidden checks) the message never contains the
 expected value. Pass/fail is decided with explicit comparisons, never
 ``assert``.
@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from grader.checks.outcomes import CheckFailed
-from grader.wire import Opaque
+from grader.core.outcomes import CheckFailed
+from grader.core.wire import Opaque
 
 MAX_SHOWN = 200
 

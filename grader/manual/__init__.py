@@ -1,7 +1,7 @@
 """Manual grading: written answers graded by TAs with shared rubrics, and regrade requests.
 
 An assignment may declare *manual parts* (``[[manual]]`` in ``assignment.toml``,
-:class:`grader.config.ManualPart`): an answer cell of the notebook, marked in
+:class:`grader.course.config.ManualPart`): an answer cell of the notebook, marked in
 the solution notebook with the metadata ``{"rlgrade": {"manual": NAME}}``,
 points, and an initial rubric. Grading a submission records each part as a
 ``pending`` entry holding the student's answer; a TA's grading, kept in the
@@ -10,8 +10,8 @@ gradebook file, decides its score later.
 Modules, one job each:
 
 - :mod:`~grader.manual.answers`: find and copy a submission's answer cells (plain data);
-- :mod:`~grader.manual.tables`: the tables in the gradebook file and the hooks the gradebook calls;
-- :mod:`~grader.manual.store`: rubrics (shared items, history), gradings (claims, versions), regrade requests;
+- :mod:`~grader.records.manual_tables`: the tables in the gradebook file and the hooks the gradebook calls;
+- :mod:`~grader.records.manual_store`: rubrics (shared items, history), gradings (claims, versions), regrade requests;
 - :mod:`~grader.manual.render`: an answer as HTML for TAs (markdown with maths, code with outputs);
 - :mod:`~grader.manual.offline`: CSV export and import for TAs who grade offline.
 
@@ -27,7 +27,7 @@ __all__ = ["GradingConflict", "ManualBook", "extract_answer", "export_csv", "imp
 
 def __getattr__(name: str) -> Any:
     if name in ("ManualBook", "GradingConflict"):
-        from grader.manual import store  # noqa: PLC0415
+        from grader.records import manual_store as store  # noqa: PLC0415
 
         return getattr(store, name)
     if name == "extract_answer":

@@ -7,11 +7,11 @@ gradebook, regrade and release grades. See ``docs/portal.md``.
 
 Modules, one job each:
 
-- :mod:`~grader.portal.store`: the portal's tables (people, tokens, queue, releases);
-- :mod:`~grader.portal.worker`: grading worker processes and their supervisor;
+- :mod:`~grader.records.portal_store`: the portal's tables (people, tokens, queue, releases);
+- :mod:`~grader.portal.queue_worker`: grading worker processes and their supervisor;
 - :mod:`~grader.portal.deadlines`: the ``[late]`` table, by server time;
 - :mod:`~grader.portal.pages`: the feedback pages of a submission (public, student, staff);
-- :mod:`~grader.portal.app`, :mod:`~grader.portal.student_views`, :mod:`~grader.portal.staff_views`:
+- :mod:`~grader.portal.app`, :mod:`~grader.portal.views.student`, :mod:`~grader.portal.views.staff`:
   the web application;
 - :mod:`~grader.portal.roster`: sign-in links for students and staff;
 - :mod:`~grader.portal.server` and :mod:`~grader.portal.cli`: the commands.
@@ -36,14 +36,14 @@ def __getattr__(name: str) -> Any:
 
         return serve
     if name == "create_app":
-        from grader.extras import require  # noqa: PLC0415
+        from grader.core.extras import require  # noqa: PLC0415
 
         require("flask", "the submission portal")
         from grader.portal.app import create_app  # noqa: PLC0415
 
         return create_app
     if name == "PortalStore":
-        from grader.portal.store import PortalStore  # noqa: PLC0415
+        from grader.records.portal_store import PortalStore  # noqa: PLC0415
 
         return PortalStore
     if name in ("roster_import", "roster_add_staff", "roster_reset", "roster_list"):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from grader.errors import GraderError
+from grader.core.errors import GraderError
 from grader.portal.cli import add_parsers
 
 

@@ -2,8 +2,8 @@
 
 Pages are server-rendered Jinja templates (``templates/``) with one CSS file
 and a few lines of vanilla JavaScript (``static/``); there is no build step.
-The routes live in :mod:`grader.portal.student_views` and
-:mod:`grader.portal.staff_views`.
+The routes live in :mod:`grader.portal.views.student` and
+:mod:`grader.portal.views.staff`.
 
 Security, in one place:
 
@@ -37,11 +37,11 @@ from flask import Flask, Request, Response, abort, g, redirect, render_template,
 from flask.sessions import SecureCookieSessionInterface
 from werkzeug.exceptions import HTTPException
 
-from grader.config import Assignment, Course
-from grader.errors import GraderError
-from grader.gradebook import Gradebook
+from grader.course.config import Assignment, Course
+from grader.core.errors import GraderError
+from grader.records.gradebook import Gradebook
 from grader.portal.deadlines import Schedule, schedule
-from grader.portal.store import PortalStore, User, now_utc, parse_iso
+from grader.records.portal_store import PortalStore, User, now_utc, parse_iso
 
 __all__ = ["PortalSettings", "create_app", "portal"]
 
@@ -172,9 +172,9 @@ def create_app(settings: PortalSettings, store: PortalStore, book: Gradebook, se
 
     Args:
         settings: see :class:`PortalSettings`.
-        store: the portal tables (:class:`~grader.portal.store.PortalStore`) of ``settings.db_path``.
+        store: the portal tables (:class:`~grader.records.portal_store.PortalStore`) of ``settings.db_path``.
         book: the gradebook of the same file.
-        service: a started :class:`~grader.portal.worker.GradingService` to wake on each upload, or
+        service: a started :class:`~grader.portal.queue_worker.GradingService` to wake on each upload, or
             ``None`` when the workers run elsewhere (they find new submissions by polling).
     """
     here = Path(__file__).resolve().parent
@@ -206,7 +206,13 @@ def create_app(settings: PortalSettings, store: PortalStore, book: Gradebook, se
     app.jinja_env.globals.update(csrf_token=_csrf_token)
     app.context_processor(lambda: {"user": g.get("user"), "course_title": settings.title})
 
-    from grader.portal import manual_views, regrade_views, staff_views, student_views  # noqa: PLC0415
+    from grader.portal.views import manual as manual_views  # noqa: PLC0415
+
+    from grader.portal.views import regrades as regrade_views
+
+    from grader.portal.views import staff as staff_views
+
+    from grader.portal.views import student as student_views
 
     app.register_blueprint(student_views.bp)
     app.register_blueprint(staff_views.bp)
@@ -357,7 +363,7 @@ def _ago(value: str | dt.datetime | None) -> str:
     """``in 3 days`` / ``2 h ago``."""
     if value is None or value == "":
         return ""
-    from grader.scoring import format_duration  # noqa: PLC0415
+    from grader.records.scoring import format_duration  # noqa: PLC0415
 
     moment = parse_iso(value) if isinstance(value, str) else value
     seconds = (moment - now_utc()).total_seconds()

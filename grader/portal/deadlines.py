@@ -1,6 +1,6 @@
 """Deadlines as the portal shows and applies them: the ``[late]`` table of ``assignment.toml``, by server time.
 
-The rules are :mod:`grader.scoring`'s; this module only answers the portal's
+The rules are :mod:`grader.records.scoring`'s; this module only answers the portal's
 questions: when is an assignment due, until when does it take uploads (after
 the cutoff, or after ``max_days`` late, a submission would score 0, so the
 portal refuses it and says why), and what does the policy do to one result.
@@ -11,10 +11,10 @@ from __future__ import annotations
 import datetime as dt
 from dataclasses import dataclass
 
-from grader.config import Assignment
-from grader.errors import ConfigError
-from grader.results import SubmissionResult
-from grader.scoring import LatePolicy, apply_late_policy, late_policy, with_late_note
+from grader.course.config import Assignment
+from grader.core.errors import ConfigError
+from grader.core.results import SubmissionResult
+from grader.records.scoring import LatePolicy, apply_late_policy, late_policy, with_late_note
 
 __all__ = ["Schedule", "late_outcome", "schedule"]
 

@@ -8,7 +8,7 @@ Each graded submission gets three pages, written once by the grading worker
   nothing about the hidden checks: not their names, scores or seeds, and not
   the process output outside cells, which could echo a hidden check's inputs;
 - ``student``: after the release: every check's score, the hidden ones with
-  their name and outcome only (as :func:`grader.feedback.render_feedback` does);
+  their name and outcome only (as :func:`grader.outputs.feedback.render_feedback` does);
 - ``staff``: everything, hidden checks' output and the checks' internal errors included.
 
 The portal serves these documents as they are, with a navigation bar put on
@@ -24,9 +24,9 @@ import json
 from pathlib import Path
 from typing import Any
 
-from grader.config import Assignment
-from grader.feedback import render_feedback
-from grader.results import SubmissionResult, write_bytes_atomic
+from grader.course.config import Assignment
+from grader.outputs.feedback import render_feedback
+from grader.core.results import SubmissionResult, write_bytes_atomic
 
 __all__ = ["VARIANTS", "public_result", "read_executed", "read_page", "render_pages", "visible_points", "with_bar",
            "write_pages"]

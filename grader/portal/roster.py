@@ -4,7 +4,7 @@ A roster is a CSV file with the columns *student id*, *name* and *e-mail*,
 with a header row (``student_id,name,email``; ``id``, ``student``,
 ``e-mail``, ``mail`` and an LMS's ``SIS User ID`` are understood too) or
 without one (then in that order). Ids are made safe the way the grader makes
-all student ids (:func:`grader.notebook.sanitize_student_id`), so the
+all student ids (:func:`grader.course.notebook.sanitize_student_id`), so the
 portal's ids are the gradebook's.
 
 Importing is idempotent: a student already in the database keeps their
@@ -25,10 +25,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TextIO
 
-from grader.errors import UsageError
-from grader.notebook import sanitize_student_id
+from grader.core.errors import UsageError
+from grader.course.notebook import sanitize_student_id
 from grader.portal import DEFAULT_BASE_URL
-from grader.portal.store import PortalStore
+from grader.records.portal_store import PortalStore
 
 __all__ = ["DEFAULT_BASE_URL", "Issued", "add_staff", "import_roster", "read_roster", "reset_token",
            "roster_add_staff", "roster_import", "roster_list", "roster_reset", "sign_in_link"]

@@ -2,7 +2,7 @@
 
 :func:`serve` takes a lock beside the gradebook (one server per gradebook
 file), puts back in the queue what a previous server left half-graded,
-starts the grading workers (:class:`~grader.portal.worker.GradingService`)
+starts the grading workers (:class:`~grader.portal.queue_worker.GradingService`)
 and serves the application with waitress, a production WSGI server, until
 SIGINT or SIGTERM. See ``docs/portal.md`` for running it behind nginx, as a
 systemd service, and for backups.
@@ -20,8 +20,8 @@ from pathlib import Path
 from types import FrameType
 from typing import Any, TextIO
 
-from grader.config import Course, find_course
-from grader.errors import UsageError
+from grader.course.config import Course, find_course
+from grader.core.errors import UsageError
 
 __all__ = ["CONNECTION_LIMIT", "default_files_dir", "serve"]
 
@@ -83,7 +83,7 @@ def serve(course: Course | str | os.PathLike[str] | None, db_path: str | os.Path
         max_per_hour: uploads per student per hour; ``None`` or ``0``: no limit.
         max_upload_mb: the largest notebook accepted.
         workers: grading processes (each grades one submission at a time); ``None``: chosen from the
-            machine (:func:`~grader.portal.worker.choose_workers`).
+            machine (:func:`~grader.portal.queue_worker.choose_workers`).
         behind_proxy: trust one reverse proxy's ``X-Forwarded-*`` headers (cookies become Secure over https).
         require_isolation: refuse to grade without namespaces (``--allow-weak-sandbox`` turns this off).
         title: the course's name in page headers (default: ``[course] title`` of the course's ``course.toml``,
@@ -96,16 +96,16 @@ def serve(course: Course | str | os.PathLike[str] | None, db_path: str | os.Path
         UsageError: another server holds the gradebook, or a bad setting.
         GradebookError: the database cannot be opened.
     """
-    from grader.extras import require  # noqa: PLC0415
+    from grader.core.extras import require  # noqa: PLC0415
 
     require("flask", "rlgrade serve")
     require("waitress", "rlgrade serve")
     from waitress import create_server  # noqa: PLC0415
 
-    from grader.gradebook import Gradebook  # noqa: PLC0415
+    from grader.records.gradebook import Gradebook  # noqa: PLC0415
     from grader.portal.app import PortalSettings, create_app  # noqa: PLC0415
-    from grader.portal.store import PortalStore  # noqa: PLC0415
-    from grader.portal.worker import GradingService, WorkerSettings, choose_workers  # noqa: PLC0415
+    from grader.records.portal_store import PortalStore  # noqa: PLC0415
+    from grader.portal.queue_worker import GradingService, WorkerSettings, choose_workers  # noqa: PLC0415
 
     stream = stream or sys.stdout
     course = course if isinstance(course, Course) else find_course(course)

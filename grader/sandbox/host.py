@@ -2,7 +2,7 @@
 
 A :class:`SandboxHost` owns one zygote process (see :mod:`grader.sandbox.zygote`)
 and can run several sandboxes at once. A :class:`Sandbox` is one submission's
-student process: a framed plain-data channel (:mod:`grader.wire`), a capped
+student process: a framed plain-data channel (:mod:`grader.core.wire`), a capped
 reader of its raw output, a memory watchdog and a kill switch that ends every
 process it started.
 """
@@ -27,10 +27,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from grader import wire
-from grader.budgets import WAIT_SLICE_S, Budget, CpuMeter, Expiry
-from grader.config import Limits
-from grader.errors import ProtocolError, SandboxError
+from grader.core import wire
+from grader.core.budgets import WAIT_SLICE_S, Budget, CpuMeter, Expiry
+from grader.course.config import Limits
+from grader.core.errors import ProtocolError, SandboxError
 from grader.sandbox.control import recv_message, send_message
 
 SYSTEM_DIRS = ("/usr", "/bin", "/sbin", "/lib", "/lib32", "/lib64", "/libx32", "/etc", "/sys")
@@ -165,13 +165,13 @@ def open_host(policy: SandboxPolicy) -> Any:
 
     On Linux: :class:`SandboxHost` (namespaces; limits only where user
     namespaces are off). Elsewhere (macOS, Windows) or where the Linux parts are
-    missing: the portable :class:`~grader.sandbox.process.ProcessHost`, a plain
+    missing: the portable :class:`~grader.sandbox.portable.ProcessHost`, a plain
     child process, which refuses to start when ``policy.require_isolation``.
     """
     missing = linux_sandbox_missing()
     if not missing:
         return SandboxHost(policy)
-    from grader.sandbox.process import ProcessHost  # noqa: PLC0415
+    from grader.sandbox.portable import ProcessHost  # noqa: PLC0415
 
     return ProcessHost(policy, reason=missing)
 
@@ -646,7 +646,7 @@ class Sandbox:
                 budget: Budget | None = None) -> dict[str, Any]:
         """Send one request and wait for its reply (plain data), within ``budget`` or ``timeout`` seconds.
 
-        ``budget`` (:mod:`grader.budgets`) counts CPU time and has a wall-clock
+        ``budget`` (:mod:`grader.core.budgets`) counts CPU time and has a wall-clock
         safety cap; a bare ``timeout`` is a wall-clock wait (the grader's own
         requests). When the budget runs out the student code is interrupted
         (``KeyboardInterrupt``); if it does not answer within a grace period of

@@ -12,7 +12,7 @@
 3. For each submission the zygote forks a *child* that enters a further user,
    mount and PID namespace with fresh private ``/work``, ``/tmp`` and
    ``/dev/shm``; its child is that namespace's *init*, which forks the
-   *worker* (:mod:`grader.worker`) and reaps orphans. When the worker ends,
+   *worker* (:mod:`grader.inside.shell`) and reaps orphans. When the worker ends,
    init exits and the kernel kills every process left in the namespace.
 
 Nothing from the course (hidden checks, references, other submissions, the
@@ -219,7 +219,7 @@ def _worker_main(cfg: dict[str, Any], spawn: dict[str, Any], chan_fd: int, out_f
     linux.set_no_new_privs()
     sys.stdout = open(1, "w", closefd=False)  # noqa: SIM115
     sys.stderr = open(2, "w", closefd=False)  # noqa: SIM115
-    from grader.worker import run_worker  # noqa: PLC0415
+    from grader.inside.shell import run_worker  # noqa: PLC0415
 
     run_worker(chan_fd, int(spawn["limits"]["max_output_bytes"]))
 
@@ -310,11 +310,11 @@ def _preload(modules: list[str]) -> dict[str, str]:
         # The student side plays the grader's trainings ahead in its own copy of the environments
         # (grader.checks.rl.replay): their modules, 0.1 s of imports, once here, not in every sandbox.
         try:
-            import grader.checks.rl.fastenv  # noqa: F401, PLC0415
-            import grader.checks.rl.streams  # noqa: PLC0415
+            import grader.envs.fast  # noqa: F401, PLC0415
+            import grader.envs.streams  # noqa: PLC0415
         except Exception as exc:  # report, do not die
             loaded["training helpers"] = f"failed: {type(exc).__name__}: {exc}"
-    from grader.worker import warm_up  # noqa: PLC0415
+    from grader.inside.shell import warm_up  # noqa: PLC0415
 
     warm_up()
     return loaded
@@ -327,7 +327,7 @@ def zygote_main(cfg: dict[str, Any], control: socket.socket) -> None:
     if cfg["isolation"] == "namespaces":
         linux.mount("proc", "/proc", "proc", linux.MS_NOSUID | linux.MS_NODEV | linux.MS_NOEXEC)
         # A small private /tmp of the zygote's own, for what the warm-up writes: the IPython shell made once
-        # here (grader.worker.warm_up) wants a profile folder, torch's optimisers a temporary folder. Each
+        # here (grader.inside.shell.warm_up) wants a profile folder, torch's optimisers a temporary folder. Each
         # submission mounts a fresh /tmp over it, so nothing written here is ever seen by a submission.
         linux.mount("tmpfs", cfg["tmpdir"], "tmpfs", linux.MS_NOSUID | linux.MS_NODEV, "size=16m,mode=0700")
         os.environ["IPYTHONDIR"] = os.path.join(cfg["tmpdir"], ".ipython")

@@ -705,8 +705,8 @@ def build() -> nbformat.NotebookNode:
         before = nb.cells[nb.cells.index(cell) - 1]
         before["id"], cell["id"] = "a1-cell-04b-text", "a1-cell-04b-answer"
     nb.cells[cells.index(q3_data)]["id"] = "a1-cell-03b-data"
-    # The common template's numbers; each student's notebook is rendered with their own (grader.parameters).
-    from grader.transforms.per_student import render_parameters  # noqa: PLC0415
+    # The common template's numbers; each student's notebook is rendered with their own (grader.course.parameters).
+    from grader.course.per_student import render_parameters  # noqa: PLC0415
 
     nb = render_parameters(nb, _defaults())
     nbformat.validate(nb)
@@ -727,7 +727,7 @@ def main() -> None:
     nbformat.write(build(), NOTEBOOK)
     print(f"wrote {NOTEBOOK}")
     try:
-        from grader.transforms.strip_solutions import write_template  # noqa: PLC0415
+        from grader.authoring.strip_solutions import write_template  # noqa: PLC0415
     except ImportError:  # the framework is not importable: write the template later
         return
     template = HERE.parent.parent / "assignments" / "a1_math" / "a1_math.ipynb"

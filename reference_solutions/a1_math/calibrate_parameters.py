@@ -67,12 +67,12 @@ def main(argv: list[str] | None = None) -> int:
 
     sys.path.insert(0, str(ROOT))
     from grader.checks.context import CheckContext  # noqa: PLC0415
-    from grader.config import Course  # noqa: PLC0415
-    from grader.grading import load_checks, run_check  # noqa: PLC0415
-    from grader.local import LocalStudent  # noqa: PLC0415
-    from grader.parameters import ParameterSource  # noqa: PLC0415
-    from grader.seeding import SeedPlan  # noqa: PLC0415
-    from grader.transforms.per_student import render_parameters  # noqa: PLC0415
+    from grader.course.config import Course  # noqa: PLC0415
+    from grader.engine.grading import load_checks, run_check  # noqa: PLC0415
+    from grader.boundary.local import LocalStudent  # noqa: PLC0415
+    from grader.course.parameters import ParameterSource  # noqa: PLC0415
+    from grader.core.seeding import SeedPlan  # noqa: PLC0415
+    from grader.course.per_student import render_parameters  # noqa: PLC0415
 
     assignment = Course(ROOT).load("a1_math")
     checks = load_checks(assignment)
@@ -180,7 +180,7 @@ def main(argv: list[str] | None = None) -> int:
               "A stored answer points at another student only when it is right for that student's numbers and "
               "wrong for one's own, and only if at most 3 students' numbers give it; alone, only if it is "
               "distinctive (distinct values for at least 90% of the class), else together with another answer "
-              "or the data cells (`grader.copies`).", "",
+              "or the data cells (`grader.outputs.copies`).", "",
               "| answer | distinct values | distinctive | students whose value another student's numbers also "
               "give | of them, in groups of more than 3 (not evidence) |",
               "|---|---|---|---|---|"]

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from grader.checks import CheckContext, CheckFailed, Partial, as_number, describe, expect_close
-from grader.wire import Opaque
+from grader.core.wire import Opaque
 
 LONG_EPISODE_STEPS = 20_000
 LONG_EPISODE_SECONDS = 10.0

@@ -661,7 +661,7 @@ def main() -> None:
     nbformat.write(build(), NOTEBOOK)
     print(f"wrote {NOTEBOOK}")
     try:
-        from grader.transforms.strip_solutions import write_template  # noqa: PLC0415
+        from grader.authoring.strip_solutions import write_template  # noqa: PLC0415
     except ImportError:  # the framework is not importable: write the template later
         return
     write_template(NOTEBOOK, TEMPLATE)

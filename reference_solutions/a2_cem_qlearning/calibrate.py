@@ -1,7 +1,7 @@
 """Calibrate the performance checks of Assignment 2: the reference over many seeds, and known-wrong variants.
 
-Runs the SAME check functions the grader runs (``grader.grading.run_check`` over
-``grader.local.LocalStudent``), on a namespace built from ``reference.py`` with one definition swapped
+Runs the SAME check functions the grader runs (``grader.engine.grading.run_check`` over
+``grader.boundary.local.LocalStudent``), on a namespace built from ``reference.py`` with one definition swapped
 per variant (``variants.py``), with the seeds the grader would give students named ``calib-000``,
 ``calib-001``, ... It writes
 
@@ -167,8 +167,8 @@ def _unit_rows(data: dict[str, Any]) -> list[str]:
 HEADER = """# Calibration of Assignment 2 (`a2_cem_qlearning`)
 
 Written by `reference_solutions/a2_cem_qlearning/calibrate.py` (do not edit by hand; rerun it). It runs
-the **same check functions** the grader runs (`grader.grading.run_check`), in-process through
-`grader.local.LocalStudent` (values still cross the wire format), on a namespace built from
+the **same check functions** the grader runs (`grader.engine.grading.run_check`), in-process through
+`grader.boundary.local.LocalStudent` (values still cross the wire format), on a namespace built from
 `reference.py` with one definition swapped per variant (`variants.py`). Students are named `calib-000`,
 `calib-001`, ...; each gets the seeds the grader would derive for that name, so every run here is the
 run the grader would make for such a student.

@@ -20,7 +20,7 @@ import numpy as np
 
 from grader.checks import CheckContext, CheckFailed, MissingName, as_array, as_number, describe
 from grader.checks.numeric import expect_close, expect_equal
-from grader.wire import Ref
+from grader.core.wire import Ref
 
 _PUBLIC_NAME = "rlgrade_course.a2_cem_qlearning.checks"
 
@@ -74,7 +74,7 @@ def check_generate_session_sampling(ctx: CheckContext) -> None:
 
 
 def derive(ctx: CheckContext, *names: object) -> int:
-    from grader.seeding import derive_seed  # noqa: PLC0415
+    from grader.core.seeding import derive_seed  # noqa: PLC0415
 
     return derive_seed(ctx.seed, *names)
 

@@ -2,9 +2,9 @@
 
 A *variant* is the reference implementation with one definition swapped: the namespace is built by
 executing ``reference.py`` and then the variant's code, as a notebook cell would redefine a name. The
-checks run on it exactly as the grader runs them (:func:`grader.grading.run_check`, the same check
-functions, seeds derived by :class:`grader.seeding.SeedPlan` for a named student), with
-:class:`grader.local.LocalStudent` standing in for the sandbox: every value still crosses the wire
+checks run on it exactly as the grader runs them (:func:`grader.engine.grading.run_check`, the same check
+functions, seeds derived by :class:`grader.core.seeding.SeedPlan` for a named student), with
+:class:`grader.boundary.local.LocalStudent` standing in for the sandbox: every value still crosses the wire
 format, so the checks see the plain data they would see from a real submission.
 
 Used by ``calibrate.py`` (which writes ``docs/calibration/a2_cem_qlearning.md``) and by
@@ -24,11 +24,11 @@ from typing import Any
 
 from grader.checks.context import CheckContext
 from grader.checks.rl import declared_check
-from grader.config import Assignment, CheckSpec, load_assignment
-from grader.grading import run_check
-from grader.local import LocalStudent
-from grader.results import CheckResult
-from grader.seeding import SeedPlan
+from grader.course.config import Assignment, CheckSpec, load_assignment
+from grader.engine.grading import run_check
+from grader.boundary.local import LocalStudent
+from grader.core.results import CheckResult
+from grader.core.seeding import SeedPlan
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent.parent

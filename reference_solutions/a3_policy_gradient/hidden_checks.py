@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from grader.checks import CheckContext, CheckFailed, describe
-from grader.wire import Opaque
+from grader.core.wire import Opaque
 
 
 def _load_public() -> ModuleType:

@@ -5,7 +5,7 @@ that define a name, as a student would edit them). The calibration script
 (``calibrate.py``), the tests (``tests/test_a3_variants.py``) and the example submissions
 (``examples/make_examples.py``) all build their notebooks with :func:`fill` and run them with
 :func:`local_student`: the notebook's graded cells executed in-process, behind
-:class:`grader.local.LocalStudent`, so that the real check functions see exactly the plain data they
+:class:`grader.boundary.local.LocalStudent`, so that the real check functions see exactly the plain data they
 would see across the sandbox boundary.
 
 Each variant lists the checks it must fail (score below full marks). The learning checks appear
@@ -25,8 +25,8 @@ from typing import Any
 
 import nbformat
 
-from grader.local import LocalStudent
-from grader.notebook import code_cells
+from grader.boundary.local import LocalStudent
+from grader.course.notebook import code_cells
 
 HERE = Path(__file__).resolve().parent
 SOLUTION = HERE / "a3_policy_gradient_solution.ipynb"

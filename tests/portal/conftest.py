@@ -65,7 +65,7 @@ class RunningPortal:
 
 
 def add_people(db: Path, students: list[str], staff: list[str]) -> dict[str, str]:
-    from grader.portal.store import PortalStore
+    from grader.records.portal_store import PortalStore
 
     tokens = {}
     with PortalStore(db) as store:
@@ -82,11 +82,11 @@ def start_portal(course: Path, db: Path, files: Path, *, max_per_hour: int | Non
     """Serve the real app with werkzeug's make_server on port 0, the grading service beside it."""
     from werkzeug.serving import make_server
 
-    from grader.config import Course
-    from grader.gradebook import Gradebook
+    from grader.course.config import Course
+    from grader.records.gradebook import Gradebook
     from grader.portal.app import PortalSettings, create_app
-    from grader.portal.store import PortalStore
-    from grader.portal.worker import GradingService, WorkerSettings
+    from grader.records.portal_store import PortalStore
+    from grader.portal.queue_worker import GradingService, WorkerSettings
 
     store = PortalStore(db)
     book = Gradebook(db)

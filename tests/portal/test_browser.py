@@ -166,7 +166,7 @@ def test_student_uploads_sees_public_checks_then_released_score(portal: RunningP
     assert "released" in driver.find_element(By.CSS_SELECTOR, "p.flash").text
     screenshot(driver, shots, "09-staff-released")
     report_button = driver.find_elements(By.XPATH, "//button[contains(., 'class report')]")
-    if report_button:  # grader/report.py is there: the class report is one click away
+    if report_button:  # grader/outputs/report.py is there: the class report is one click away
         report_button[0].click()
         wait.until(ec.url_contains("/report"))
         assert "class report" in driver.title.lower()

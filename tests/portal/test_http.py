@@ -67,7 +67,7 @@ def test_sign_in_sets_a_safe_cookie_and_a_bad_token_is_refused(portal: RunningPo
 
 
 def test_a_new_token_ends_the_old_sessions(portal: RunningPortal) -> None:
-    from grader.portal.store import PortalStore
+    from grader.records.portal_store import PortalStore
 
     browser = signed_in(portal, "erin")
     assert browser.get("/").status == 200
@@ -124,8 +124,8 @@ def test_upload_is_graded_and_public_feedback_shown(portal: RunningPortal, capsy
 def test_each_student_downloads_their_own_notebook(portal: RunningPortal) -> None:
     import json
 
-    from grader.config import Course
-    from grader.parameters import ParameterSource
+    from grader.course.config import Course
+    from grader.course.parameters import ParameterSource
 
     a1 = Course(portal.course).load("a1_math")
     page = signed_in(portal, "alice").get("/assignments/a1_math").text
@@ -236,16 +236,16 @@ def test_staff_pages(portal: RunningPortal, tmp_path: Path) -> None:
     # Regrade: the same file goes through the queue again and is graded once more.
     assert staff.post(f"/staff/submissions/{sid}/regrade", {}, csrf_from="/staff/queue").status == 303
     assert erin.wait_done(sid)["state"] == "graded"
-    from grader.portal.store import PortalStore
+    from grader.records.portal_store import PortalStore
 
     with PortalStore(portal.db) as store:
         assert len(store.gradings(sid)) == 2
 
 
 def test_class_report_when_available(portal: RunningPortal) -> None:
-    report = pytest.importorskip("grader.report", reason="grader/report.py is not there")
+    report = pytest.importorskip("grader.outputs.report", reason="grader/outputs/report.py is not there")
     if not hasattr(report, "write_class_report"):
-        pytest.skip("grader.report has no write_class_report")
+        pytest.skip("grader.outputs.report has no write_class_report")
     staff = signed_in(portal, "tara")
     made = staff.post("/staff/assignments/a1_math/report", {}, csrf_from="/staff/assignments/a1_math")
     assert made.status == 303, made.text[:2000]
@@ -326,8 +326,8 @@ def test_csrf_token_is_required_on_every_post(portal: RunningPortal, tmp_path: P
 
 
 def test_online_backup_while_the_portal_runs(portal: RunningPortal, tmp_path: Path) -> None:
-    from grader.gradebook import Gradebook
-    from grader.portal.store import PortalStore
+    from grader.records.gradebook import Gradebook
+    from grader.records.portal_store import PortalStore
 
     copy = tmp_path / "backup.db"
     with sqlite3.connect(portal.db) as conn:

@@ -165,9 +165,9 @@ def test_ta_grades_with_the_keyboard_releases_and_answers_a_regrade_request(
     screenshot(driver, shots, "m12-student-request-accepted")
 
     # The export holds the new score, as an override whose reason is the request.
-    from grader.config import Course
-    from grader.exports import export_all
-    from grader.gradebook import Gradebook
+    from grader.course.config import Course
+    from grader.outputs.exports import export_all
+    from grader.records.gradebook import Gradebook
 
     assignment = Course(portal.course).load("demo")
     with Gradebook(portal.db) as book:

@@ -77,7 +77,7 @@ def save(ta: Browser, aid: int, items: list[str], comment: str = "", *, action: 
 
 
 def grades(portal: RunningPortal) -> dict[str, dict]:
-    from grader.gradebook import Gradebook
+    from grader.records.gradebook import Gradebook
 
     with Gradebook(portal.db) as book:
         return {g["student"]: g for g in book.effective_scores("demo")}

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from grader.errors import UsageError
+from grader.core.errors import UsageError
 from grader.portal.roster import import_roster, read_roster, sign_in_link
-from grader.portal.store import PortalStore
+from grader.records.portal_store import PortalStore
 from portal.conftest import run_portal_command
 
 

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from grader.gradebook import Gradebook
-from grader.portal.store import PortalStore, RateLimited, hash_token
+from grader.records.gradebook import Gradebook
+from grader.records.portal_store import PortalStore, RateLimited, hash_token
 
 
 class Clock:

@@ -14,8 +14,8 @@ from pathlib import Path
 
 def main() -> None:
     course_dir, *notebooks = sys.argv[1:]
-    from grader.config import Course
-    from grader.grading import AssignmentGrader
+    from grader.course.config import Course
+    from grader.engine.grading import AssignmentGrader
 
     assignment = Course(Path(course_dir)).load("demo")
     with AssignmentGrader(assignment, forbidden=tuple(Path(n).parent for n in notebooks)) as grader:

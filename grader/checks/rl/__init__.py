@@ -20,7 +20,7 @@ calls to the student's side. See ``docs/authoring.md`` (RL checks).
 """
 
 from grader.checks.rl.attempts import Attempt, best_of_attempts, score_thresholds
-from grader.checks.rl.budget import StepBudget
+from grader.core.step_budget import StepBudget
 from grader.checks.rl.calls import StudentSide, student_error
 from grader.checks.rl.cem import MlpCEM, TabularCEM, WeightsCEM, linear_actions, lockstep_sessions
 from grader.checks.rl.curves import add_curve, learning_curve_png
@@ -33,9 +33,9 @@ from grader.checks.rl.evaluation import (
     greedy_from_probs,
     greedy_from_table,
 )
-from grader.checks.rl.fastenv import FastEnv, fast_env_pool
+from grader.envs.fast import FastEnv, fast_env_pool
 from grader.checks.rl.pg import Reinforce
-from grader.checks.rl.tabular import TabularModel
+from grader.envs.tabular import TabularModel
 from grader.checks.rl.td import TabularTD
 
 __all__ = [

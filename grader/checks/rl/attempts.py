@@ -6,8 +6,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from grader.checks.outcomes import CheckTimeout, Partial
-from grader.seeding import derive_seed
+from grader.core.outcomes import CheckTimeout, Partial
+from grader.core.seeding import derive_seed
 
 __all__ = ["Attempt", "best_of_attempts", "score_thresholds"]
 

@@ -1,8 +1,8 @@
-"""The grader's side of the protocols' student-side helpers (:mod:`grader.checks.rl.student_side`).
+"""The grader's side of the protocols' student-side helpers (:mod:`grader.inside.rl_side`).
 
 :class:`StudentSide` installs the helpers once per check and calls them; a
 student function that raised inside a helper comes back as a report naming
-that function, and becomes a :class:`~grader.checks.outcomes.CheckFailed`
+that function, and becomes a :class:`~grader.core.outcomes.CheckFailed`
 that says where in the grader's training it happened ("In the grader's
 training of QLearningAgent, episode 12: your `update` raised KeyError: 7")
 and never names the helpers.
@@ -14,7 +14,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from grader.checks.outcomes import CheckFailed, StudentCodeError, UnanswerableCall
+from grader.core.outcomes import CheckFailed, StudentCodeError, UnanswerableCall
 
 __all__ = ["SOURCE", "StudentSide", "student_error", "unsendable_error"]
 
@@ -60,7 +60,7 @@ class StudentSide:
         """Install the helpers (and ``assignment_module``, a public file of the assignment, if given)."""
         self.ctx = ctx
         if assignment_module:
-            from grader.errors import ConfigError  # noqa: PLC0415
+            from grader.core.errors import ConfigError  # noqa: PLC0415
 
             path = Path(ctx.data_dir or ".") / assignment_module
             try:

@@ -27,18 +27,18 @@ from typing import Any
 import numpy as np
 
 from grader.checks.numeric import as_array, as_number, describe, expect_shape
-from grader.checks.outcomes import CheckFailed, CheckTimeout
+from grader.core.outcomes import CheckFailed, CheckTimeout
 from grader.checks.rl.attempts import Attempt, score_thresholds
-from grader.checks.rl.budget import StepBudget
+from grader.core.step_budget import StepBudget
 from grader.checks.rl.calls import StudentSide
 from grader.checks.rl.curves import add_curve
 from grader.checks.rl.evaluation import EvalResult, evaluate_policy, greedy_from_probs, greedy_from_table
-from grader.checks.rl.fastenv import CartPoleBatch, fast_env_pool, step_all
+from grader.envs.fast import CartPoleBatch, fast_env_pool, step_all
 from grader.checks.rl.replay import Diverged, SessionReplay, play_ahead_field, start_playing, with_play_ahead
-from grader.checks.rl.tabular import TabularModel
-from grader.envs import episode_seeds
-from grader.seeding import derive_seed
-from grader.wire import Ref
+from grader.envs.tabular import TabularModel
+from grader.envs.make import episode_seeds
+from grader.core.seeding import derive_seed
+from grader.core.wire import Ref
 
 __all__ = ["MlpCEM", "TabularCEM", "WeightsCEM", "linear_actions"]
 

@@ -1,6 +1,6 @@
 """Learning curves with the thresholds drawn in, for the feedback page.
 
-:func:`add_curve` draws SVG (:func:`grader.svgcharts.line_chart`): a few milliseconds a curve, the same
+:func:`add_curve` draws SVG (:func:`grader.core.svgcharts.line_chart`): a few milliseconds a curve, the same
 bytes on every machine. :func:`learning_curve_png` stays for authors who want a raster image from
 matplotlib (0.8 s for a grader's first figure).
 """
@@ -60,7 +60,7 @@ def learning_curve_svg(values: Sequence[float], *, title: str, xlabel: str = "it
                        threshold: float | Sequence[float] | None = None, smooth: int = 0,
                        marker: int | None = None) -> bytes:
     """The curve of :func:`learning_curve_png` as an SVG document (UTF-8)."""
-    from grader.svgcharts import Series, line_chart  # noqa: PLC0415
+    from grader.core.svgcharts import Series, line_chart  # noqa: PLC0415
 
     y = [float(v) for v in values]
     x = list(range(1, len(y) + 1))

@@ -32,13 +32,13 @@ import difflib
 import itertools
 from typing import Any
 
-from grader.checks.outcomes import MissingName, Partial
+from grader.core.outcomes import MissingName, Partial
 from grader.checks.rl.attempts import best_of_attempts
 from grader.checks.rl.calls import StudentSide
 from grader.checks.rl.cem import MlpCEM, TabularCEM, WeightsCEM
 from grader.checks.rl.pg import Reinforce
 from grader.checks.rl.td import TabularTD
-from grader.errors import ConfigError
+from grader.core.errors import ConfigError
 
 __all__ = ["PROTOCOLS", "declared_check", "protocol_from_table", "train"]
 

@@ -21,8 +21,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from grader.envs import episode_seeds, make_env, validate_actions
-from grader.seeding import derive_seed
+from grader.envs.make import episode_seeds, make_env, validate_actions
+from grader.core.seeding import derive_seed
 
 __all__ = ["EvalResult", "PolicyQuery", "env_pool", "evaluate_policy", "greedy_from_probs", "greedy_from_table"]
 
@@ -67,7 +67,7 @@ class EvalResult:
 
 
 def env_pool(env_id: str, n: int, env_kwargs: dict[str, Any] | None = None) -> list[Any]:
-    """``n`` grader-side environments (:func:`grader.envs.make_env`), made once per thread and reused.
+    """``n`` grader-side environments (:func:`grader.envs.make.make_env`), made once per thread and reused.
 
     Every episode starts with ``reset(seed=...)``, which forgets everything before it, so reuse cannot
     change a result; it saves time (a Taxi env builds its transition table, 15 to 30 ms). Per thread:
@@ -97,7 +97,7 @@ def evaluate_policy(act: PolicyQuery, env_id: str, seed: int, n_episodes: int = 
         who: how to name the policy in error messages.
         max_steps: extra cap on steps per episode (on top of the env's own limit).
     """
-    from grader.checks.rl.fastenv import CartPoleBatch, fast_env_pool, step_all  # noqa: PLC0415 - builds on this
+    from grader.envs.fast import CartPoleBatch, fast_env_pool, step_all  # noqa: PLC0415 - builds on this
 
     started = time.monotonic()
     seeds = episode_seeds(seed, n_episodes)
@@ -139,7 +139,7 @@ def greedy_from_probs(probs_fn: Callable[[np.ndarray], Any], *, who: str = "pred
     def act(observations: np.ndarray) -> np.ndarray:
         probs = as_array(probs_fn(observations), what=f"{who}(states)")
         if probs.ndim != 2 or probs.shape[0] != len(observations):
-            from grader.checks.outcomes import CheckFailed  # noqa: PLC0415
+            from grader.core.outcomes import CheckFailed  # noqa: PLC0415
 
             raise CheckFailed(f"{who}(states) should return one row of action probabilities per state: "
                               f"shape ({len(observations)}, n_actions), got {probs.shape}")

@@ -27,17 +27,17 @@ from typing import Any
 
 import numpy as np
 
-from grader.checks.outcomes import CheckFailed, Partial
+from grader.core.outcomes import CheckFailed, Partial
 from grader.checks.rl.attempts import Attempt, score_thresholds
-from grader.checks.rl.budget import StepBudget
+from grader.core.step_budget import StepBudget
 from grader.checks.rl.calls import StudentSide
 from grader.checks.rl.curves import add_curve
 from grader.checks.rl.evaluation import evaluate_policy, greedy_from_probs
-from grader.checks.rl.fastenv import CartPoleBatch, fast_env_pool, step_all
+from grader.envs.fast import CartPoleBatch, fast_env_pool, step_all
 from grader.checks.rl.replay import SessionReplay, play_ahead_field, start_playing, with_play_ahead
-from grader.envs import validate_actions
-from grader.seeding import derive_seed
-from grader.wire import Ref
+from grader.envs.make import validate_actions
+from grader.core.seeding import derive_seed
+from grader.core.wire import Ref
 
 __all__ = ["Reinforce"]
 

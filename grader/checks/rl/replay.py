@@ -10,7 +10,7 @@ This module holds what the protocols (``tabular_td``, ``mlp_cem``, ``reinforce``
 :func:`play_ahead_field` (the ``play_ahead`` setting), :func:`with_play_ahead` (when to play ahead,
 and the step-by-step training again when a transcript disagrees: :class:`Diverged`),
 :func:`start_playing` (the student side's copy of the environments) and :class:`SessionReplay`, the
-replay of a batch of episodes played by ``_play_sessions`` in :mod:`grader.checks.rl.student_side`
+replay of a batch of episodes played by ``_play_sessions`` in :mod:`grader.inside.rl_side`
 (``mlp_cem`` and ``reinforce``: :meth:`SessionReplay.answer` stands in for the round trip in the
 grader's own lockstep loop). ``tabular_td`` replays its own transcripts (``TabularTD._replay``).
 """

@@ -33,17 +33,17 @@ from typing import Any
 
 import numpy as np
 
-from grader.checks.outcomes import CheckFailed, CheckTimeout
+from grader.core.outcomes import CheckFailed, CheckTimeout
 from grader.checks.rl.attempts import Attempt, score_thresholds
-from grader.checks.rl.budget import StepBudget
+from grader.core.step_budget import StepBudget
 from grader.checks.rl.calls import StudentSide, student_error
 from grader.checks.rl.curves import add_curve
 from grader.checks.rl.evaluation import evaluate_policy, greedy_from_table
-from grader.checks.rl.fastenv import fast_env_pool
+from grader.envs.fast import fast_env_pool
 from grader.checks.rl.replay import Diverged, play_ahead_field, start_playing, with_play_ahead
-from grader.checks.rl.streams import EpisodeStreams
-from grader.seeding import derive_seed
-from grader.wire import Ref
+from grader.envs.streams import EpisodeStreams
+from grader.core.seeding import derive_seed
+from grader.core.wire import Ref
 
 __all__ = ["PLAY_AHEAD_ENV_STEPS", "TabularTD"]
 
@@ -177,7 +177,7 @@ class TabularTD:
 
     def _train_lockstep(self, side: StudentSide, streams: EpisodeStreams, budget: StepBudget) -> None:
         """One round trip per lockstep step: every stream's transition fed to ``update``, every next action chosen."""
-        from grader.envs import validate_actions  # noqa: PLC0415
+        from grader.envs.make import validate_actions  # noqa: PLC0415
 
         where, space = self._where(streams), streams.envs[0].action_space
         active = streams.active()
@@ -232,7 +232,7 @@ class TabularTD:
 
     def _replay(self, transcript: dict[str, Any], streams: EpisodeStreams, budget: StepBudget) -> None:
         """Play a chunk's actions in the grader's environments; :class:`Diverged` where the transcript disagrees."""
-        from grader.envs import validate_actions  # noqa: PLC0415
+        from grader.envs.make import validate_actions  # noqa: PLC0415
 
         malformed = Diverged("the student side's copy of the training sent a malformed transcript")
         try:

@@ -48,7 +48,7 @@ def without_markers(source: str) -> str:
 
 
 def _template_cells(solution: nbformat.NotebookNode) -> list[str]:
-    from grader.transforms.strip_solutions import make_template  # noqa: PLC0415
+    from grader.authoring.strip_solutions import make_template  # noqa: PLC0415
 
     return [cell.source for cell in make_template(solution).cells]
 

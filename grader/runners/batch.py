@@ -1,0 +1,295 @@
+"""Grade many submissions: worker processes, progress, resume, outputs.
+
+The parent process is the only writer of the gradebook and of the output
+folder. Each worker process owns an :class:`~grader.engine.grading.AssignmentGrader`
+(a warm sandbox host) and grades one submission at a time; results stream back
+as they finish, so the parent's memory does not grow with the batch.
+
+A submission is *done* once its row is in the gradebook; the JSON result and
+the feedback page are written before that row, so a grader killed at any
+moment leaves each submission either done or to be graded again, never
+half-recorded.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from collections.abc import Callable
+from contextlib import ExitStack
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from grader.course.config import Assignment
+from grader.outputs.copies import class_parameters
+from grader.core.errors import UsageError
+from grader.outputs.feedback import write_feedback
+from grader.records.gradebook import Gradebook
+from grader.course.notebook import file_sha256, unique_ids
+from grader.core.results import SubmissionResult, write_json_atomic
+
+
+@dataclass(frozen=True)
+class Submission:
+    """One file to grade and who it belongs to."""
+
+    path: Path
+    student: str
+    submitted_at: str | None = None
+    sha256: str = ""
+    meta: dict[str, Any] = field(default_factory=dict, compare=False)
+
+
+def collect_submissions(paths: list[Path], student: str | None = None) -> list[Submission]:
+    """Expand files and folders into submissions with unique student ids."""
+    files: list[Path] = []
+    for p in paths:
+        if p.is_dir():
+            found = sorted(f for f in p.rglob("*.ipynb") if ".ipynb_checkpoints" not in f.parts and f.is_file())
+            files.extend(found)
+        elif p.is_file():
+            files.append(p)
+        else:
+            raise UsageError(f"no such file or folder: {p}")
+    if not files:
+        raise UsageError("no notebooks to grade in " + ", ".join(str(p) for p in paths))
+    if student is not None:
+        if len(files) != 1:
+            raise UsageError("--student applies to a single notebook, but several were given")
+        from grader.course.notebook import sanitize_student_id  # noqa: PLC0415
+
+        return [Submission(files[0], sanitize_student_id(student), sha256=file_sha256(files[0]))]
+    ids = unique_ids(files)
+    return [Submission(f, ids[f], sha256=file_sha256(f)) for f in files]
+
+
+# --------------------------------------------------------------------- parent side
+
+@dataclass
+class BatchSummary:
+    """Counts of a finished batch."""
+
+    graded: int = 0
+    failed: int = 0
+    errored: int = 0
+    skipped: int = 0
+    results: list[tuple[str, float, float, str]] = field(default_factory=list)
+    """(student, score, max_score, status) of each submission handled in this run."""
+    wall_s: float = 0.0
+    report_path: Path | None = None
+    """The class report written at the end of the batch."""
+
+
+def default_workers() -> int:
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
+
+
+class BatchGrader:
+    """Grade a list of submissions into an output folder and a gradebook."""
+
+    def __init__(self, assignment: Assignment, out_dir: Path, db_path: Path | None = None, *,
+                 workers: int | None = None, resume: bool = True, require_isolation: bool = True,
+                 extra_forbidden: tuple[Path, ...] = (), db_timeout_s: float = 30.0,
+                 watchdog_margin_s: float | None = None, dask: Any = None) -> None:
+        self.assignment = assignment
+        self.out_dir = out_dir
+        self.db_path = db_path or out_dir / "gradebook.db"
+        if workers is not None and workers < 1:
+            raise UsageError(f"workers must be at least 1, got {workers}")
+        self.workers = workers or default_workers()
+        self.resume = resume
+        self.require_isolation = require_isolation
+        self.forbidden = (out_dir.resolve(), self.db_path.resolve().parent, *extra_forbidden)
+        self.db_timeout_s = db_timeout_s
+        self.watchdog_margin_s = watchdog_margin_s
+        self.dask = dask
+        """A Dask scheduler address or ``distributed.Client``: grade on that cluster instead."""
+        if dask is not None:
+            from grader.runners.distributed import require_dask  # noqa: PLC0415
+
+            require_dask()  # before any grading: a missing extra is a message, not a traceback mid-batch
+
+    def run(self, submissions: list[Submission],
+            on_event: Callable[[str, Submission, SubmissionResult | None], None] | None = None) -> BatchSummary:
+        """Grade every submission not already done; ``on_event`` sees progress ("skip", "start", "done")."""
+        return grade_batches([(self, submissions)], on_event)[0]
+
+    def _open(self, stack: ExitStack, submissions: list[Submission],
+              on_event: Callable[..., None] | None) -> _OpenBatch:
+        """Open the gradebook, check the ``[late]`` table, and sort out what is already graded."""
+        from grader.records.scoring import late_policy  # noqa: PLC0415
+
+        job = _OpenBatch(self, submissions, time.monotonic(), late_policy(self.assignment))  # fails before grading
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        job.forbidden = self.forbidden + tuple(sorted({s.path.resolve().parent for s in submissions}))
+        job.book = stack.enter_context(Gradebook(self.db_path, timeout_s=self.db_timeout_s / 3, retries=2))
+        for sub in submissions:
+            if sub.meta.get("superseded") and sub.submitted_at is None:
+                # An older attempt with no known time could not be ordered against the latest one.
+                job.skip(sub, on_event)
+            elif self.resume and job.book.has_result(self.assignment.name, self.assignment.version, sub.sha256,
+                                                     sub.student):
+                job.skip(sub, on_event)
+            else:
+                job.todo.append(sub)
+        return job
+
+    def _finish(self, job: _OpenBatch, sub: Submission, result: SubmissionResult,
+                on_event: Callable[..., None] | None) -> None:
+        """Store one graded submission and count it."""
+        if job.copies is not None:
+            result = job.copies.annotate(result)
+        result = self._store(job.book, sub, result, job.policy)
+        summary = job.summary
+        if result.status == "failed":
+            summary.failed += 1
+        elif any(t.status in ("error", "timeout") for t in result.tests):
+            summary.errored += 1
+        else:
+            summary.graded += 1
+        summary.results.append((sub.student, result.score, result.max_score, result.status))
+        if on_event:
+            on_event("done", sub, result)
+
+    def write_outputs(self, book: Gradebook) -> Path:
+        """grades.csv and the class report, from the gradebook (so every run exports the whole class)."""
+        from grader.outputs.exports import write_grades_csv  # noqa: PLC0415
+        from grader.outputs.report import write_class_report  # noqa: PLC0415
+        from grader.outputs.similarity import collect_solution_code  # noqa: PLC0415
+
+        write_grades_csv(book, self.assignment, self.out_dir / "grades.csv")
+        current = {r.student: Path(r.path) for r in book.current(self.assignment.name) if Path(r.path).is_file()}
+        template = self.assignment.template_notebook if self.assignment.template_notebook.is_file() else None
+        code = collect_solution_code(current, template)
+        return write_class_report(book, self.assignment, self.out_dir, code)
+
+    def _store(self, book: Gradebook, sub: Submission, result: SubmissionResult, policy: Any) -> SubmissionResult:
+        """Write one result (JSON, feedback page) and then record it: the record is the 'done' mark."""
+        from grader.records.scoring import apply_late_policy, with_late_note  # noqa: PLC0415
+
+        outcome = apply_late_policy(result, sub.submitted_at, policy, lms_late=bool(sub.meta.get("late")))
+        result = with_late_note(result, outcome)
+        intake_notes = [*([sub.meta["note"]] if sub.meta.get("note") else []), *sub.meta.get("notes", [])]
+        if intake_notes:
+            # What the intake noticed (a zip's student id the LMS contradicts, no notebook at all) goes on the result.
+            result = dataclasses.replace(result, notes=[*result.notes, *intake_notes])
+        old = bool(sub.meta.get("superseded"))
+        name = f"{sub.student}.attempt-{sub.meta.get('attempt')}" if old else sub.student
+        write_json_atomic(self.out_dir / "results" / f"{name}.json", result.to_json())
+        if not old:
+            write_feedback(result, self.out_dir, title=self.assignment.title,
+                           questions=[(q.id, q.title) for q in self.assignment.questions])
+        if "infrastructure-failure" in result.notes:
+            return result  # not recorded: the next run grades it again
+        book.record(result, submitted_at=sub.submitted_at, late_days=outcome.late_days,
+                    penalty=outcome.penalty_points)
+        return result
+
+
+@dataclass
+class _OpenBatch:
+    """One assignment's batch while it grades: its open gradebook, what is left to grade, its counts."""
+
+    batch: BatchGrader
+    submissions: list[Submission]
+    started: float
+    policy: Any
+    forbidden: tuple[Path, ...] = ()
+    book: Any = None
+    todo: list[Submission] = field(default_factory=list)
+    copies: Any = None
+    summary: BatchSummary = field(default_factory=BatchSummary)
+
+    def skip(self, sub: Submission, on_event: Callable[..., None] | None) -> None:
+        self.summary.skipped += 1
+        if on_event:
+            on_event("skip", sub, None)
+
+    def draw_parameters(self) -> None:
+        """Per-student parameters: who in the class holds whose numbers (grader.outputs.copies)."""
+        if self.todo:
+            name = self.batch.assignment.name
+            self.copies = class_parameters(self.batch.assignment, sorted(
+                {s.student for s in self.submissions} | set(self.book.students(name))))
+
+
+def grade_batches(jobs: list[tuple[BatchGrader, list[Submission]]],
+                  on_event: Callable[[str, Submission, SubmissionResult | None], None] | None = None
+                  ) -> list[BatchSummary]:
+    """Grade the batches of several assignments with one worker pool; one summary per batch, in order.
+
+    Submissions go out in the order given, batch after batch, and a worker that finishes one takes the
+    next, whichever assignment it belongs to: the last, long gradings of one assignment (a training run)
+    overlap the first of the next instead of leaving workers idle. Each batch keeps its own gradebook,
+    outputs, late policy and per-student parameters. The batches' worker count, isolation and watchdog
+    settings are the first batch's; a batch on Dask is graded on its own, after the others.
+    """
+    local = [(b, subs) for b, subs in jobs if b.dask is None]
+    summaries: dict[int, BatchSummary] = {}
+    if local:
+        from grader.runners.pool import start_method  # noqa: PLC0415
+        from grader.sandbox.host import start_probe  # noqa: PLC0415
+
+        if start_method() == "fork":
+            start_probe()  # the sandbox's isolation test runs while the gradebooks open; forked workers inherit it
+    with ExitStack() as stack:
+        opened = [batch._open(stack, subs, on_event) for batch, subs in local]
+        pending = [(i, sub) for i, job in enumerate(opened) for sub in job.todo]
+        pool = _start_pool(opened, len(pending)) if pending else None
+        try:
+            for job in opened:
+                job.draw_parameters()
+            if on_event:
+                for _i, sub in pending:
+                    on_event("start", sub, None)
+            if pool is not None:
+                tasks = [(k, str(sub.path), sub.student, sub.sha256, i) for k, (i, sub) in enumerate(pending)]
+                for key, result in pool.run(tasks):
+                    i, sub = pending[key]
+                    opened[i].batch._finish(opened[i], sub, result, on_event)
+        finally:
+            if pool is not None:
+                pool.close()
+        for job in opened:
+            job.summary.report_path = job.batch.write_outputs(job.book)
+            job.summary.wall_s = time.monotonic() - job.started
+            summaries[id(job.batch)] = job.summary
+    for batch, subs in jobs:
+        if batch.dask is not None:
+            summaries[id(batch)] = _grade_on_dask(batch, subs, on_event)
+    return [summaries[id(batch)] for batch, _subs in jobs]
+
+
+def _start_pool(opened: list[_OpenBatch], count: int) -> Any:
+    """One worker pool over the batches' assignments, its workers already starting."""
+    from grader.runners.pool import WorkerPool  # noqa: PLC0415
+
+    first = opened[0].batch
+    pool = WorkerPool(first.assignment, min(first.workers, count), opened[0].forbidden, first.require_isolation,
+                      watchdog_margin_s=first.watchdog_margin_s,
+                      others=[(job.batch.assignment, job.forbidden) for job in opened[1:]])
+    pool.start(count)
+    return pool
+
+
+def _grade_on_dask(batch: BatchGrader, submissions: list[Submission],
+                   on_event: Callable[..., None] | None) -> BatchSummary:
+    from grader.runners.distributed import run_on_dask  # noqa: PLC0415
+
+    with ExitStack() as stack:
+        job = batch._open(stack, submissions, on_event)
+        job.draw_parameters()
+        if job.todo:
+            if on_event:
+                for sub in job.todo:
+                    on_event("start", sub, None)
+            by_key = dict(enumerate(job.todo))
+            tasks = [(k, str(s.path), s.student, s.sha256) for k, s in by_key.items()]
+            results = run_on_dask(batch.dask, batch.assignment, tasks, require_isolation=batch.require_isolation)
+            for key, result in results:
+                batch._finish(job, by_key[key], result, on_event)
+        job.summary.report_path = batch.write_outputs(job.book)
+        job.summary.wall_s = time.monotonic() - job.started
+        return job.summary
