@@ -10,7 +10,8 @@ import nbformat
 import pytest
 from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
 
-from grader.checks.context import CheckContext, CodeRun
+from grader.boundary.proxy import CodeRun
+from grader.checks.context import CheckContext
 from grader.core.outcomes import CheckFailed, Partial
 from grader.course.config import CheckSpec, Course
 from grader.core.errors import ConfigError, UsageError

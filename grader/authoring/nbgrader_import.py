@@ -46,7 +46,8 @@ from typing import Any
 
 import nbformat
 
-from grader.checks.context import CheckContext, CodeRun
+from grader.boundary.proxy import CodeRun
+from grader.checks.context import CheckContext
 from grader.core.outcomes import CheckFailed, Partial
 from grader.course.config import NAME_RE, load_assignment
 from grader.core.errors import ConfigError, NotebookError, UsageError

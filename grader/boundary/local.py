@@ -16,7 +16,7 @@ from typing import Any
 from grader.core import targets
 
 from grader.core import wire
-from grader.checks.context import CodeRun, RemoteObject, StudentProxy
+from grader.boundary.proxy import CodeRun, RemoteObject, StudentProxy
 from grader.core.outcomes import MissingName, StudentCodeError, UnanswerableCall
 
 

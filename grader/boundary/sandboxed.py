@@ -1,7 +1,7 @@
 """Run a notebook inside a sandbox and expose the student's names to the checks.
 
 :class:`SandboxStudent` implements :class:`grader.checks.StudentProxy` over a
-:class:`grader.sandbox.host.Sandbox`: every call is one framed request, every
+:class:`grader.sandbox.interface.Sandbox`: every call is one framed request, every
 answer is plain data, every wait is bounded by the current budget (CPU time
 with a wall-clock safety cap, :mod:`grader.core.budgets`). :func:`run_cell`
 executes one of the submission's code cells and records what happened to it.
@@ -14,12 +14,13 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from grader.core.budgets import Budget, Expiry
-from grader.checks.context import CodeRun, PendingCall, RemoteObject, StudentProxy
+from grader.boundary.proxy import CodeRun, PendingCall, RemoteObject, StudentProxy
 from grader.core.outcomes import CheckTimeout, MissingName, StudentCodeError, UnanswerableCall
 from grader.core.errors import ProtocolError, SandboxError
 from grader.course.notebook import CodeCell
 from grader.core.results import CellRun
-from grader.sandbox.host import Sandbox, SandboxTimeout
+from grader.sandbox.host import SandboxTimeout
+from grader.sandbox.interface import Sandbox
 
 
 class SandboxStudent(StudentProxy):

@@ -6,7 +6,8 @@ functions taking a :class:`CheckContext`; ``assignment.toml`` names them and
 gives their points.
 """
 
-from grader.checks.context import CheckContext, PendingCall, RemoteObject, StudentProxy, harness_ref
+from grader.boundary.proxy import PendingCall, RemoteObject, StudentProxy, harness_ref
+from grader.checks.context import CheckContext
 from grader.checks.equivalence import expect_equivalent
 from grader.checks.numeric import as_array, as_number, describe, expect_close, expect_equal, expect_shape
 from grader.core.outcomes import CheckFailed, CheckTimeout, MissingName, Partial, StudentCodeError

@@ -9,15 +9,26 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Callable, Iterable
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 
 from grader.checks.numeric import describe, expect_close, expect_equal
 from grader.core.outcomes import CheckFailed
 
-if TYPE_CHECKING:
-    from grader.checks.context import CheckContext
+from grader.boundary.proxy import StudentProxy
+
+
+class CheckContext(Protocol):
+    """What :func:`expect_equivalent` uses of a check's context (:class:`grader.checks.context.CheckContext`)."""
+
+    student: StudentProxy
+    rng: np.random.Generator
+
+    @property
+    def visible(self) -> bool: ...
+
+    def check_time(self) -> None: ...
 
 Case = tuple[tuple[Any, ...], dict[str, Any]]
 

@@ -18,6 +18,7 @@ from typing import Any
 
 from grader.core.errors import ConfigError, UsageError
 from grader.core.seeding import RESERVED_NAMES
+from grader.course.training import declaration_from_table
 
 COURSE_ENV_VAR = "RLGRADE_COURSE"
 NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,63}$")
@@ -607,10 +608,8 @@ def load_assignment(public_dir: Path, private_dir: Path) -> Assignment:
             raise ConfigError(f"{cw}: timeout_s must be a positive number, got {timeout!r}")
         training = None
         if "training" in c:
-            from grader.checks.rl.declare import protocol_from_table  # noqa: PLC0415 - only RL assignments need it
-
             tw = f"{cw}: [checks.training]"
-            training = protocol_from_table(_table(c["training"], tw), tw)
+            training = declaration_from_table(_table(c["training"], tw), tw)
             if "function" in c:
                 raise ConfigError(f"{cw}: a check with a [checks.training] table runs that protocol; remove "
                                   f"function = {c['function']!r} (or the table)")

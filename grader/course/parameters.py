@@ -45,6 +45,7 @@ import numpy as np
 
 from grader.core.outcomes import CheckFailed, CheckTimeout
 from grader.course.config import Assignment, ParameterRange
+from grader.course.loading import load_module
 from grader.core.errors import ConfigError, NotebookError, SandboxError
 from grader.course.notebook import sanitize_student_id
 from grader.core.seeding import parameters_seed
@@ -197,9 +198,7 @@ class ParameterSource:
             if spec.module is None:
                 raise ConfigError(f"{assignment.name}: the per-student parameters module "
                                   f"{assignment.private_dir / spec.module_name} is missing (named in [parameters])")
-            from grader.engine.grading import _load_module  # noqa: PLC0415 - the one loader of a course's modules
-
-            self.module = _load_module(spec.module, f"rlgrade_course.{assignment.name}.parameters")
+            self.module = load_module(spec.module, f"rlgrade_course.{assignment.name}.parameters")
             self._make = getattr(self.module, "make_variant", None)
             if not callable(self._make):
                 raise ConfigError(f"{spec.module} must define make_variant(rng) -> dict")

@@ -33,7 +33,6 @@ import importlib.util
 import math
 import platform
 import re
-import sys
 import time
 import traceback
 from collections.abc import Callable
@@ -45,6 +44,7 @@ from typing import Any
 from grader.core.budgets import Budget, CpuMeter, Expiry
 from grader.checks.context import CheckContext
 from grader.core.outcomes import Partial
+from grader.course.loading import load_module
 from grader.core.outcomes import CheckFailed, CheckTimeout
 from grader.course.config import Assignment, CheckSpec, Course, find_course
 from grader.core.errors import ConfigError, NotebookError, ProtocolError, SandboxError
@@ -52,7 +52,9 @@ from grader.boundary.sandboxed import WAITING, CellOutcome, SandboxStudent, run_
 from grader.course.notebook import CodeCell, cell_questions, code_cells, read_notebook_bytes, student_id_from_path
 from grader.core.results import CellRun, CheckResult, SubmissionResult
 from grader.engine.lock_cells import restore_locked_cells
-from grader.sandbox.host import Sandbox, SandboxDied, SandboxPolicy, SandboxTimeout, open_host
+from grader.sandbox.host import SandboxDied, SandboxPolicy, SandboxTimeout
+from grader.sandbox.hosts import open_host
+from grader.sandbox.interface import Host, Sandbox
 from grader.core.seeding import SeedPlan
 
 MAX_RESTARTS = 3
@@ -111,32 +113,15 @@ class LoadedChecks:
     reference: ModuleType | None
 
 
-def _load_module(path: Path, name: str) -> ModuleType:
-    spec = importlib.util.spec_from_file_location(name, path)
-    if spec is None or spec.loader is None:
-        raise ConfigError(f"cannot load {path}")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    try:
-        spec.loader.exec_module(module)
-    except Exception as exc:
-        sys.modules.pop(name, None)
-        from grader.core.extras import install_hint, missing_extra  # noqa: PLC0415
-
-        hint = f"; install it with {install_hint(getattr(exc, 'name', ''))}" if missing_extra(exc) else ""
-        raise ConfigError(f"{path} failed to import: {type(exc).__name__}: {exc}{hint}") from exc
-    return module
-
-
 def load_checks(assignment: Assignment, *, hidden: bool = True) -> LoadedChecks:
     """Import the public (and, with ``hidden``, the hidden) check modules and the reference."""
     prefix = f"rlgrade_course.{assignment.name}"
-    public = _load_module(assignment.public_checks_file, f"{prefix}.checks")
+    public = load_module(assignment.public_checks_file, f"{prefix}.checks")
     hidden_mod = reference = None
     if hidden and assignment.reference_file:
-        reference = _load_module(assignment.reference_file, f"{prefix}.reference")
+        reference = load_module(assignment.reference_file, f"{prefix}.reference")
     if hidden and assignment.hidden_checks_file:
-        hidden_mod = _load_module(assignment.hidden_checks_file, f"{prefix}.hidden_checks")
+        hidden_mod = load_module(assignment.hidden_checks_file, f"{prefix}.hidden_checks")
     functions = {}
     for spec in assignment.checks:
         if spec.hidden and not hidden:
@@ -193,7 +178,7 @@ class _Run:
         self.final = final
         """The second grading: a wall-clock cap that runs out is the student's timeout, not a reason to regrade."""
         limits = grader.assignment.limits
-        self.meter = CpuMeter(wall_only=not getattr(grader.host, "measures_cpu", False))
+        self.meter = CpuMeter(wall_only=not grader.host.measures_cpu)
         self.budget = Budget(self.meter, limits.submission_timeout_s, what="the submission",
                              cap_factor=limits.wall_cap_factor)
         self.cap_where = ""
@@ -328,7 +313,7 @@ class AssignmentGrader:
         self.policy = SandboxPolicy(
             forbidden=(assignment.private_dir, *forbidden), preload=assignment.preload,
             python_hash_seed=probe_plan.python_hash_seed, require_isolation=require_isolation)
-        self._host: Any = None
+        self._host: Host | None = None
         self.files = {rel: (assignment.public_dir / rel).read_bytes() for rel in assignment.data_files}
         self.environment = environment_info()
         self.template = _load_template(assignment)
@@ -338,8 +323,8 @@ class AssignmentGrader:
         """Per-student parameters: drawn from the student id here, read from the notebook for public checks."""
 
     @property
-    def host(self) -> Any:
-        """The sandbox host (:func:`~grader.sandbox.host.open_host`), started on first use."""
+    def host(self) -> Host:
+        """The sandbox host (:func:`~grader.sandbox.hosts.open_host`), started on first use."""
         if self._host is None:
             self._host = open_host(self.policy)
         return self._host

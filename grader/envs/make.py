@@ -9,12 +9,15 @@ replays the same episodes.
 from __future__ import annotations
 
 import difflib
+import functools
+import threading
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
 from grader.core.errors import ConfigError
+from grader.core.outcomes import CheckFailed
 from grader.core.seeding import derive_seed
 
 # Environments without a step limit of their own get one: an agent that never
@@ -68,8 +71,6 @@ def observation_shape(env: gym.Env) -> tuple[int, ...]:
 
 def validate_actions(actions: Any, space: gym.spaces.Space, n: int, *, who: str) -> np.ndarray:
     """Turn what a student policy returned into ``n`` valid actions, or raise CheckFailed."""
-    from grader.core.outcomes import CheckFailed  # noqa: PLC0415
-
     try:
         arr = np.asarray(actions)
     except (TypeError, ValueError):
@@ -88,3 +89,19 @@ def validate_actions(actions: Any, space: gym.spaces.Space, n: int, *, who: str)
                               f"{space.start}..{space.start + space.n - 1}")
         return arr
     raise CheckFailed(f"action space {space} is not supported by the grader's evaluation")
+
+
+def env_pool(env_id: str, n: int, env_kwargs: dict[str, Any] | None = None) -> list[Any]:
+    """``n`` grader-side environments (:func:`grader.envs.make.make_env`), made once per thread and reused.
+
+    Every episode starts with ``reset(seed=...)``, which forgets everything before it, so reuse cannot
+    change a result; it saves time (a Taxi env builds its transition table, 15 to 30 ms). Per thread:
+    a Dask worker grades several submissions at once.
+    """
+    key = tuple(sorted((env_kwargs or {}).items()))
+    return _pool(env_id, n, key, threading.get_ident())
+
+
+@functools.cache
+def _pool(env_id: str, n: int, kwargs: tuple[tuple[str, Any], ...], thread: int) -> list[Any]:
+    return [make_env(env_id, derive_seed(0, env_id, "pool", i), **dict(kwargs)) for i in range(n)]

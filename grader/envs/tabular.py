@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from grader.envs.make import make_env
+from grader.envs.make import env_pool, make_env
 
 __all__ = ["TabularModel"]
 
@@ -68,8 +68,6 @@ class TabularModel:
 
     def starts(self, seeds: Sequence[int]) -> np.ndarray:
         """Start states of seeded episodes: ``reset(seed=s)`` of the grader's env (one env serves all)."""
-        from grader.checks.rl.evaluation import env_pool  # noqa: PLC0415 - evaluation uses this module
-
         env = env_pool(self.env_id, 1)[0]
         return np.array([env.reset(seed=s)[0] for s in seeds], dtype=np.int64)
 

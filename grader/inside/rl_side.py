@@ -130,7 +130,7 @@ def _play_sessions(seeds: Any, ask: Any, accept: Any) -> dict[str, Any]:
     ``unsendable``.
     """
     from grader.core.outcomes import CheckFailed  # noqa: PLC0415
-    from grader.checks.rl.cem import lockstep_sessions  # noqa: PLC0415
+    from grader.envs.lockstep import lockstep_sessions  # noqa: PLC0415
 
     envs = _RUN["play_envs"]
     observations: list[np.ndarray] = []
@@ -404,11 +404,11 @@ def probs_of(agent: Any, method: str, states: Any) -> dict[str, Any]:
 def cem_play(agent: Any, method: str, n_actions: int, seeds: Any) -> dict[str, Any]:
     """One approximate-CEM iteration's sessions: the agent's ``method`` (``predict_probs``) at every step, the
     actions sampled with this side's copy of the grader's generator."""
-    from grader.checks.rl.cem import _probabilities, _sample  # noqa: PLC0415
+    from grader.envs.lockstep import checked_probabilities, sample_actions  # noqa: PLC0415
 
     fn, rng = getattr(agent, method), _RUN["play_rng"]
     return _play_sessions(seeds, lambda states: _student(method, fn, states),
-                          lambda probs, states: _sample(_probabilities(probs, len(states), n_actions, method), rng))
+                          lambda probs, states: sample_actions(checked_probabilities(probs, len(states), n_actions, method), rng))
 
 
 # --------------------------------------------------------------------- policy gradients (torch)

@@ -1,7 +1,7 @@
 """Grader side of the sandbox: start a zygote, spawn sandboxes, talk to them, end them.
 
 A :class:`SandboxHost` owns one zygote process (see :mod:`grader.sandbox.zygote`)
-and can run several sandboxes at once. A :class:`Sandbox` is one submission's
+and can run several sandboxes at once. A :class:`LinuxSandbox` is one submission's
 student process: a framed plain-data channel (:mod:`grader.core.wire`), a capped
 reader of its raw output, a memory watchdog and a kill switch that ends every
 process it started.
@@ -160,22 +160,6 @@ def linux_sandbox_missing() -> str:
     return ""
 
 
-def open_host(policy: SandboxPolicy) -> Any:
-    """The strongest sandbox host this machine offers for ``policy``.
-
-    On Linux: :class:`SandboxHost` (namespaces; limits only where user
-    namespaces are off). Elsewhere (macOS, Windows) or where the Linux parts are
-    missing: the portable :class:`~grader.sandbox.portable.ProcessHost`, a plain
-    child process, which refuses to start when ``policy.require_isolation``.
-    """
-    missing = linux_sandbox_missing()
-    if not missing:
-        return SandboxHost(policy)
-    from grader.sandbox.portable import ProcessHost  # noqa: PLC0415
-
-    return ProcessHost(policy, reason=missing)
-
-
 def _self_exe() -> str:
     """The running interpreter, reachable even where its path is not (``/root`` is 0700).
 
@@ -274,7 +258,7 @@ class SandboxHost:
     """
 
     measures_cpu = True
-    """Its sandboxes' CPU time can be read (``Sandbox.cpu_time``): budgets are in CPU time."""
+    """Its sandboxes' CPU time can be read (``LinuxSandbox.cpu_time``): budgets are in CPU time."""
 
     def __init__(self, policy: SandboxPolicy) -> None:
         self.policy = policy
@@ -309,7 +293,7 @@ class SandboxHost:
         self._control = parent
         self._lock = threading.Lock()
         self._pending: dict[str, dict[str, Any]] = {}
-        self._sandboxes: dict[str, Sandbox] = {}
+        self._sandboxes: dict[str, LinuxSandbox] = {}
         self._events: dict[str, threading.Event] = {}
         self._closed = False
         ready = self._read_ready()
@@ -370,7 +354,7 @@ class SandboxHost:
                     self._pending[sid] = message
                     self._events[sid].set()
 
-    def spawn(self, limits: Limits, files: dict[str, bytes] | None = None, label: str = "") -> Sandbox:
+    def spawn(self, limits: Limits, files: dict[str, bytes] | None = None, label: str = "") -> LinuxSandbox:
         """Start one sandboxed student process and copy ``files`` into its working directory."""
         sid = uuid.uuid4().hex[:12]
         chan_parent, chan_child = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
@@ -389,7 +373,7 @@ class SandboxHost:
             "workdir": workdir,
         }
         event = threading.Event()
-        box = Sandbox(self, sid, chan_parent, out_r, limits, workdir, label)
+        box = LinuxSandbox(self, sid, chan_parent, out_r, limits, workdir, label)
         with self._lock:
             if self._closed:
                 raise SandboxError("the sandbox host has stopped")
@@ -446,7 +430,7 @@ class SandboxHost:
 _UCRED = struct.Struct("3i")
 
 
-class Sandbox:
+class LinuxSandbox:
     """One student process. Every method may raise :class:`SandboxTimeout` or :class:`SandboxDied`."""
 
     def __init__(self, host: SandboxHost, sid: str, channel: socket.socket, out_fd: int, limits: Limits,
@@ -531,7 +515,7 @@ class Sandbox:
                 pass
         self.kill()
 
-    def __enter__(self) -> Sandbox:
+    def __enter__(self) -> LinuxSandbox:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -33,7 +33,7 @@ from typing import Any
 
 from grader.course.config import Limits
 from grader.core.errors import SandboxError
-from grader.sandbox.host import Isolation, Sandbox, SandboxPolicy, SandboxTimeout, sandbox_env
+from grader.sandbox.host import Isolation, LinuxSandbox, SandboxPolicy, SandboxTimeout, sandbox_env
 
 WINDOWS = sys.platform == "win32"
 _KEEP_ON_WINDOWS = ("SYSTEMROOT", "WINDIR", "COMSPEC", "PATHEXT", "TEMP", "TMP", "USERPROFILE", "LOCALAPPDATA")
@@ -100,7 +100,7 @@ class _PipeChannel:
             pass
 
 
-class ProcessSandbox(Sandbox):
+class ProcessSandbox(LinuxSandbox):
     """One notebook's plain child process (see the module docstring)."""
 
     def __init__(self, host: ProcessHost, sid: str, proc: subprocess.Popen[bytes], limits: Limits, workdir: str,

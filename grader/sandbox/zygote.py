@@ -310,8 +310,9 @@ def _preload(modules: list[str]) -> dict[str, str]:
         # The student side plays the grader's trainings ahead in its own copy of the environments
         # (grader.checks.rl.replay): their modules, 0.1 s of imports, once here, not in every sandbox.
         try:
-            import grader.envs.fast  # noqa: F401, PLC0415
-            import grader.envs.streams  # noqa: PLC0415
+            # What grader.inside.rl_side (sent as text, run as a harness) imports when a protocol starts.
+            import grader.envs.lockstep  # noqa: F401, PLC0415 - needs gymnasium
+            import grader.envs.streams  # noqa: F401, PLC0415
         except Exception as exc:  # report, do not die
             loaded["training helpers"] = f"failed: {type(exc).__name__}: {exc}"
     from grader.inside.shell import warm_up  # noqa: PLC0415

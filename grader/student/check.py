@@ -6,7 +6,6 @@ import json
 from pathlib import Path
 from typing import Any
 
-from typing import Any
 
 from grader.course.config import Course
 from grader.core.errors import GraderError, UsageError

@@ -20,8 +20,7 @@ Three protocols, the three variants of the course's lectures:
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -33,12 +32,14 @@ from grader.core.step_budget import StepBudget
 from grader.checks.rl.calls import StudentSide
 from grader.checks.rl.curves import add_curve
 from grader.checks.rl.evaluation import EvalResult, evaluate_policy, greedy_from_probs, greedy_from_table
-from grader.envs.fast import CartPoleBatch, fast_env_pool, step_all
-from grader.checks.rl.replay import Diverged, SessionReplay, play_ahead_field, start_playing, with_play_ahead
+from grader.envs.fast import fast_env_pool, step_all
+from grader.checks.rl.replay import Diverged, SessionReplay, start_playing, with_play_ahead
+from grader.course.training import TabularCEMDeclaration, WeightsCEMDeclaration, MlpCEMDeclaration
 from grader.envs.tabular import TabularModel
 from grader.envs.make import episode_seeds
 from grader.core.seeding import derive_seed
 from grader.core.wire import Ref
+from grader.envs.lockstep import checked_probabilities, lockstep_sessions, sample_actions
 
 __all__ = ["MlpCEM", "TabularCEM", "WeightsCEM", "linear_actions"]
 
@@ -84,32 +85,8 @@ def _in_training(where: str, exc: CheckFailed) -> CheckFailed:
 # --------------------------------------------------------------------- tabular CEM
 
 
-@dataclass(frozen=True)
-class TabularCEM:
-    """Tabular CEM on a discrete environment with the student's four functions (see the module docstring)."""
-
-    env: str
-    n_iterations: int
-    thresholds: tuple[float, ...]
-    n_sessions: int = 500
-    """Sessions per iteration."""
-    percentile: float = 30.0
-    learning_rate: float = 0.5
-    """Passed to ``smooth_policy``."""
-    functions: dict[str, str] = field(default_factory=lambda: {
-        "initialize_policy": "initialize_policy", "select_elites": "select_elites",
-        "get_new_policy": "get_new_policy", "smooth_policy": "smooth_policy"})
-    """The notebook's names of the four functions (the course's names by default)."""
-    env_kwargs: dict[str, Any] = field(default_factory=dict)
-    eval_episodes: int = 100
-    max_env_steps: int = 0
-    """0: the protocol's own bound (every session at the step limit), which cannot be exceeded."""
-    attempts: int = 2
-
-    kind = "tabular_cem"
-
-    def required(self) -> tuple[str, ...]:
-        return tuple(self.functions[k] for k in ("select_elites", "get_new_policy", "smooth_policy"))
+class TabularCEM(TabularCEMDeclaration):
+    """Tabular CEM on a discrete environment with the student's four functions (see the module docstring). (the training, for its declaration in ``assignment.toml``)."""
 
     def _sessions(self, model: TabularModel | None, envs: Any, policy: np.ndarray, seeds: list[int],
                   rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -213,29 +190,8 @@ def linear_actions(weights: np.ndarray, observations: np.ndarray) -> np.ndarray:
     return (scores > 0).astype(np.int64)
 
 
-@dataclass(frozen=True)
-class WeightsCEM:
-    """CEM over the weights of a linear two-action policy with the student's ``cem_update`` (module docstring)."""
-
-    env: str
-    thresholds: tuple[float, ...]
-    max_iterations: int
-    target: float
-    """Training stops at the first iteration whose population averages at least this."""
-    population: int = 100
-    elite_frac: float = 0.2
-    initial_std: float = 1.0
-    function: str = "cem_update"
-    env_kwargs: dict[str, Any] = field(default_factory=dict)
-    eval_episodes: int = 100
-    max_env_steps: int = 0
-    """0: the protocol's own bound (every episode at the step limit)."""
-    attempts: int = 2
-
-    kind = "weights_cem"
-
-    def required(self) -> tuple[str, ...]:
-        return (self.function,)
+class WeightsCEM(WeightsCEMDeclaration):
+    """CEM over the weights of a linear two-action policy with the student's ``cem_update`` (module docstring). (the training, for its declaration in ``assignment.toml``)."""
 
     def attempt(self, ctx: Any, side: StudentSide, seed: int, number: int = 1) -> Attempt:  # noqa: ARG002
         ctx.student.seed(seed)
@@ -309,98 +265,8 @@ def _linear_rollouts(ctx: Any, envs: list[Any], seeds: Sequence[int], weights: n
 # --------------------------------------------------------------------- CEM with an MLP fitted to the elites
 
 
-def _probabilities(raw: Any, n: int, n_actions: int, who: str) -> np.ndarray:
-    probs = as_array(raw, what=f"{who}(states)")
-    if probs.shape != (n, n_actions):
-        raise CheckFailed(f"{who}(states) should return shape ({n}, {n_actions}), got {probs.shape}.")
-    # np.allclose(sums, 1.0, atol=1e-4) written out (|sum - 1| <= atol + rtol): allclose's generality
-    # was a tenth of the grader's time in a CEM check, which asks this of every step's batch.
-    if not np.isfinite(probs).all() or (probs < 0).any() or \
-            not (np.abs(probs.sum(axis=1) - 1.0) <= 1e-4 + 1e-5).all():
-        raise CheckFailed(f"{who}(states) should return probability rows (non-negative, summing to 1), got "
-                          f"{describe(probs)}.")
-    return probs
-
-
-def _sample(probs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    cumulative = np.cumsum(probs, axis=1)
-    cumulative[:, -1] = 1.0
-    return (rng.random(len(probs))[:, None] < cumulative).argmax(axis=1)
-
-
-def lockstep_sessions(ctx: Any, envs: list[Any], seeds: Sequence[int], act: Callable[[np.ndarray], np.ndarray],
-                      budget: StepBudget) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
-    """Play one episode per env (grader side), asking ``act`` for all running episodes at once."""
-    n = len(envs)
-    obs = [env.reset(seed=s)[0] for env, s in zip(envs, seeds, strict=True)]
-    if CartPoleBatch.fits(envs):
-        return _lockstep_together(CartPoleBatch(envs), obs, act, budget)
-    states: list[list[np.ndarray]] = [[] for _ in range(n)]
-    actions: list[list[int]] = [[] for _ in range(n)]
-    returns = np.zeros(n)
-    active = list(range(n))
-    while active:
-        # One conversion for the whole batch (the same float32 values as converting each row).
-        batch = np.asarray(np.stack([obs[i] for i in active]), dtype=np.float32)
-        chosen = np.asarray(act(batch)).tolist()
-        budget.spend(len(active))
-        still = []
-        for j, (i, (obs[i], reward, terminated, truncated)) in enumerate(
-                zip(active, step_all(envs, active, chosen), strict=True)):
-            states[i].append(batch[j])
-            actions[i].append(int(chosen[j]))
-            returns[i] += float(reward)
-            if not (terminated or truncated):
-                still.append(i)
-        active = still
-    return [np.stack(s) for s in states], [np.asarray(a, dtype=np.int64) for a in actions], returns
-
-
-def _lockstep_together(together: CartPoleBatch, first: list[np.ndarray], act: Callable[[np.ndarray], np.ndarray],
-                       budget: StepBudget) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
-    """:func:`lockstep_sessions` on a :class:`CartPoleBatch`: the same sessions, with no loop over episodes."""
-
-    def choose(batch: np.ndarray) -> np.ndarray:
-        chosen = np.asarray(act(batch)).astype(np.int64)
-        budget.spend(len(batch))
-        return chosen
-
-    lengths, states, actions = together.play(first, choose)
-    return states, actions, lengths.astype(np.float64)  # CartPole's return: 1.0 a step
-
-
-@dataclass(frozen=True)
-class MlpCEM:
-    """Approximate CEM with the student's agent class: ``predict_probs`` and ``partial_fit`` (module docstring)."""
-
-    agent: str
-    env: str
-    thresholds: tuple[float, ...]
-    target: float
-    """Training stops at the first iteration whose sessions average at least this; that network is graded."""
-    max_iterations: int
-    agent_kwargs: dict[str, Any] = field(default_factory=dict)
-    """Constructor keywords, after the positional ``(state_dim, n_actions)``."""
-    n_sessions: int = 100
-    percentile: float = 70.0
-    fit_steps: int = 10
-    """``partial_fit`` calls (optimizer steps) per iteration, all on the same elite pairs."""
-    predict: str = "predict_probs"
-    fit: str = "partial_fit"
-    env_kwargs: dict[str, Any] = field(default_factory=dict)
-    eval_episodes: int = 100
-    max_env_steps: int = 0
-    """0: the protocol's own bound (every session at the step limit): a run that never reaches the target
-    may use it all, and that must not be a timeout."""
-    attempts: int = 2
-    play_ahead: bool | None = play_ahead_field()
-    """Each iteration's sessions played ahead by the student side and replayed (one round trip per iteration
-    instead of one per step; :mod:`grader.checks.rl.replay`)."""
-
-    kind = "mlp_cem"
-
-    def required(self) -> tuple[str, ...]:
-        return (self.agent,)
+class MlpCEM(MlpCEMDeclaration):
+    """Approximate CEM with the student's agent class: ``predict_probs`` and ``partial_fit`` (module docstring). (the training, for its declaration in ``assignment.toml``)."""
 
     def attempt(self, ctx: Any, side: StudentSide, seed: int, number: int = 1) -> Attempt:
         return with_play_ahead(ctx, seed, self.play_ahead, lambda ahead: self._attempt(ctx, side, seed, ahead=ahead))
@@ -421,7 +287,7 @@ class MlpCEM:
                                         where=f"Creating {self.agent}({args})")
 
         def sample(batch: np.ndarray, probs: Any) -> np.ndarray:
-            return _sample(_probabilities(probs, len(batch), n_actions, self.predict), rng)
+            return sample_actions(checked_probabilities(probs, len(batch), n_actions, self.predict), rng)
 
         def sessions(seeds: list[int]) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
             if not ahead:

@@ -28,7 +28,6 @@ what a check written in Python calls to use a protocol with a twist.
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import itertools
 from typing import Any
 
@@ -38,52 +37,27 @@ from grader.checks.rl.calls import StudentSide
 from grader.checks.rl.cem import MlpCEM, TabularCEM, WeightsCEM
 from grader.checks.rl.pg import Reinforce
 from grader.checks.rl.td import TabularTD
-from grader.core.errors import ConfigError
+from grader.course.training import declaration_from_table
 
-__all__ = ["PROTOCOLS", "declared_check", "protocol_from_table", "train"]
+__all__ = ["PROTOCOLS", "declared_check", "implementation", "protocol_from_table", "train"]
 
 PROTOCOLS: dict[str, type] = {"tabular_td": TabularTD, "tabular_cem": TabularCEM, "weights_cem": WeightsCEM,
                               "mlp_cem": MlpCEM, "reinforce": Reinforce}
 """Protocol names, as ``[checks.training] protocol = ...`` names them."""
 
 
+def implementation(protocol: Any) -> Any:
+    """The training of a declared protocol: its class from :data:`PROTOCOLS`, with the declaration's fields."""
+    cls = PROTOCOLS[protocol.kind]
+    if isinstance(protocol, cls):
+        return protocol
+    return cls(**{f.name: getattr(protocol, f.name) for f in dataclasses.fields(protocol)})
+
+
 def protocol_from_table(table: dict[str, Any], where: str) -> Any:
-    """The protocol a ``[checks.training]`` table declares; every key checked against the dataclass."""
-    table = dict(table)
-    name = table.pop("protocol", None)
-    if name not in PROTOCOLS:
-        close = difflib.get_close_matches(str(name), list(PROTOCOLS), n=1)
-        hint = f"; did you mean {close[0]!r}?" if close else ""
-        raise ConfigError(f"{where}: training protocol {name!r} is not known{hint} (one of: {', '.join(PROTOCOLS)})")
-    cls = PROTOCOLS[name]
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(table) - set(fields))
-    if unknown:
-        hints = [f"{k!r}" + (f" (did you mean {c[0]!r}?)" if (c := difflib.get_close_matches(k, fields, n=1)) else "")
-                 for k in unknown]
-        raise ConfigError(f"{where}: unknown key(s) for protocol {name!r}: {', '.join(hints)}; known: "
-                          f"{', '.join(fields)}")
-    missing = [f.name for f in fields.values() if f.name not in table and f.default is dataclasses.MISSING
-               and f.default_factory is dataclasses.MISSING]
-    if missing:
-        raise ConfigError(f"{where}: protocol {name!r} needs {', '.join(missing)}")
-    values: dict[str, Any] = {}
-    for key, value in table.items():
-        if key == "thresholds" or (isinstance(value, list) and "tuple" in str(fields[key].type)):
-            if not isinstance(value, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                                                      for v in value):
-                raise ConfigError(f"{where}: {key} must be a list of numbers, got {value!r}")
-            value = tuple(float(v) for v in value)
-        elif isinstance(value, dict):
-            # TOML has no tuples: a list inside keyword arguments (hidden_sizes = [20, 20]) becomes one.
-            value = {k: tuple(v) if isinstance(v, list) else v for k, v in value.items()}
-        values[key] = value
-    if not values.get("thresholds"):
-        raise ConfigError(f"{where}: thresholds must list at least one number")
-    try:
-        return cls(**values)
-    except TypeError as exc:
-        raise ConfigError(f"{where}: {exc}") from None
+    """The protocol a ``[checks.training]`` table declares (:func:`grader.course.training.declaration_from_table`),
+    ready to train."""
+    return implementation(declaration_from_table(table, where))
 
 
 def train(ctx: Any, protocol: Any) -> Partial:
@@ -94,6 +68,7 @@ def train(ctx: Any, protocol: Any) -> Partial:
     the graded attempt's mean, its standard error and its margin over the top threshold in standard
     errors.
     """
+    protocol = implementation(protocol)
     for name in protocol.required():
         if not ctx.student.has(name):
             raise MissingName(name)
@@ -124,6 +99,8 @@ def _summary(ctx: Any, protocol: Any) -> None:
 
 def declared_check(protocol: Any) -> Any:
     """The check function of a performance check declared with ``[checks.training]``."""
+
+    protocol = implementation(protocol)
 
     def check_training(ctx: Any) -> Partial:
         return train(ctx, protocol)

@@ -11,9 +11,7 @@ seed, which forgets everything before it.
 
 from __future__ import annotations
 
-import functools
 import math
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -21,8 +19,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from grader.envs.make import episode_seeds, make_env, validate_actions
-from grader.core.seeding import derive_seed
+from grader.envs.make import env_pool, episode_seeds, validate_actions
 
 __all__ = ["EvalResult", "PolicyQuery", "env_pool", "evaluate_policy", "greedy_from_probs", "greedy_from_table"]
 
@@ -64,22 +61,6 @@ class EvalResult:
                 "standard_error": round(self.sem, 4), "min_return": float(np.min(self.returns)),
                 "max_return": float(np.max(self.returns)), "mean_length": float(np.mean(self.lengths)),
                 "returns": [float(r) for r in self.returns]}
-
-
-def env_pool(env_id: str, n: int, env_kwargs: dict[str, Any] | None = None) -> list[Any]:
-    """``n`` grader-side environments (:func:`grader.envs.make.make_env`), made once per thread and reused.
-
-    Every episode starts with ``reset(seed=...)``, which forgets everything before it, so reuse cannot
-    change a result; it saves time (a Taxi env builds its transition table, 15 to 30 ms). Per thread:
-    a Dask worker grades several submissions at once.
-    """
-    key = tuple(sorted((env_kwargs or {}).items()))
-    return _pool(env_id, n, key, threading.get_ident())
-
-
-@functools.cache
-def _pool(env_id: str, n: int, kwargs: tuple[tuple[str, Any], ...], thread: int) -> list[Any]:
-    return [make_env(env_id, derive_seed(0, env_id, "pool", i), **dict(kwargs)) for i in range(n)]
 
 
 def evaluate_policy(act: PolicyQuery, env_id: str, seed: int, n_episodes: int = 100, *,

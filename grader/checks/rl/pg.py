@@ -22,7 +22,6 @@ nothing (a network that did not learn can still, by luck, play well greedily).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -34,7 +33,8 @@ from grader.checks.rl.calls import StudentSide
 from grader.checks.rl.curves import add_curve
 from grader.checks.rl.evaluation import evaluate_policy, greedy_from_probs
 from grader.envs.fast import CartPoleBatch, fast_env_pool, step_all
-from grader.checks.rl.replay import SessionReplay, play_ahead_field, start_playing, with_play_ahead
+from grader.checks.rl.replay import SessionReplay, start_playing, with_play_ahead
+from grader.course.training import ReinforceDeclaration
 from grader.envs.make import validate_actions
 from grader.core.seeding import derive_seed
 from grader.core.wire import Ref
@@ -42,52 +42,8 @@ from grader.core.wire import Ref
 __all__ = ["Reinforce"]
 
 
-@dataclass(frozen=True)
-class Reinforce:
-    """REINFORCE with the student's losses (see the module docstring)."""
-
-    env: str
-    thresholds: tuple[float, ...]
-    loss: str = "compute_loss"
-    """The student's loss: ``loss(model, states, actions, rewards, gamma=, entropy_coef=)``; with a baseline
-    ``loss(model, value_model, states, actions, rewards, gamma=, entropy_coef=) -> (policy_loss, value_loss)``."""
-    baseline: bool = False
-    model: str = "model"
-    """The notebook's policy network, re-initialised in place (the student's ``predict_probs`` uses it)."""
-    model_factory: str = "make_policy_network"
-    """The instructor cell's factory of the policy network: a notebook name, or ``harness:NAME`` for a function
-    of the assignment's ``harness`` module (then a student who redefines the notebook's factory changes
-    nothing: ``model`` must still be that network)."""
-    value_factory: str = "make_value_network"
-    """The factory of the value network (with a baseline), likewise."""
-    harness: str | None = None
-    """A public file of the assignment (``harness.py``) installed on the student's side before training."""
-    predict: str = "predict_probs"
-    sample: str = "sample_actions"
-    lr: float = 0.03
-    value_lr: float = 0.01
-    gamma: float = 0.99
-    entropy_coef: float = 0.01
-    sessions_per_update: int = 10
-    target: float = 475.0
-    window: int = 100
-    max_episodes: int = 1500
-    min_training_mean: float = 100.0
-    env_kwargs: dict[str, Any] = field(default_factory=dict)
-    eval_episodes: int = 100
-    max_env_steps: int = 0
-    """0: the protocol's own bound (every episode at the step limit)."""
-    attempts: int = 2
-    play_ahead: bool | None = play_ahead_field()
-    """Each batch of sessions played ahead by the student side and replayed (one round trip per batch instead
-    of one per step; :mod:`grader.checks.rl.replay`)."""
-
-    kind = "reinforce"
-
-    def required(self) -> tuple[str, ...]:
-        names = (self.model, self.model_factory, self.predict, self.sample, self.loss)
-        names = (*names, self.value_factory) if self.baseline else names
-        return tuple(n for n in names if not n.startswith("harness:"))
+class Reinforce(ReinforceDeclaration):
+    """REINFORCE with the student's losses (see the module docstring). (the training, for its declaration in ``assignment.toml``)."""
 
     def _rollout(self, ctx: Any, side: StudentSide, envs: list[Any], seeds: list[int], budget: StepBudget,
                  trained: int, ahead: bool) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:

@@ -7,7 +7,7 @@ same steps in its own environments, compares them, and validates and counts ever
 trip's. The training the grader records is its own and equals the step-by-step one call for call.
 
 This module holds what the protocols (``tabular_td``, ``mlp_cem``, ``reinforce``) share:
-:func:`play_ahead_field` (the ``play_ahead`` setting), :func:`with_play_ahead` (when to play ahead,
+(the ``play_ahead`` setting: :func:`grader.course.training.play_ahead_field`), :func:`with_play_ahead` (when to play ahead,
 and the step-by-step training again when a transcript disagrees: :class:`Diverged`),
 :func:`start_playing` (the student side's copy of the environments) and :class:`SessionReplay`, the
 replay of a batch of episodes played by ``_play_sessions`` in :mod:`grader.inside.rl_side`
@@ -18,26 +18,19 @@ grader's own lockstep loop). ``tabular_td`` replays its own transcripts (``Tabul
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import field
 from typing import Any, TypeVar
 
 import numpy as np
 
 from grader.checks.rl.calls import StudentSide, student_error, unsendable_error
 
-__all__ = ["Diverged", "SessionReplay", "play_ahead_field", "start_playing", "with_play_ahead"]
+__all__ = ["Diverged", "SessionReplay", "start_playing", "with_play_ahead"]
 
 T = TypeVar("T")
 
 
 class Diverged(Exception):
     """The student side's play-ahead does not match the grader's replay (a changed environment, or tampering)."""
-
-
-def play_ahead_field() -> Any:
-    """A protocol's ``play_ahead`` field: ``True`` or ``False`` forces either way; ``None`` (the default) plays
-    ahead where the student's code runs in another process. Not recorded in a result: it changes none."""
-    return field(default=None, metadata={"recorded": False})
 
 
 def with_play_ahead(ctx: Any, seed: int, play_ahead: bool | None, train: Callable[[bool], T]) -> T:

@@ -28,7 +28,6 @@ Two ways to run that training give the same result, call for call:
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -40,7 +39,8 @@ from grader.checks.rl.calls import StudentSide, student_error
 from grader.checks.rl.curves import add_curve
 from grader.checks.rl.evaluation import evaluate_policy, greedy_from_table
 from grader.envs.fast import fast_env_pool
-from grader.checks.rl.replay import Diverged, play_ahead_field, start_playing, with_play_ahead
+from grader.checks.rl.replay import Diverged, start_playing, with_play_ahead
+from grader.course.training import TabularTDDeclaration
 from grader.envs.streams import EpisodeStreams
 from grader.core.seeding import derive_seed
 from grader.core.wire import Ref
@@ -51,53 +51,8 @@ PLAY_AHEAD_ENV_STEPS = 2000
 """Environment steps per chunk the student side plays ahead (a few tens of milliseconds of Taxi training)."""
 
 
-@dataclass(frozen=True)
-class TabularTD:
-    """Training of a tabular TD agent class in the grader's environments (see the module docstring)."""
-
-    agent: str
-    """The notebook's agent class (``QLearningAgent``)."""
-    env: str
-    """gymnasium id of a discrete environment (``Taxi-v4``)."""
-    n_episodes: int
-    """Training episodes in all (over every stream)."""
-    thresholds: tuple[float, ...]
-    """Evaluation mean returns, each earning an equal share of the points."""
-    max_env_steps: int
-    """Environment steps the training may use; more is a timeout (a correct agent needs far fewer)."""
-    agent_kwargs: dict[str, Any] = field(default_factory=dict)
-    """Constructor keyword arguments (``alpha``, ``epsilon``, ``discount``)."""
-    legal_actions_kwarg: str | None = None
-    """The constructor argument that receives ``state -> list of actions`` (``get_legal_actions``), if any."""
-    env_kwargs: dict[str, Any] = field(default_factory=dict)
-    """Passed to ``gymnasium.make`` (``is_slippery``, ``map_name``)."""
-    epsilon: float = 0.1
-    """Exploration at the start of training."""
-    epsilon_decay: float = 1.0
-    """Factor per finished episode."""
-    epsilon_min: float = 0.0
-    epsilon_attr: str = "epsilon"
-    """The agent's attribute the grader sets before every choice."""
-    table_method: str = "get_qvalue"
-    """How the grader reads the learnt table for evaluation."""
-    n_streams: int = 10
-    """Episodes run side by side (one round trip per step serves them all)."""
-    eval_episodes: int = 100
-    eval_epsilon: float = 0.0
-    """Exploration while evaluating (0: greedy); random actions are drawn by the grader."""
-    attempts: int = 2
-    play_ahead: bool | None = play_ahead_field()
-    """The training played ahead by the student side, a chunk of :data:`PLAY_AHEAD_ENV_STEPS` per round trip,
-    and replayed (:meth:`_train_ahead`); in process the step-by-step loop is faster."""
-
-    kind = "tabular_td"
-
-    def label(self) -> str:
-        args = ", ".join(f"{k}={v!r}" for k, v in self.agent_kwargs.items())
-        return f"{self.agent}({args})"
-
-    def required(self) -> tuple[str, ...]:
-        return (self.agent,)
+class TabularTD(TabularTDDeclaration):
+    """Training of a tabular TD agent class in the grader's environments (see the module docstring). (the training, for its declaration in ``assignment.toml``)."""
 
     def attempt(self, ctx: Any, side: StudentSide, seed: int, number: int = 1) -> Attempt:
         """Train from ``seed``, evaluate, score."""
