@@ -23,11 +23,10 @@ from __future__ import annotations
 
 from typing import Any
 
+from grader.portal.context import DEFAULT_BASE_URL
+
 __all__ = ["DEFAULT_BASE_URL", "PortalStore", "create_app", "roster_add_staff", "roster_import", "roster_list",
            "roster_reset", "serve"]
-
-DEFAULT_BASE_URL = "http://127.0.0.1:8000"
-"""Where sign-in links point unless ``--url`` says otherwise: ``rlgrade serve``'s own default address."""
 
 
 def __getattr__(name: str) -> Any:

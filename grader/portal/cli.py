@@ -38,7 +38,7 @@ def cmd_roster(args: argparse.Namespace) -> int:
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """Add ``serve`` and ``roster`` to the ``rlgrade`` command's subparsers."""
-    from grader.portal import DEFAULT_BASE_URL  # noqa: PLC0415
+    from grader.portal.context import DEFAULT_BASE_URL  # noqa: PLC0415
 
     p = sub.add_parser("serve", help="run the submission portal: web pages for students and TAs, and grading workers")
     # SUPPRESS: `rlgrade --course DIR serve` and `rlgrade serve --course DIR` both work. The main

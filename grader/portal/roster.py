@@ -27,17 +27,12 @@ from typing import TextIO
 
 from grader.core.errors import UsageError
 from grader.course.notebook import sanitize_student_id
-from grader.portal import DEFAULT_BASE_URL
+from grader.course.roster import read_roster
+from grader.portal.context import DEFAULT_BASE_URL
 from grader.records.portal_store import PortalStore
 
 __all__ = ["DEFAULT_BASE_URL", "Issued", "add_staff", "import_roster", "read_roster", "reset_token",
            "roster_add_staff", "roster_import", "roster_list", "roster_reset", "sign_in_link"]
-
-_ID_HEADERS = {"student id", "student_id", "studentid", "id", "student", "sis user id", "sis_user_id", "login",
-               "login id", "username", "user"}
-_NAME_HEADERS = {"name", "full name", "full_name", "student name", "display name"}
-_EMAIL_HEADERS = {"email", "e-mail", "e_mail", "mail", "email address", "e-mail address"}
-
 
 @dataclass(frozen=True)
 class Issued:
@@ -55,54 +50,6 @@ class Issued:
 def sign_in_link(base_url: str, token: str) -> str:
     """The link to send someone. The token is in the fragment (after ``#``), which browsers never send to servers."""
     return f"{base_url.rstrip('/')}/signin#token={token}"
-
-
-def read_roster(path: Path) -> list[tuple[str, str, str]]:
-    """Parse a roster CSV into ``(id, name, email)`` triples (see the module docstring).
-
-    Raises:
-        UsageError: the file cannot be read, a row has no id, two rows have the same id
-            (after sanitising), or an e-mail address has no ``@``; the message names the line.
-    """
-    try:
-        text = Path(path).read_text(encoding="utf-8-sig")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise UsageError(f"cannot read the roster {path}: {exc}") from None
-    rows = [r for r in csv.reader(io.StringIO(text)) if any(cell.strip() for cell in r)]
-    if not rows:
-        raise UsageError(f"the roster {path} is empty; it needs the columns student id, name and e-mail")
-    header = [cell.strip().lower() for cell in rows[0]]
-    columns = (0, 1, 2)
-    start = 0
-    if any(h in _ID_HEADERS for h in header):
-        def find(names: set[str], what: str) -> int:
-            for i, h in enumerate(header):
-                if h in names:
-                    return i
-            raise UsageError(f"the roster {path} has no {what} column (its header is: {', '.join(rows[0])})")
-
-        columns = (find(_ID_HEADERS, "student id"), find(_NAME_HEADERS, "name"), find(_EMAIL_HEADERS, "e-mail"))
-        start = 1
-    out: list[tuple[str, str, str]] = []
-    seen: dict[str, tuple[int, str]] = {}
-    for number, row in enumerate(rows[start:], start=start + 1):
-        cells = [row[i].strip() if i < len(row) else "" for i in columns]
-        raw_id, name, email = cells
-        if not raw_id:
-            raise UsageError(f"{path}, line {number}: no student id")
-        sid = sanitize_student_id(raw_id)
-        if sid in seen:
-            line, first = seen[sid]
-            same = f"the same as line {line}'s" if first == raw_id else \
-                f"the same as line {line}'s ({first!r}) once made safe (both become {sid!r})"
-            raise UsageError(f"{path}, line {number}: the id {raw_id!r} is {same}; every student needs their own id")
-        if email and "@" not in email:
-            raise UsageError(f"{path}, line {number}: {email!r} is not an e-mail address")
-        seen[sid] = (number, raw_id)
-        out.append((sid, name or sid, email))
-    if not out:
-        raise UsageError(f"the roster {path} has a header but no students")
-    return out
 
 
 def import_roster(db_path: Path, csv_path: Path, *, base_url: str = DEFAULT_BASE_URL) -> list[Issued]:

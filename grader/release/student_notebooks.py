@@ -25,6 +25,7 @@ from typing import Any
 import nbformat
 
 from grader.course.config import Assignment
+from grader.course.roster import read_roster
 from grader.core.errors import ConfigError, NotebookError, UsageError
 from grader.course.notebook import read_notebook
 
@@ -41,7 +42,6 @@ def notebook_name(assignment: Assignment, student: str) -> str:
 
 def roster_ids(roster: Path) -> list[str]:
     """The (sanitised) student ids of a roster CSV, in its order (see :func:`grader.portal.roster.read_roster`)."""
-    from grader.portal.roster import read_roster  # noqa: PLC0415 - no web dependency: plain CSV parsing
 
     return [sid for sid, _name, _email in read_roster(Path(roster))]
 

@@ -34,7 +34,8 @@ from grader.outputs.feedback import render_feedback
 from grader.manual.answers import marked_cells
 from grader.manual.render import render_answer, render_cell
 from grader.records.manual_store import AnswerRow, GradingConflict, ManualBook
-from grader.portal.app import portal, staff_only
+from grader.portal.auth import staff_only
+from grader.portal.context import portal
 
 bp = Blueprint("manual", __name__, url_prefix="/staff/assignments/<name>/manual")
 

@@ -21,7 +21,8 @@ from markupsafe import Markup
 from grader.core.errors import GraderError
 from grader.manual.render import render_answer
 from grader.records.manual_store import ManualBook
-from grader.portal.app import portal, signed_in, staff_only
+from grader.portal.auth import signed_in, staff_only
+from grader.portal.context import portal
 
 bp = Blueprint("regrades", __name__)
 

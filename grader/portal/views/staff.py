@@ -15,7 +15,8 @@ from flask import Blueprint, Response, abort, flash, g, redirect, render_templat
 from grader.course.config import Assignment
 from grader.core.errors import GraderError, NotebookError
 from grader.outputs.feedback import render_feedback
-from grader.portal.app import FEEDBACK_CSP, portal, staff_only
+from grader.portal.auth import staff_only
+from grader.portal.context import FEEDBACK_CSP, portal
 from grader.portal.views.manual import live_feedback
 from grader.portal.pages import read_page, with_bar
 from grader.portal.views.student import STATE_LABELS, status_of

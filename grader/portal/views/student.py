@@ -16,7 +16,8 @@ from grader.course.config import Assignment
 from grader.core.errors import NotebookError
 from grader.outputs.feedback import render_feedback
 from grader.course.notebook import read_notebook_bytes, sanitize_student_id
-from grader.portal.app import FEEDBACK_CSP, portal, signed_in
+from grader.portal.auth import signed_in
+from grader.portal.context import FEEDBACK_CSP, portal
 from grader.portal.views.manual import live_feedback
 from grader.portal.pages import public_result, read_page, with_bar
 from grader.records.portal_store import PortalSubmission, RateLimited, now_utc
