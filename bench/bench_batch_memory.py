@@ -21,7 +21,9 @@ import threading
 import time
 from pathlib import Path
 
-from grader.runners.batch import BatchGrader, collect_submissions, default_workers
+from grader.runners.batch import BatchGrader, default_workers
+
+from grader.intake.submissions import collect_submissions
 from grader.course.config import find_course
 
 

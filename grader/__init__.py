@@ -15,6 +15,10 @@ from __future__ import annotations
 
 from typing import Any
 
+from grader import _moved
+
+_moved.install()
+
 __all__ = ["AssignmentGrader", "check", "grade_submission", "load_assignment"]
 __version__ = "0.1.0"
 

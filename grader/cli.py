@@ -64,7 +64,8 @@ def _score_table(rows: list[tuple[str, float, float, str]], title: str) -> Table
 
 
 def cmd_grade(args: argparse.Namespace) -> int:
-    from grader.runners.batch import BatchGrader, collect_submissions  # noqa: PLC0415
+    from grader.runners.batch import BatchGrader  # noqa: PLC0415
+    from grader.intake.submissions import collect_submissions  # noqa: PLC0415
     from grader.runners.progress import Progress  # noqa: PLC0415
 
     course = _course(args)
@@ -106,7 +107,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     """
     import dataclasses  # noqa: PLC0415
 
-    from grader.runners.batch import BatchGrader, collect_submissions, grade_batches  # noqa: PLC0415
+    from grader.runners.batch import BatchGrader, grade_batches  # noqa: PLC0415
+
+    from grader.intake.submissions import collect_submissions  # noqa: PLC0415
     from grader.runners.progress import Progress  # noqa: PLC0415
 
     course = _course(args)

@@ -61,7 +61,7 @@ def test_backup_refuses_what_is_not_a_gradebook(tmp_path: Path) -> None:
 
 
 def test_restore_is_refused_while_the_portal_serves(tmp_path: Path) -> None:
-    from grader.portal.server import server_lock
+    from grader.records.locks import server_lock
 
     db = tmp_path / "portal.db"
     _small_gradebook(db)

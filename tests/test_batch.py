@@ -13,7 +13,8 @@ from typing import Any
 import pytest
 
 from conftest import build_course, make_notebook
-from grader.runners.batch import BatchGrader, BatchSummary, Submission, collect_submissions
+from grader.runners.batch import BatchGrader, BatchSummary
+from grader.intake.submissions import Submission, collect_submissions
 from grader.course.config import Assignment, Course
 from grader.core.errors import UsageError
 from grader.records.gradebook import Gradebook

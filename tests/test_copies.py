@@ -128,7 +128,8 @@ def test_the_class_report_lists_who_holds_whose_numbers(vary, tmp_path: Path) ->
 @pytest.mark.slow
 def test_two_students_two_variants_copying_flagged_regrades_identical(tmp_path: Path) -> None:
     """The issue's test, on a1_math, through the batch grader with the real sandbox."""
-    from grader.runners.batch import BatchGrader, Submission
+    from grader.runners.batch import BatchGrader
+    from grader.intake.submissions import Submission
     from grader.course.notebook import file_sha256
     from grader.release.student_notebooks import student_notebook
 

@@ -7,7 +7,8 @@ from pathlib import Path
 import pytest
 
 from conftest import make_notebook
-from grader.runners.batch import BatchGrader, collect_submissions
+from grader.runners.batch import BatchGrader
+from grader.intake.submissions import collect_submissions
 from grader.records.gradebook import Gradebook
 
 distributed = pytest.importorskip("distributed", reason="Dask is not installed: pip install -e '.[dask]' (or .[test])")

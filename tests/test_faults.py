@@ -12,7 +12,8 @@ from pathlib import Path
 import pytest
 
 from conftest import REPO, build_course, make_notebook
-from grader.runners.batch import BatchGrader, collect_submissions
+from grader.runners.batch import BatchGrader
+from grader.intake.submissions import collect_submissions
 from grader.cli import main
 from grader.course.config import Course
 

@@ -17,10 +17,10 @@ from grader.course.config import CheckSpec, Course
 from grader.core.errors import ConfigError, UsageError
 from grader.engine.grading import AssignmentGrader
 from grader.boundary.local import LocalStudent
-from grader.authoring.nbgrader_import import (
+from grader.authoring.nbgrader_import import import_nbgrader
+from grader.checks.nbgrader import (
     TRUST_NOTE,
     PartialCreditAboveMaximum,
-    import_nbgrader,
     is_autograder_test,
     is_locked,
     run_test_cell,

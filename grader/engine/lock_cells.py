@@ -18,7 +18,7 @@ from typing import Any
 
 import nbformat
 
-from grader.authoring.nbgrader_import import is_locked as nbgrader_locked
+from grader.checks.nbgrader import is_locked as nbgrader_locked
 from grader.course.notebook import cell_checksum
 
 __all__ = ["is_locked", "restore_locked_cells"]

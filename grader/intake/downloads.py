@@ -67,7 +67,7 @@ from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 from typing import Any
 
-from grader.runners.batch import Submission
+from grader.intake.submissions import Submission
 from grader.core.errors import NotebookError, UsageError
 from grader.course.notebook import file_sha256, sanitize_student_id, unique_ids
 
@@ -192,7 +192,7 @@ def collect(paths: Sequence[Path], work_dir: Path, *, lms: str = "auto", noteboo
 
 def _is_submit_zip(path: Path) -> bool:
     """A zip holding a ``manifest.json`` of ``rlgrade submit`` (checked without extracting anything)."""
-    from grader.student.submit import MANIFEST_NAME  # noqa: PLC0415
+    from grader.intake.submission_zip import MANIFEST_NAME  # noqa: PLC0415
 
     try:
         with zipfile.ZipFile(path) as zf:
@@ -209,7 +209,7 @@ def _is_submit_zip(path: Path) -> bool:
 
 def _extract_submit_zip(path: Path, work_dir: Path, used: set[str]) -> tuple[Path, dict[str, Any]]:
     """The notebook of a submit zip, written into a new folder of ``work_dir``, and the zip's manifest."""
-    from grader.student.submit import read_submission_zip  # noqa: PLC0415
+    from grader.intake.submission_zip import read_submission_zip  # noqa: PLC0415
 
     try:
         name, data, manifest = read_submission_zip(path)

@@ -15,7 +15,10 @@ Modules, one job each:
 - :mod:`~grader.manual.render`: an answer as HTML for TAs (markdown with maths, code with outputs);
 - :mod:`~grader.manual.offline`: CSV export and import for TAs who grade offline.
 
-Importing this package loads nothing but the module asked for.
+Importing this package loads nothing but the module asked for. The rubric, grading and regrade tables
+themselves live with every other table of the gradebook file (:mod:`grader.records.manual_store`).
+
+May import: :mod:`grader.core`, :mod:`grader.course`, :mod:`grader.records`.
 """
 
 from __future__ import annotations

@@ -11,12 +11,15 @@ Modules, one job each:
 - :mod:`~grader.portal.queue_worker`: grading worker processes and their supervisor;
 - :mod:`~grader.portal.deadlines`: the ``[late]`` table, by server time;
 - :mod:`~grader.portal.pages`: the feedback pages of a submission (public, student, staff);
-- :mod:`~grader.portal.app`, :mod:`~grader.portal.views.student`, :mod:`~grader.portal.views.staff`:
-  the web application;
+- :mod:`~grader.portal.app` (the factory), :mod:`~grader.portal.auth` (sessions, sign-in, CSRF, the route
+  decorators), :mod:`~grader.portal.context` (what every handler shares) and :mod:`grader.portal.views`
+  (one module per audience): the web application;
 - :mod:`~grader.portal.roster`: sign-in links for students and staff;
 - :mod:`~grader.portal.server` and :mod:`~grader.portal.cli`: the commands.
 
 Importing this package loads nothing heavy: Flask is imported by the functions that need it.
+
+May import: every stage below it; it is the top stage.
 """
 
 from __future__ import annotations

@@ -11,17 +11,17 @@ systemd service, and for backups.
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import os
 import signal
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
 from typing import Any, TextIO
 
 from grader.course.config import Course, find_course
 from grader.core.errors import UsageError
+from grader.records.locks import server_lock
 
 __all__ = ["CONNECTION_LIMIT", "default_files_dir", "serve"]
 
@@ -33,37 +33,6 @@ def default_files_dir(db_path: Path) -> Path:
     """Where feedback pages go by default: ``portal.db`` -> ``portal-files/`` beside it."""
     db_path = Path(db_path)
     return db_path.with_name(f"{db_path.stem}-files")
-
-
-@contextlib.contextmanager
-def server_lock(db_path: Path, busy: str = "") -> Iterator[None]:
-    """Hold ``DB.serve.lock`` for the life of one server; a second server on the same gradebook is refused.
-
-    The lock is an ``flock``: the kernel drops it when the process dies, however it dies. ``rlgrade
-    restore`` holds it too, so that no server starts while the file is replaced.
-
-    Args:
-        db_path: the gradebook.
-        busy: what to tell the user when a server holds it (default: stop it, or pass another --db).
-
-    Raises:
-        UsageError: a running ``rlgrade serve`` holds the lock.
-    """
-    path = Path(f"{db_path}.serve.lock")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o600)
-    try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            other = os.pread(fd, 64, 0).decode(errors="replace").strip() or "?"
-            raise UsageError(f"another `rlgrade serve` (pid {other}) is using the gradebook {db_path}; "
-                             + (busy or "stop it first, or pass another --db")) from None
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
-        yield
-    finally:
-        os.close(fd)
 
 
 def serve(course: Course | str | os.PathLike[str] | None, db_path: str | os.PathLike[str], *,

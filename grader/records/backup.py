@@ -33,7 +33,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from grader.core.errors import GradebookError, UsageError
-from grader.portal.server import server_lock
+from grader.records.locks import server_lock
 
 __all__ = ["BackupInfo", "backup", "describe", "restore"]
 

@@ -43,6 +43,7 @@ from nbclient.exceptions import CellExecutionError, CellTimeoutError, DeadKernel
 from traitlets import default
 
 from grader.course.config import Course
+from grader.intake.submission_zip import MANIFEST_FORMAT, MANIFEST_NAME, read_submission_zip
 from grader.core.errors import GraderError, NotebookError
 from grader.course.notebook import SKIP_TAG, cell_questions, code_cells, read_notebook, sanitize_student_id
 from grader.student.check import infer_assignment
@@ -52,8 +53,6 @@ from grader.course.per_student import render_parameters
 
 __all__ = ["MANIFEST_NAME", "CellFailure", "Submission", "SubmissionRefused", "read_submission_zip", "submit_notebook"]
 
-MANIFEST_NAME = "manifest.json"
-MANIFEST_FORMAT = 1
 KERNEL_NAME = "python3"
 _SHOWN_TRACEBACK_LINES = 12
 
@@ -352,24 +351,3 @@ def _read_bytes(path: Path) -> bytes:
         raise NotebookError(f"`{path}` does not exist. Check the file name and path.") from None
     except OSError as exc:
         raise NotebookError(f"Could not read `{path}`: {exc.strerror or exc}.") from None
-
-
-def read_submission_zip(path: Path) -> tuple[str, bytes, dict[str, Any]]:
-    """Open a zip written by :func:`submit_notebook`: ``(notebook name, notebook bytes, manifest)``.
-
-    Raises:
-        NotebookError: If the zip is damaged, has no notebook or manifest, or
-            the notebook's SHA-256 differs from the manifest's.
-    """
-    try:
-        with zipfile.ZipFile(path) as zf:
-            manifest = json.loads(zf.read(MANIFEST_NAME))
-            name = str(manifest["notebook"])
-            data = zf.read(name)
-    except (OSError, KeyError, ValueError, zipfile.BadZipFile) as exc:
-        raise NotebookError(f"{Path(path).name} is not a submission written by `rlgrade submit` ({exc}); "
-                            "run `rlgrade submit NOTEBOOK` and upload the zip it writes.") from None
-    if hashlib.sha256(data).hexdigest() != manifest.get("sha256"):
-        raise NotebookError(f"{Path(path).name}: the notebook inside does not match its manifest (the zip was "
-                            "changed after `rlgrade submit` wrote it); submit again.")
-    return name, data, manifest
