@@ -263,7 +263,7 @@ def shift_student_side_environments(monkeypatch: pytest.MonkeyPatch) -> list[tup
     """
     import numpy as np
 
-    from grader.envs.make import fast as fastenv
+    from grader.envs import fast as fastenv
 
     made, calls = fastenv.new_env_pool, []
 

@@ -313,7 +313,7 @@ def test_a_training_out_of_env_steps_played_ahead_stops_where_the_step_by_step_o
 def test_a_student_side_that_plays_other_transitions_is_caught_and_trained_again_step_by_step(
         monkeypatch: pytest.MonkeyPatch) -> None:
     """The student side's copy of the environments is the student's to change: the grader's replay finds out."""
-    from grader.envs.make import fast as fastenv
+    from grader.envs import fast as fastenv
 
     honest = grade(td(play_ahead=False), namespace(Q_AGENT))
     made = fastenv.new_env_pool

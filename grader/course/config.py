@@ -358,7 +358,7 @@ def find_course(explicit: str | os.PathLike[str] | None = None) -> Course:
         candidates.append((f"${COURSE_ENV_VAR}", Path(os.environ[COURSE_ENV_VAR])))
     else:
         candidates.append(("the current directory", Path.cwd()))
-        candidates.append(("the bundled course", Path(__file__).resolve().parent.parent))
+        candidates.append(("the bundled course", Path(__file__).resolve().parents[2]))
     for origin, path in candidates:
         if (path / "assignments").is_dir():
             return Course(path.resolve())

@@ -64,7 +64,7 @@ from pathlib import Path
 
 import nbformat
 
-from grader.release.bundle import code_likeness
+from grader.release import code_likeness
 from grader.course.config import Assignment, load_assignment
 from grader.core.errors import ConfigError, GraderError, NotebookError, UsageError
 from grader.course.notebook import code_cells, imported_modules, read_notebook

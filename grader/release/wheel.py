@@ -64,7 +64,7 @@ class _Metadata:
 
 
 def _package_dir() -> Path:
-    return Path(__file__).resolve().parent
+    return Path(__file__).resolve().parents[1]
 
 
 def _package_files() -> list[Path]:

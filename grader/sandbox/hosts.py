@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from grader.sandbox.host import SandboxHost, SandboxPolicy, linux_sandbox_missing
+from grader.sandbox import host as linux
+from grader.sandbox.host import SandboxHost, SandboxPolicy
 from grader.sandbox.interface import Host
 from grader.sandbox.portable import ProcessHost
 
@@ -15,7 +16,7 @@ def open_host(policy: SandboxPolicy) -> Host:
     missing: the portable :class:`~grader.sandbox.portable.ProcessHost`, a plain
     child process, which refuses to start when ``policy.require_isolation``.
     """
-    missing = linux_sandbox_missing()
+    missing = linux.linux_sandbox_missing()  # through the module: a test hides the Linux sandbox there
     if not missing:
         return SandboxHost(policy)
     return ProcessHost(policy, reason=missing)

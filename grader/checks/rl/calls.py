@@ -18,7 +18,7 @@ from grader.core.outcomes import CheckFailed, StudentCodeError, UnanswerableCall
 
 __all__ = ["SOURCE", "StudentSide", "student_error", "unsendable_error"]
 
-SOURCE = (Path(__file__).resolve().parent / "student_side.py").read_text(encoding="utf-8")
+SOURCE = (Path(__file__).resolve().parents[2] / "inside" / "rl_side.py").read_text(encoding="utf-8")
 """The helpers' source, sent to the sandbox (it holds no secrets)."""
 MODULE = "rlgrade_rl"
 """The name of the helpers' module in the sandbox's harness namespace, apart from an assignment's own helpers."""
