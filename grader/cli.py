@@ -11,12 +11,14 @@ import argparse
 import sys
 from pathlib import Path
 from typing import Any
+
 from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from grader.course.config import Course, find_course
 from grader.core.errors import GraderError, UsageError
+from grader.course.config import Course, find_course
+
 
 def _console(stderr: bool = False) -> Console:
     """A console that never cuts text: without a terminal (a log, a CI job, a pipe) lines are as long as they need."""
@@ -64,8 +66,8 @@ def _score_table(rows: list[tuple[str, float, float, str]], title: str) -> Table
 
 
 def cmd_grade(args: argparse.Namespace) -> int:
-    from grader.runners.batch import BatchGrader  # noqa: PLC0415
     from grader.intake.submissions import collect_submissions  # noqa: PLC0415
+    from grader.runners.batch import BatchGrader  # noqa: PLC0415
     from grader.runners.progress import Progress  # noqa: PLC0415
 
     course = _course(args)
@@ -107,9 +109,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     """
     import dataclasses  # noqa: PLC0415
 
-    from grader.runners.batch import BatchGrader, grade_batches  # noqa: PLC0415
-
     from grader.intake.submissions import collect_submissions  # noqa: PLC0415
+    from grader.runners.batch import BatchGrader, grade_batches  # noqa: PLC0415
     from grader.runners.progress import Progress  # noqa: PLC0415
 
     course = _course(args)
@@ -443,8 +444,8 @@ def cmd_manual(args: argparse.Namespace) -> int:
     """`rlgrade manual status|export|import|rubric`: manual parts graded by TAs, offline."""
     import getpass  # noqa: PLC0415
 
-    from grader.records.gradebook import Gradebook  # noqa: PLC0415
     from grader.manual.offline import export_csv, import_csv  # noqa: PLC0415
+    from grader.records.gradebook import Gradebook  # noqa: PLC0415
     from grader.records.manual_store import ManualBook  # noqa: PLC0415
 
     assignment = _course(args).load(args.assignment)
@@ -677,7 +678,8 @@ def main(argv: list[str] | None = None) -> int:
         return exc.exit_code
     except OSError as exc:
         where = f" ({exc.filename})" if exc.filename else ""
-        err_console.print(f"[red]rlgrade:[/] cannot write the outputs{escape(where)}: {escape(exc.strerror or str(exc))}. "
+        reason = escape(exc.strerror or str(exc))
+        err_console.print(f"[red]rlgrade:[/] cannot write the outputs{escape(where)}: {reason}. "
                           "Free some space or choose another --out; graded submissions are saved, run again to "
                           "resume.")
         return 7

@@ -46,11 +46,25 @@ from typing import Any
 
 import nbformat
 
-from grader.course.config import NAME_RE, load_assignment
-from grader.core.errors import ConfigError, NotebookError, UsageError
-from grader.course.notebook import imported_modules, read_notebook
 from grader.authoring.strip_solutions import make_template, write_template
-from grader.checks.nbgrader import SCHEMA_VERSION, _BEGIN_HIDDEN, _BEGIN_SOLUTION, _END_SOLUTION, _TEXT_BEGIN_SOLUTION, _TEXT_END_SOLUTION, _has_line, _meta, _source, is_autograder_test, is_grade, is_locked, is_solution
+from grader.checks.nbgrader import (
+    _BEGIN_HIDDEN,
+    _BEGIN_SOLUTION,
+    _END_SOLUTION,
+    _TEXT_BEGIN_SOLUTION,
+    _TEXT_END_SOLUTION,
+    SCHEMA_VERSION,
+    _has_line,
+    _meta,
+    _source,
+    is_autograder_test,
+    is_grade,
+    is_locked,
+    is_solution,
+)
+from grader.core.errors import ConfigError, NotebookError, UsageError
+from grader.course.config import NAME_RE, load_assignment
+from grader.course.notebook import imported_modules, read_notebook
 
 __all__ = ["NbgraderImport", "import_nbgrader"]
 

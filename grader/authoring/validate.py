@@ -11,10 +11,10 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from grader.authoring.strip_solutions import template_is_current
+from grader.core.results import SubmissionResult
 from grader.course.config import Assignment
 from grader.engine.grading import AssignmentGrader
-from grader.core.results import SubmissionResult
-from grader.authoring.strip_solutions import template_is_current
 
 
 @dataclass(frozen=True)
@@ -164,10 +164,10 @@ def seed_sweep(assignment: Assignment, n_seeds: int, *, console: object | None =
     import statistics  # noqa: PLC0415
     import time  # noqa: PLC0415
 
-    from grader.checks.context import CheckContext  # noqa: PLC0415
-    from grader.engine.grading import load_checks, run_check  # noqa: PLC0415
     from grader.boundary.local import LocalStudent, namespace_of_notebook  # noqa: PLC0415
+    from grader.checks.context import CheckContext  # noqa: PLC0415
     from grader.core.seeding import SeedPlan  # noqa: PLC0415
+    from grader.engine.grading import load_checks, run_check  # noqa: PLC0415
 
     if assignment.solution_notebook is None:
         return [ValidationItem("seed sweep", False, "no solution notebook")]

@@ -13,10 +13,8 @@ import sys
 import traceback
 from typing import Any
 
-from grader.core import targets
-
-from grader.core import wire
 from grader.boundary.proxy import CodeRun, RemoteObject, StudentProxy
+from grader.core import targets, wire
 from grader.core.outcomes import MissingName, StudentCodeError, UnanswerableCall
 
 
@@ -48,7 +46,7 @@ class LocalStudent(StudentProxy):
         kwargs = self._unref(_roundtrip(kwargs))
         try:
             return func(*args, **kwargs)
-        except Exception as exc:  # noqa: BLE001 - the student's exception becomes a failed check
+        except Exception as exc:
             lines = traceback.format_exception_only(type(exc), exc)
             raise StudentCodeError(f"`{target.lstrip('@')}(...)`", type(exc).__name__, str(exc),
                                    [x.rstrip() for x in lines]) from None
@@ -84,10 +82,9 @@ class LocalStudent(StudentProxy):
         self.handles.pop(handle, None)
 
     def run_code(self, source: str, label: str = "test") -> CodeRun:
+        import ast  # noqa: PLC0415
         import contextlib  # noqa: PLC0415
         import io  # noqa: PLC0415
-
-        import ast  # noqa: PLC0415
 
         buf = io.StringIO()
         outputs: list[dict[str, Any]] = []
@@ -102,7 +99,7 @@ class LocalStudent(StudentProxy):
                     if value is not None:
                         outputs.append({"output_type": "execute_result", "execution_count": None,
                                         "data": {"text/plain": repr(value)}, "metadata": {}})
-        except Exception as exc:  # noqa: BLE001
+        except Exception as exc:
             return CodeRun({"ename": type(exc).__name__, "evalue": str(exc),
                             "traceback": traceback.format_exception_only(type(exc), exc)},
                            [{"output_type": "stream", "name": "stdout", "text": buf.getvalue()}])

@@ -13,12 +13,12 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-from grader.core.budgets import Budget, Expiry
 from grader.boundary.proxy import CodeRun, PendingCall, RemoteObject, StudentProxy
-from grader.core.outcomes import CheckTimeout, MissingName, StudentCodeError, UnanswerableCall
+from grader.core.budgets import Budget, Expiry
 from grader.core.errors import ProtocolError, SandboxError
-from grader.course.notebook import CodeCell
+from grader.core.outcomes import CheckTimeout, MissingName, StudentCodeError, UnanswerableCall
 from grader.core.results import CellRun
+from grader.course.notebook import CodeCell
 from grader.sandbox.host import SandboxTimeout
 from grader.sandbox.interface import Sandbox
 

@@ -23,12 +23,12 @@ from typing import Any
 
 import numpy as np
 
-from grader.core.budgets import Budget
+from grader.boundary.proxy import StudentProxy
 from grader.checks import numeric
 from grader.checks.equivalence import expect_equivalent
+from grader.core.budgets import Budget
 from grader.core.outcomes import CheckTimeout
 from grader.course.config import CheckSpec
-from grader.boundary.proxy import StudentProxy
 
 
 def _no_parameters() -> Mapping[str, Any]:

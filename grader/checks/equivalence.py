@@ -13,10 +13,9 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from grader.boundary.proxy import StudentProxy
 from grader.checks.numeric import describe, expect_close, expect_equal
 from grader.core.outcomes import CheckFailed
-
-from grader.boundary.proxy import StudentProxy
 
 
 class CheckContext(Protocol):

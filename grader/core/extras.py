@@ -33,7 +33,7 @@ EXTRAS = {
 
 def install_hint(module: str) -> str:
     """The command that installs the extra bringing ``module``."""
-    extra = EXTRAS.get(module.split(".")[0], "all")
+    extra = EXTRAS.get(module.split(".", maxsplit=1)[0], "all")
     return f"pip install 'rlgrade[{extra}]' (from a clone: pip install -e '.[{extra}]')"
 
 
@@ -53,7 +53,7 @@ def require(module: str, feature: str) -> ModuleType:
         return importlib.import_module(module)
     except ModuleNotFoundError as exc:
         missing = (exc.name or module).split(".")[0]
-        extra = EXTRAS.get(missing, EXTRAS.get(module.split(".")[0], "all"))
+        extra = EXTRAS.get(missing, EXTRAS.get(module.split(".", maxsplit=1)[0], "all"))
         raise MissingDependency(
             f"{feature} needs the Python package {missing!r}, which is not installed here: "
             f"{install_hint(missing if missing in EXTRAS else module)}", missing, extra) from None

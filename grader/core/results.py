@@ -164,9 +164,9 @@ class SubmissionResult:
         check_fields = set(CheckResult.__dataclass_fields__)
         cell_fields = set(CellRun.__dataclass_fields__)
         tests = []
-        for t in data.get("tests", []):
+        for stored in data.get("tests", []):
             # Keys added by later versions are ignored: the contract only ever adds keys.
-            t = {k: v for k, v in t.items() if k in check_fields}
+            t = {k: v for k, v in stored.items() if k in check_fields}
             t["artifacts"] = [Artifact(a["name"], a["mime"], a.get("data_b64", ""), a.get("caption", ""))
                               for a in t.get("artifacts", [])]
             tests.append(CheckResult(**t))

@@ -214,8 +214,9 @@ def line_chart(series: Sequence[Series], *, title: str, xlabel: str, ylabel: str
             legend.append((s.label, s.color, ""))
     finite_hlines = [float(h) for h in hlines if math.isfinite(h)]
     for h in finite_hlines:
+        title = f"<title>{html.escape(hline_label)} {_fmt(h)}</title>"
         body.append(f'<line x1="{left}" x2="{left + plot_w}" y1="{_fmt(sy(h))}" y2="{_fmt(sy(h))}" stroke="#cf222e" '
-                    f'stroke-dasharray="6 4" stroke-width="1"><title>{html.escape(hline_label)} {_fmt(h)}</title></line>')
+                    f'stroke-dasharray="6 4" stroke-width="1">{title}</line>')
     if finite_hlines:
         legend.append((hline_label + ("s" if len(finite_hlines) > 1 else ""), "#cf222e", "6 4"))
     if vline is not None:

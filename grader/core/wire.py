@@ -133,7 +133,7 @@ class _Encoder:
         self.buffers.append(data)
         return len(self.buffers) - 1
 
-    def encode(self, value: Any, depth: int = 0) -> Any:  # noqa: C901 - one dispatch table
+    def encode(self, value: Any, depth: int = 0) -> Any:
         if depth > MAX_DEPTH:
             raise WireError("value nested too deeply")
         # Exact type checks first: subclasses (a float with a rigged __eq__) take
@@ -279,7 +279,7 @@ def _type_name(value: Any) -> str:
 def _safe_repr(value: Any) -> str:
     try:
         text = repr(value)
-    except Exception as exc:  # noqa: BLE001 - student objects may raise anything
+    except Exception as exc:
         text = f"<repr failed: {type(exc).__name__}>"
     if not isinstance(text, str):
         text = "<repr returned a non-string>"
@@ -318,7 +318,7 @@ class _Decoder:
         self.used.add(idx)
         return self.buffers[idx]
 
-    def decode(self, value: Any, depth: int = 0) -> Any:  # noqa: C901
+    def decode(self, value: Any, depth: int = 0) -> Any:
         if depth > MAX_DEPTH:
             raise WireError("value nested too deeply")
         t = type(value)

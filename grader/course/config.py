@@ -415,7 +415,7 @@ def _req(table: dict[str, Any], key: str, typ: type | tuple[type, ...], where: s
     if key not in table:
         raise ConfigError(f"{where}: missing required key {key!r}")
     value = table[key]
-    if not isinstance(value, typ) or isinstance(value, bool) and typ is not bool:
+    if not isinstance(value, typ) or (isinstance(value, bool) and typ is not bool):
         raise ConfigError(f"{where}: {key!r} must be {_type_words(typ)}, got {value!r}")
     return value
 

@@ -713,8 +713,7 @@ def _repair_cell_ids(nb: dict[str, Any], notes: list[str]) -> None:
     has_ids = any("id" in cell for cell in cells)
     if nb["nbformat_minor"] < 5 and not has_ids:
         return  # ids did not exist before nbformat 4.5
-    if nb["nbformat_minor"] < 5:
-        nb["nbformat_minor"] = 5  # ids are only allowed from 4.5 on
+    nb["nbformat_minor"] = max(nb["nbformat_minor"], 5)  # ids are only allowed from 4.5 on
     seen: set[str] = {
         cell["id"] for cell in cells if isinstance(cell.get("id"), str) and _CELL_ID_RE.match(cell["id"])
     }

@@ -43,12 +43,12 @@ from typing import Any
 
 import numpy as np
 
+from grader.core.errors import ConfigError, NotebookError, SandboxError
 from grader.core.outcomes import CheckFailed, CheckTimeout
+from grader.core.seeding import parameters_seed
 from grader.course.config import Assignment, ParameterRange
 from grader.course.loading import load_module
-from grader.core.errors import ConfigError, NotebookError, SandboxError
 from grader.course.notebook import sanitize_student_id
-from grader.core.seeding import parameters_seed
 from grader.course.per_student import (
     data_fingerprint,
     parameterised_cells,

@@ -69,8 +69,8 @@ class TabularTDDeclaration:
     """Exploration while evaluating (0: greedy); random actions are drawn by the grader."""
     attempts: int = 2
     play_ahead: bool | None = play_ahead_field()
-    """The training played ahead by the student side, a chunk of ``PLAY_AHEAD_ENV_STEPS`` (:mod:`grader.checks.rl.td`) per round trip,
-    and replayed ; in process the step-by-step loop is faster."""
+    """The training played ahead by the student side, a chunk of ``PLAY_AHEAD_ENV_STEPS``
+    (:mod:`grader.checks.rl.td`) per round trip, and replayed; in process the step-by-step loop is faster."""
 
     kind = "tabular_td"
 
@@ -245,15 +245,16 @@ def declaration_from_table(table: dict[str, Any], where: str) -> Any:
     if missing:
         raise ConfigError(f"{where}: protocol {name!r} needs {', '.join(missing)}")
     values: dict[str, Any] = {}
-    for key, value in table.items():
-        if key == "thresholds" or (isinstance(value, list) and "tuple" in str(fields[key].type)):
-            if not isinstance(value, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                                                      for v in value):
-                raise ConfigError(f"{where}: {key} must be a list of numbers, got {value!r}")
-            value = tuple(float(v) for v in value)
-        elif isinstance(value, dict):
+    for key, raw in table.items():
+        value = raw
+        if key == "thresholds" or (isinstance(raw, list) and "tuple" in str(fields[key].type)):
+            if not isinstance(raw, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                    for v in raw):
+                raise ConfigError(f"{where}: {key} must be a list of numbers, got {raw!r}")
+            value = tuple(float(v) for v in raw)
+        elif isinstance(raw, dict):
             # TOML has no tuples: a list inside keyword arguments (hidden_sizes = [20, 20]) becomes one.
-            value = {k: tuple(v) if isinstance(v, list) else v for k, v in value.items()}
+            value = {k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()}
         values[key] = value
     if not values.get("thresholds"):
         raise ConfigError(f"{where}: thresholds must list at least one number")

@@ -41,21 +41,20 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
-from grader.core.budgets import Budget, CpuMeter, Expiry
-from grader.checks.context import CheckContext
-from grader.core.outcomes import Partial
-from grader.course.loading import load_module
-from grader.core.outcomes import CheckFailed, CheckTimeout
-from grader.course.config import Assignment, CheckSpec, Course, find_course
-from grader.core.errors import ConfigError, NotebookError, ProtocolError, SandboxError
 from grader.boundary.sandboxed import WAITING, CellOutcome, SandboxStudent, run_cell
-from grader.course.notebook import CodeCell, cell_questions, code_cells, read_notebook_bytes, student_id_from_path
+from grader.checks.context import CheckContext
+from grader.core.budgets import Budget, CpuMeter, Expiry
+from grader.core.errors import ConfigError, NotebookError, ProtocolError, SandboxError
+from grader.core.outcomes import CheckFailed, CheckTimeout, Partial
 from grader.core.results import CellRun, CheckResult, SubmissionResult
+from grader.core.seeding import SeedPlan
+from grader.course.config import Assignment, CheckSpec, Course, find_course
+from grader.course.loading import load_module
+from grader.course.notebook import CodeCell, cell_questions, code_cells, read_notebook_bytes, student_id_from_path
 from grader.engine.lock_cells import restore_locked_cells
 from grader.sandbox.host import SandboxDied, SandboxPolicy, SandboxTimeout
 from grader.sandbox.hosts import open_host
 from grader.sandbox.interface import Host, Sandbox
-from grader.core.seeding import SeedPlan
 
 MAX_RESTARTS = 3
 SUBMISSION_FILE = "submission.ipynb"
@@ -554,7 +553,7 @@ def run_check(spec: CheckSpec, func: Any, ctx: CheckContext) -> CheckResult:
         return result("error", 0.0, f"The notebook's process died during this check: {exc}.")
     except SandboxError as exc:
         return result("error", 0.0, f"The sandbox failed during this check: {exc}.")
-    except (Exception, SystemExit):  # noqa: BLE001 - a bug in the check itself must not stop the batch
+    except (Exception, SystemExit):
         return result("error", 0.0, "Internal error in this check (not your fault); the instructor "
                                     "can see the details.", internal=traceback.format_exc())
     if outcome is None:

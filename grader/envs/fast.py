@@ -34,9 +34,9 @@ from typing import Any
 
 import numpy as np
 
-from grader.envs.tabular import TabularModel
-from grader.envs.make import make_env
 from grader.core.seeding import derive_seed
+from grader.envs.make import make_env
+from grader.envs.tabular import TabularModel
 
 __all__ = ["CartPoleBatch", "FastEnv", "fast_env_pool", "new_env_pool", "per_episode", "step_all"]
 

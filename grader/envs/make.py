@@ -34,7 +34,7 @@ def resolve_env_id(env_id: str) -> str:
     registry = gym.envs.registry
     if env_id in registry:
         return env_id
-    name, _, version = env_id.rpartition("-v")
+    name, _, _version = env_id.rpartition("-v")
     newer = sorted((k for k in registry if k.rpartition("-v")[0] == name), key=lambda k: k.rpartition("-v")[2])
     if newer:
         raise ConfigError(f"environment {env_id!r} does not exist in gymnasium {gym.__version__}; "

@@ -42,11 +42,11 @@ def _report(function: str, exc: BaseException) -> dict[str, Any]:
         from grader.inside.shell import format_student_traceback  # noqa: PLC0415 - the sandbox's own formatter
 
         lines = format_student_traceback(exc)
-    except Exception:  # noqa: BLE001 - outside the grader's worker (a bare interpreter)
+    except Exception:
         lines = [s.rstrip("\n") for s in traceback.format_exception_only(type(exc), exc)]
     try:
         evalue = str(exc)[:4000]
-    except Exception:  # noqa: BLE001 - a student exception's __str__ may raise
+    except Exception:
         evalue = "<unprintable>"
     return {"function": function, "ename": type(exc).__name__, "evalue": evalue, "traceback": lines}
 
@@ -55,7 +55,7 @@ def _student(function: str, fn: Any, *args: Any, **kwargs: Any) -> Any:
     """Call a student function; an ``Exception`` becomes :class:`_Raised` naming ``function``."""
     try:
         return fn(*args, **kwargs)
-    except Exception as exc:  # noqa: BLE001 - KeyboardInterrupt (the grader's timeout) must go through
+    except Exception as exc:
         raise _Raised(_report(function, exc)) from None
 
 
@@ -408,7 +408,8 @@ def cem_play(agent: Any, method: str, n_actions: int, seeds: Any) -> dict[str, A
 
     fn, rng = getattr(agent, method), _RUN["play_rng"]
     return _play_sessions(seeds, lambda states: _student(method, fn, states),
-                          lambda probs, states: sample_actions(checked_probabilities(probs, len(states), n_actions, method), rng))
+                          lambda probs, states: sample_actions(
+                              checked_probabilities(probs, len(states), n_actions, method), rng))
 
 
 # --------------------------------------------------------------------- policy gradients (torch)

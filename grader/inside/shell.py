@@ -26,9 +26,7 @@ import time
 import traceback
 from typing import Any, ClassVar
 
-from grader.core import targets
-
-from grader.core import wire
+from grader.core import targets, wire
 
 CELL_FILE_RE = re.compile(r"^<cell (\S+)>$")
 MAX_TRACEBACK_FRAMES = 30
@@ -167,7 +165,7 @@ def format_student_traceback(exc: BaseException) -> list[str]:
 def _message(exc: BaseException) -> str:
     try:
         return str(exc)[:4000]
-    except Exception:  # noqa: BLE001 - a student exception's __str__ may raise
+    except Exception:
         return "<unprintable>"
 
 
@@ -179,7 +177,7 @@ class Worker:
     """Executes cells and answers requests on one channel. Created once per sandbox."""
 
     def __init__(self, channel: Any, max_output_bytes: int = 64 * 1024) -> None:
-        global _PREPARED  # noqa: PLW0603 - taken once: the shell the zygote made before it forked this process
+        global _PREPARED
         self.channel = channel
         self.handles: dict[str, Any] = {}
         self.harness_ns: dict[str, Any] = {"__builtins__": __builtins__}
@@ -226,7 +224,7 @@ class Worker:
             else:
                 try:
                     reply = handler(request)
-                except Exception as exc:  # noqa: BLE001 - e.g. a student property raising on lookup
+                except Exception as exc:
                     reply = {"status": "raised", **_exc_info(exc)}
             reply["id"] = request.get("id")
             self.send(reply)
@@ -258,7 +256,7 @@ class Worker:
         sys.stdout, sys.stderr = self.stdout, self.stderr
         try:
             self.shell.run_cell(code, store_history=True)
-        except BaseException as exc:  # noqa: BLE001 - SystemExit and friends from student code
+        except BaseException as exc:
             errors.append({"output_type": "error", **_exc_info(exc)})
         finally:
             sys.stdout, sys.stderr = old
@@ -301,7 +299,7 @@ class Worker:
         sys.stdout, sys.stderr = self.stdout, self.stderr
         try:
             result = func(*args, **kwargs)
-        except BaseException as exc:  # noqa: BLE001 - student code may raise anything
+        except BaseException as exc:
             return {"status": "raised", **_exc_info(exc), "outputs": self.sink.finish()}
         finally:
             sys.stdout, sys.stderr = old
@@ -373,7 +371,7 @@ class _SeedingLoader:
         if _SeedOnImport.seed is not None:
             try:
                 self.seeder(module, _SeedOnImport.seed)
-            except Exception:  # noqa: BLE001, S110 - a module of the student's own by that name: their import, unseeded
+            except Exception:  # noqa: S110 - a module of the student's own by that name: their import, unseeded
                 pass
 
     def __getattr__(self, name: str) -> Any:  # get_resource_reader, is_package, ... of the real loader
@@ -419,7 +417,7 @@ def _make_shell(sink: _OutputSink) -> Any:
             return f"<cell {worker_ref.get('label', number)}>"
 
     class Publisher(DisplayPublisher):
-        def publish(self, data: Any, metadata: Any = None, source: Any = None, *,  # noqa: ARG002
+        def publish(self, data: Any, metadata: Any = None, source: Any = None, *,
                     transient: Any = None, update: bool = False, **_kw: Any) -> None:
             sink.rich({"output_type": "display_data", "data": _plain_data(dict(data or {})),
                        "metadata": dict(metadata or {})})
@@ -450,16 +448,16 @@ def _make_shell(sink: _OutputSink) -> Any:
             self.display_pub = Publisher(shell=self, parent=self)
             self.configurables.append(self.display_pub)
 
-        def showtraceback(self, exc_tuple: Any = None, *args: Any, **kwargs: Any) -> None:  # noqa: ARG002
-            etype, value, tb = exc_tuple or sys.exc_info()
+        def showtraceback(self, exc_tuple: Any = None, *args: Any, **kwargs: Any) -> None:
+            _etype, value, tb = exc_tuple or sys.exc_info()
             if value is None:
                 return
             if tb is not None and value.__traceback__ is None:
                 value = value.with_traceback(tb)
             getattr(self, "_rlgrade_errors", []).append({"output_type": "error", **_exc_info(value)})
 
-        def showsyntaxerror(self, filename: Any = None, running_compiled_code: bool = False) -> None:  # noqa: ARG002
-            etype, value, tb = sys.exc_info()
+        def showsyntaxerror(self, filename: Any = None, running_compiled_code: bool = False) -> None:
+            etype, value, _tb = sys.exc_info()
             if value is not None:
                 info = _exc_info(value)
                 info["traceback"] = [s.rstrip("\n") for s in traceback.format_exception_only(etype, value)]
@@ -469,18 +467,18 @@ def _make_shell(sink: _OutputSink) -> Any:
             self.showsyntaxerror()
 
         def _format_exception_for_storage(self, exception: BaseException, *args: Any, **kwargs: Any
-                                          ) -> dict[str, Any]:  # noqa: ARG002
+                                          ) -> dict[str, Any]:
             # IPython formats every exception of a cell a second time, with its verbose traceback, for the
             # history it keeps (disabled here): half a sandbox's CPU time on notebooks whose test cells
             # fail. What is shown is showtraceback's; the history gets the exception's name and message.
             return {"ename": type(exception).__name__, "evalue": _message(exception), "traceback": []}
 
-        def system(self, cmd: str) -> None:  # noqa: ARG002
+        def system(self, cmd: str) -> None:
             raise RefusedCommand(SHELL_REFUSED)
 
         system_piped = system_raw = system
 
-        def getoutput(self, cmd: str, split: bool = True, depth: int = 0) -> None:  # noqa: ARG002
+        def getoutput(self, cmd: str, split: bool = True, depth: int = 0) -> None:
             raise RefusedCommand(SHELL_REFUSED)
 
         def enable_gui(self, gui: Any = None) -> None:
@@ -592,13 +590,13 @@ def run_stdio_worker(config: dict[str, Any]) -> None:
     os.dup2(devnull, 0)
     os.close(devnull)
     os.dup2(2, 1)
-    sys.stdin = open(os.devnull)  # noqa: SIM115 - the process's stdin for its whole life
-    sys.stdout = open(1, "w", closefd=False)  # noqa: SIM115
+    sys.stdin = open(os.devnull)
+    sys.stdout = open(1, "w", closefd=False)
     _portable_limits(config.get("limits", {}))
     for name in config.get("preload", []):
         try:
             __import__(name)
-        except Exception:  # noqa: BLE001, S110 - a missing module is the notebook's error to report, when it imports it
+        except Exception:  # noqa: S110 - a missing module is the notebook's error to report, when it imports it
             pass
     torch = sys.modules.get("torch")
     if torch is not None:

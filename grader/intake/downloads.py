@@ -67,9 +67,9 @@ from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 from typing import Any
 
-from grader.intake.submissions import Submission
 from grader.core.errors import NotebookError, UsageError
 from grader.course.notebook import file_sha256, sanitize_student_id, unique_ids
+from grader.intake.submissions import Submission
 
 __all__ = [
     "LMS_FORMATS",

@@ -15,7 +15,7 @@ MANIFEST_FORMAT = 1
 
 
 def read_submission_zip(path: Path) -> tuple[str, bytes, dict[str, Any]]:
-    """Open a zip written by :func:`grader.student.submit.submit_notebook`: ``(notebook name, notebook bytes, manifest)``.
+    """Open a zip ``rlgrade submit`` wrote: ``(notebook name, notebook bytes, manifest)``.
 
     Raises:
         NotebookError: If the zip is damaged, has no notebook or manifest, or

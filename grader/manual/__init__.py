@@ -25,7 +25,7 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["GradingConflict", "ManualBook", "extract_answer", "export_csv", "import_csv", "render_answer"]
+__all__ = ["GradingConflict", "ManualBook", "export_csv", "extract_answer", "import_csv", "render_answer"]
 
 
 def __getattr__(name: str) -> Any:

@@ -22,8 +22,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from grader.course.config import ManualPart
 from grader.core.results import MANUAL, CheckResult
+from grader.course.config import ManualPart
 
 __all__ = ["MAX_SOURCE_CHARS", "Answer", "answer_cell_ids", "extract_answer", "failed_result", "marked_cells",
            "pending_result"]

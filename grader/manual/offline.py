@@ -21,10 +21,10 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from grader.course.config import Assignment
 from grader.core.errors import GraderError, UsageError
-from grader.records.manual_store import GradingConflict, ManualBook, RubricItem
 from grader.core.results import write_bytes_atomic
+from grader.course.config import Assignment
+from grader.records.manual_store import GradingConflict, ManualBook, RubricItem
 
 __all__ = ["ImportReport", "export_csv", "import_csv"]
 

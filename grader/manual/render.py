@@ -100,7 +100,7 @@ def math_to_mathml(latex: str, *, display: bool = False) -> str:
         return fallback
     try:
         raw = convert(source, display="block" if display else "inline")
-    except Exception:  # noqa: BLE001 - any parse failure of the student's LaTeX shows the source instead
+    except Exception:
         return fallback
     cleaner = _MathMLCleaner()
     cleaner.feed(raw)

@@ -35,9 +35,9 @@ from typing import Any
 
 import numpy as np
 
-from grader.course.config import Assignment
 from grader.core.errors import ConfigError, NotebookError
 from grader.core.results import SubmissionResult
+from grader.course.config import Assignment
 from grader.course.per_student import data_fingerprint, rendered_fingerprint
 
 __all__ = ["ClassParameters", "ParameterMatch", "class_parameters"]

@@ -59,11 +59,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from grader.course.config import Assignment
 from grader.core.errors import ConfigError, UsageError
-from grader.records.gradebook import Gradebook
-from grader.course.notebook import sanitize_student_id
 from grader.core.results import CheckResult, SubmissionResult, write_bytes_atomic
+from grader.course.config import Assignment
+from grader.course.notebook import sanitize_student_id
+from grader.records.gradebook import Gradebook
 
 __all__ = [
     "CANVAS_COLUMNS",
@@ -152,8 +152,8 @@ def write_grades_csv(book: Gradebook, assignment: Assignment, path: Path) -> Pat
             writer.writerow([*row, "", "", "", *("" for _ in extra)])
             continue
         waiting = {name for name, m in (g.get("manual") or {}).items() if m.get("pending")}
-        row = [("" if manual_columns.get(i) in waiting else cell) for i, cell in enumerate(row)]
-        writer.writerow([*row, _fmt(g["late_days"]), _fmt(g["penalty"]), _fmt(final_score(g)),
+        shown = [("" if manual_columns.get(i) in waiting else cell) for i, cell in enumerate(row)]
+        writer.writerow([*shown, _fmt(g["late_days"]), _fmt(g["penalty"]), _fmt(final_score(g)),
                          *(_fmt(g.get("pending") or 0.0) for _ in extra)])
     write_bytes_atomic(path, out.getvalue().encode("utf-8"))
     return path
@@ -268,7 +268,7 @@ def gradescope_results(result: SubmissionResult, grade: Mapping[str, Any], *,
         output.append(f"Late penalty: {_MINUS}{_num(penalty)} points.")
     return {
         "score": final_score(grade),
-        "execution_time": int(round(result.duration_s)),
+        "execution_time": round(result.duration_s),
         "output": "\n".join(output),
         "output_format": "text",
         "test_output_format": "text",

@@ -362,7 +362,7 @@ def _inert_svg(raw: bytes) -> bool:
     if b"<!" in raw or b"<?xml-stylesheet" in raw:  # DOCTYPE, ENTITY, CDATA: nothing a drawn chart needs
         return False
     try:
-        root = ET.fromstring(raw)
+        root = ET.fromstring(raw)  # noqa: S314 - a check's own SVG, size-capped; expat refuses entity expansion bombs
     except ET.ParseError:
         return False
     if root.tag != _SVG_NS + "svg":

@@ -32,13 +32,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from grader.core import svgcharts
-from grader.course.config import Assignment
 from grader.core.errors import ConfigError
-from grader.outputs.exports import final_score
-from grader.records.gradebook import Gradebook
 from grader.core.results import CheckResult, SubmissionResult, write_bytes_atomic
-from grader.records.scoring import format_duration
+from grader.course.config import Assignment
+from grader.outputs.exports import final_score
 from grader.outputs.similarity import Pair, find_similar, template_code
+from grader.records.gradebook import Gradebook
+from grader.records.scoring import format_duration
 
 if TYPE_CHECKING:
     from grader.outputs.copies import ParameterMatch
@@ -419,7 +419,7 @@ def _late(grades: Mapping[str, Mapping[str, Any]]) -> str:
 
 
 def _histogram(scores: list[float], best: float) -> str:
-    top = best if best > 0 else max(max(scores), 1.0)
+    top = best if best > 0 else max(*scores, 1.0)
     # Whole-point assignments get one bar per score; others ten equal bins.
     integral = float(top).is_integer() and top <= 30
     edges = np.arange(-0.5, top + 1.0, 1.0) if integral else np.linspace(0.0, top, 11)

@@ -49,8 +49,8 @@ __all__ = [
     "Fragment",
     "Pair",
     "collect_solution_code",
-    "fingerprints",
     "find_similar",
+    "fingerprints",
     "normalise",
     "solution_code",
 ]

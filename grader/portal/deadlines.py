@@ -11,9 +11,9 @@ from __future__ import annotations
 import datetime as dt
 from dataclasses import dataclass
 
-from grader.course.config import Assignment
 from grader.core.errors import ConfigError
 from grader.core.results import SubmissionResult
+from grader.course.config import Assignment
 from grader.records.scoring import LatePolicy, apply_late_policy, late_policy, with_late_note
 
 __all__ = ["Schedule", "late_outcome", "schedule"]

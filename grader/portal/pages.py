@@ -24,9 +24,9 @@ import json
 from pathlib import Path
 from typing import Any
 
+from grader.core.results import SubmissionResult, write_bytes_atomic
 from grader.course.config import Assignment
 from grader.outputs.feedback import render_feedback
-from grader.core.results import SubmissionResult, write_bytes_atomic
 
 __all__ = ["VARIANTS", "public_result", "read_executed", "read_page", "render_pages", "visible_points", "with_bar",
            "write_pages"]

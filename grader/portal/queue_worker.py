@@ -43,8 +43,8 @@ from datetime import timedelta
 from pathlib import Path
 from typing import Any
 
-from grader.course.config import Assignment, Course, Limits
 from grader.core.errors import GraderError
+from grader.course.config import Assignment, Course, Limits
 from grader.records.portal_store import Job, PortalStore, iso, now_utc, parse_iso
 
 __all__ = ["GradingService", "WorkerSettings", "choose_workers", "feedback_folder", "grade_job"]
@@ -241,7 +241,7 @@ def _warm_quietly(graders: _Graders, name: str) -> None:
     """Warm one assignment's host while idle; a broken one is reported when an upload needs it."""
     try:
         graders.warm(name)
-    except Exception:  # noqa: BLE001 - never let warming kill the worker: the upload that needs it reports it
+    except Exception:
         graders.drop(name)
 
 

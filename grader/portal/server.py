@@ -19,8 +19,8 @@ from pathlib import Path
 from types import FrameType
 from typing import Any, TextIO
 
-from grader.course.config import Course, find_course
 from grader.core.errors import UsageError
+from grader.course.config import Course, find_course
 from grader.records.locks import server_lock
 
 __all__ = ["CONNECTION_LIMIT", "default_files_dir", "serve"]
@@ -71,10 +71,10 @@ def serve(course: Course | str | os.PathLike[str] | None, db_path: str | os.Path
     require("waitress", "rlgrade serve")
     from waitress import create_server  # noqa: PLC0415
 
-    from grader.records.gradebook import Gradebook  # noqa: PLC0415
     from grader.portal.app import PortalSettings, create_app  # noqa: PLC0415
-    from grader.records.portal_store import PortalStore  # noqa: PLC0415
     from grader.portal.queue_worker import GradingService, WorkerSettings, choose_workers  # noqa: PLC0415
+    from grader.records.gradebook import Gradebook  # noqa: PLC0415
+    from grader.records.portal_store import PortalStore  # noqa: PLC0415
 
     stream = stream or sys.stdout
     course = course if isinstance(course, Course) else find_course(course)

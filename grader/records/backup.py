@@ -156,7 +156,8 @@ def restore(backup_file: Path, db: Path) -> tuple[BackupInfo, Path | None]:
                     src.backup(dst, pages=-1)
                     # Keep the live file in WAL mode, as the gradebook opens it, and drop the backup's own marks.
                     dst.execute("PRAGMA journal_mode = WAL").fetchone()
-                    dst.execute(f"DELETE FROM meta WHERE key IN ({', '.join('?' for _ in _BACKUP_KEYS)})",
+                    marks = ", ".join("?" for _ in _BACKUP_KEYS)  # placeholders only: the keys are bound
+                    dst.execute(f"DELETE FROM meta WHERE key IN ({marks})",  # noqa: S608
                                 _BACKUP_KEYS)
                     dst.commit()
         except sqlite3.Error as exc:

@@ -42,8 +42,8 @@ from types import TracebackType
 from typing import Any, TypeVar
 
 from grader.core.errors import GradebookError
-from grader.records import manual_tables
 from grader.core.results import SubmissionResult, write_bytes_atomic
+from grader.records import manual_tables
 
 SCHEMA_VERSION = 1
 
@@ -727,7 +727,8 @@ def _effective(
     manual: dict[str, dict[str, Any]] = {}
     overridden = False
     pending = 0.0
-    for name, score, max_score, visibility in checks:
+    for name, recorded, max_score, visibility in checks:
+        score = recorded
         override = latest.get((row.student, name))
         if visibility == "manual":
             grading = gradings.get((row.student, name))

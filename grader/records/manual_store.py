@@ -31,14 +31,15 @@ connection, transactions, retries and error messages) on the tables of
 from __future__ import annotations
 
 import json
+import math
 import sqlite3
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
-from grader.course.config import Assignment
 from grader.core.errors import GradebookError, GraderError, UsageError
+from grader.course.config import Assignment
 from grader.records.gradebook import _CURRENT_SQL, Gradebook
 from grader.records.manual_tables import current_gradings
 
@@ -401,7 +402,8 @@ class ManualBook:
             UsageError: an item not in the part's rubric, or a bad adjustment or comment.
         """
         ids = sorted({int(i) for i in item_ids})
-        if not isinstance(adjustment, int | float) or adjustment != adjustment or abs(adjustment) > 1e6:
+        if not isinstance(adjustment, int | float) or (isinstance(adjustment, float) and math.isnan(adjustment)) \
+                or abs(adjustment) > 1e6:
             raise UsageError(f"the point adjustment must be a number, got {adjustment!r}")
         comment = comment.replace("\r\n", "\n").strip()
         if len(comment) > MAX_COMMENT_CHARS:
@@ -515,7 +517,7 @@ class ManualBook:
         now = _iso(self.clock())
 
         def write(conn: sqlite3.Connection) -> int:
-            cur = conn.execute(f"{_CURRENT_SQL} AND student = ?", (assignment, student)).fetchone()  # noqa: S608
+            cur = conn.execute(f"{_CURRENT_SQL} AND student = ?", (assignment, student)).fetchone()
             if cur is None:
                 raise UsageError("You have no graded submission for this assignment, so there is nothing to regrade.")
             row = conn.execute("SELECT visibility FROM check_results WHERE submission_id = ? AND name = ?",
@@ -678,7 +680,7 @@ class ManualBook:
 
     @staticmethod
     def _current_answer_sha(conn: sqlite3.Connection, assignment: str, part: str, student: str) -> str | None:
-        cur = conn.execute(f"{_CURRENT_SQL} AND student = ?", (assignment, student)).fetchone()  # noqa: S608
+        cur = conn.execute(f"{_CURRENT_SQL} AND student = ?", (assignment, student)).fetchone()
         if cur is None:
             return None
         row = conn.execute("SELECT answer_sha256 FROM manual_answers WHERE submission_id = ? AND part = ?",
@@ -696,7 +698,7 @@ def _item_fields(description: str, points: float) -> tuple[str, float]:
         value = float(points)
     except (TypeError, ValueError):
         raise UsageError(f"a rubric item's points must be a number, got {points!r}") from None
-    if value != value or abs(value) > 1e6:
+    if math.isnan(value) or abs(value) > 1e6:
         raise UsageError(f"a rubric item's points must be a finite number, got {points!r}")
     return text, round(value, 6)
 

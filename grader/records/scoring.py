@@ -48,9 +48,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from grader.course.config import Assignment
 from grader.core.errors import ConfigError, UsageError
 from grader.core.results import SubmissionResult
+from grader.course.config import Assignment
 
 __all__ = ["LateOutcome", "LatePolicy", "apply_late_policy", "format_duration", "late_policy", "with_late_note"]
 

@@ -22,14 +22,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from grader.course.config import Assignment
-from grader.outputs.copies import class_parameters
 from grader.core.errors import UsageError
+from grader.core.results import SubmissionResult, write_json_atomic
+from grader.course.config import Assignment
+from grader.intake.submissions import Submission
+from grader.outputs.copies import class_parameters
 from grader.outputs.feedback import write_feedback
 from grader.records.gradebook import Gradebook
-from grader.core.results import SubmissionResult, write_json_atomic
-from grader.intake.submissions import Submission
-
 
 # --------------------------------------------------------------------- parent side
 

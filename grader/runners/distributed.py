@@ -21,8 +21,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from grader.course.config import Assignment
 from grader.core.results import SubmissionResult
+from grader.course.config import Assignment
 
 _local = threading.local()
 
@@ -94,7 +94,7 @@ def run_on_dask(address: str | Any, assignment: Assignment, tasks: list[tuple[An
             key, path, student, sha = futures.pop(fut)
             try:
                 result = fut.result()
-            except Exception as exc:  # noqa: BLE001 - a lost worker must not stop the batch
+            except Exception as exc:
                 result = infrastructure_failure(assignment, student, path, sha,
                                                 f"the Dask task failed: {type(exc).__name__}: {exc}")
             fut.release()

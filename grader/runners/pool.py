@@ -33,8 +33,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from grader.course.config import Assignment
 from grader.core.results import CheckResult, SubmissionResult
+from grader.course.config import Assignment
 
 WATCHDOG_MARGIN_S = 60.0
 START_TIMEOUT_S = 180.0
@@ -66,7 +66,7 @@ def _worker_main(conn: mpc.Connection, parts: list[tuple[Assignment, tuple[Path,
 
     try:
         grader_for(0)
-    except Exception as exc:  # noqa: BLE001 - reported to the parent, which stops the batch with it
+    except Exception as exc:
         conn.send(("fatal", f"{type(exc).__name__}: {exc}"))
         return
     conn.send(("ready", None))
@@ -81,7 +81,7 @@ def _worker_main(conn: mpc.Connection, parts: list[tuple[Assignment, tuple[Path,
         try:
             result = grader_for(part).grade_file(Path(path), student)
             conn.send(("done", (key, result)))
-        except Exception:  # noqa: BLE001 - a grader bug on one submission: report it, go on
+        except Exception:
             conn.send(("crash", (key, traceback.format_exc())))
     for grader in graders.values():
         grader.close()
@@ -239,7 +239,7 @@ class WorkerPool:
             for assignment, forbidden in self.parts:
                 try:
                     grader = AssignmentGrader(assignment, forbidden=forbidden, require_isolation=self.require_isolation)
-                except Exception:  # noqa: BLE001 - each worker then fails the same way and reports it (fatal)
+                except Exception:
                     grader = None
                 self._prepared.append(grader)
             if not linux_sandbox_missing():

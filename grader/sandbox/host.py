@@ -29,8 +29,8 @@ from typing import Any
 
 from grader.core import wire
 from grader.core.budgets import WAIT_SLICE_S, Budget, CpuMeter, Expiry
-from grader.course.config import Limits
 from grader.core.errors import ProtocolError, SandboxError
+from grader.course.config import Limits
 from grader.sandbox.control import recv_message, send_message
 
 SYSTEM_DIRS = ("/usr", "/bin", "/sbin", "/lib", "/lib32", "/lib64", "/libx32", "/etc", "/sys")
@@ -246,7 +246,8 @@ def choose_private_dirs(binds: list[str]) -> tuple[str, str]:
         return not any(b == path or b.startswith(path + "/") or path.startswith(b + "/") for b in binds)
 
     work = next(p for p in ("/home/student", "/rlgrade/student", "/rlgrade-student") if clear(p))
-    tmp = next(p for p in ("/tmp", "/rlgrade/tmp", "/rlgrade-tmp") if clear(p))
+    # Paths inside the sandbox's own mount namespace (a private tmpfs), not this machine's /tmp.
+    tmp = next(p for p in ("/tmp", "/rlgrade/tmp", "/rlgrade-tmp") if clear(p))  # noqa: S108
     return work, tmp
 
 

@@ -31,8 +31,8 @@ import threading
 import uuid
 from typing import Any
 
-from grader.course.config import Limits
 from grader.core.errors import SandboxError
+from grader.course.config import Limits
 from grader.sandbox.host import Isolation, LinuxSandbox, SandboxPolicy, SandboxTimeout, sandbox_env
 
 WINDOWS = sys.platform == "win32"
@@ -105,7 +105,7 @@ class ProcessSandbox(LinuxSandbox):
 
     def __init__(self, host: ProcessHost, sid: str, proc: subprocess.Popen[bytes], limits: Limits, workdir: str,
                  label: str) -> None:
-        assert proc.stdin is not None and proc.stdout is not None and proc.stderr is not None  # noqa: S101 - PIPEs
+        assert proc.stdin is not None and proc.stdout is not None and proc.stderr is not None
         out_fd = os.dup(proc.stderr.fileno())
         proc.stderr.close()
         stdout_fd = os.dup(proc.stdout.fileno())
@@ -129,7 +129,7 @@ class ProcessSandbox(LinuxSandbox):
         if files:
             self.request({"op": "put_files", "files": files}, timeout=60)
 
-    def _recv_some(self, timeout: float, first: bool) -> bytes:  # noqa: ARG002 - no credentials to read
+    def _recv_some(self, timeout: float, first: bool) -> bytes:
         return super()._recv_some(timeout, False)
 
     def _interrupt(self) -> None:
@@ -143,7 +143,8 @@ class ProcessSandbox(LinuxSandbox):
             self.kill_reason = reason
         if self._proc.poll() is None:
             if WINDOWS:
-                subprocess.run(["taskkill", "/F", "/T", "/PID", str(self._proc.pid)], capture_output=True,
+                # Windows's own tool, on its PATH; the argument list is ours.
+                subprocess.run(["taskkill", "/F", "/T", "/PID", str(self._proc.pid)], capture_output=True,  # noqa: S607
                                check=False)
             else:
                 try:
@@ -200,7 +201,7 @@ class ProcessHost:
         else:
             popen_kwargs["start_new_session"] = True
         try:
-            proc = subprocess.Popen(  # noqa: S603 - our own interpreter and module
+            proc = subprocess.Popen(
                 [sys.executable, "-m", "grader.inside.shell", "--stdio", json.dumps(cfg)], stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=workdir, env=env, **popen_kwargs)
         except OSError as exc:

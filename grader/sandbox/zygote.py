@@ -36,7 +36,8 @@ from typing import Any
 from grader.sandbox import linux
 from grader.sandbox.control import recv_message, send_message
 
-ROOT_CANDIDATES = ("/mnt", "/media", "/srv", "/run", "/var/empty", "/opt", "/home", "/tmp")
+# Empty mount points for the sandbox's new root, inside its own mount namespace.
+ROOT_CANDIDATES = ("/mnt", "/media", "/srv", "/run", "/var/empty", "/opt", "/home", "/tmp")  # noqa: S108
 DEVICES = ("null", "zero", "full", "random", "urandom")
 TOP_LEVEL_LINKS = ("bin", "sbin", "lib", "lib32", "lib64", "libx32")
 
@@ -217,8 +218,8 @@ def _worker_main(cfg: dict[str, Any], spawn: dict[str, Any], chan_fd: int, out_f
     if cfg["isolation"] == "namespaces":
         linux.drop_all_capabilities()
     linux.set_no_new_privs()
-    sys.stdout = open(1, "w", closefd=False)  # noqa: SIM115
-    sys.stderr = open(2, "w", closefd=False)  # noqa: SIM115
+    sys.stdout = open(1, "w", closefd=False)
+    sys.stderr = open(2, "w", closefd=False)
     from grader.inside.shell import run_worker  # noqa: PLC0415
 
     run_worker(chan_fd, int(spawn["limits"]["max_output_bytes"]))
@@ -234,7 +235,7 @@ def _init_main(cfg: dict[str, Any], spawn: dict[str, Any], chan_fd: int, out_fd:
     if pid == 0:
         try:
             _worker_main(cfg, spawn, chan_fd, out_fd, workdir)
-        except BaseException:  # noqa: BLE001 - report on the output pipe, then die
+        except BaseException:
             _report_crash(2)
             os._exit(72)
         finally:
@@ -257,7 +258,7 @@ def _child_main(cfg: dict[str, Any], spawn: dict[str, Any], chan_fd: int, out_fd
         linux.unshare(linux.CLONE_NEWUSER | linux.CLONE_NEWNS | linux.CLONE_NEWPID | linux.CLONE_NEWIPC)
         linux.write_id_maps("self", 0, 0, 0, 0)
         size = f"size={int(limits['disk_bytes'])},mode=0700"
-        for path in (cfg["workdir"], cfg["tmpdir"], "/dev/shm"):
+        for path in (cfg["workdir"], cfg["tmpdir"], "/dev/shm"):  # noqa: S108 - the sandbox's own, being emptied
             linux.mount("tmpfs", path, "tmpfs", linux.MS_NOSUID | linux.MS_NODEV, size)
         workdir = cfg["workdir"]
     else:
@@ -283,7 +284,7 @@ def _preload(modules: list[str]) -> dict[str, str]:
         try:
             mod = __import__(name)
             loaded[name] = getattr(mod, "__version__", "")
-        except Exception as exc:  # noqa: BLE001 - report, do not die
+        except Exception as exc:
             loaded[name] = f"failed: {type(exc).__name__}: {exc}"
     if "numpy" in sys.modules:
         # numpy imports numpy.random on first use (16 ms), and every sandbox seeds it before any cell runs.
@@ -304,14 +305,14 @@ def _preload(modules: list[str]) -> dict[str, str]:
             layer(torch.zeros(3, 4)).sum().backward()
             torch.optim.Adam(layer.parameters(), lr=0.01).step()
             loaded["torch warm-up"] = "done"
-        except Exception as exc:  # noqa: BLE001 - report, do not die
+        except Exception as exc:
             loaded["torch warm-up"] = f"failed: {type(exc).__name__}: {exc}"
     if "gymnasium" in sys.modules:
         # The student side plays the grader's trainings ahead in its own copy of the environments
         # (grader.checks.rl.replay): their modules, 0.1 s of imports, once here, not in every sandbox.
         try:
             # What grader.inside.rl_side (sent as text, run as a harness) imports when a protocol starts.
-            import grader.envs.lockstep  # noqa: F401, PLC0415 - needs gymnasium
+            import grader.envs.lockstep  # noqa: PLC0415 - needs gymnasium
             import grader.envs.streams  # noqa: F401, PLC0415
         except Exception as exc:  # report, do not die
             loaded["training helpers"] = f"failed: {type(exc).__name__}: {exc}"
@@ -386,7 +387,7 @@ def zygote_main(cfg: dict[str, Any], control: socket.socket) -> None:
                 os.close(wake_w)
                 signal.signal(signal.SIGCHLD, signal.SIG_DFL)
                 _child_main(cfg, message, chan_fd, out_fd)
-            except BaseException:  # noqa: BLE001 - report on the output pipe
+            except BaseException:
                 _report_crash(out_fd)
             finally:
                 os._exit(71)

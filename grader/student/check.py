@@ -6,11 +6,10 @@ import json
 from pathlib import Path
 from typing import Any
 
-
-from grader.course.config import Course
 from grader.core.errors import GraderError, UsageError
-from grader.engine.grading import AssignmentGrader
 from grader.core.results import SubmissionResult
+from grader.course.config import Course
+from grader.engine.grading import AssignmentGrader
 
 
 def infer_assignment(path: Path, course: Course) -> str:
@@ -142,10 +141,10 @@ def check_in_notebook(question: str | None = None, notebook: str | None = None, 
     """
     import time  # noqa: PLC0415
 
-    from grader.checks.context import CheckContext  # noqa: PLC0415
-    from grader.engine.grading import load_checks, run_check  # noqa: PLC0415
     from grader.boundary.local import LocalStudent  # noqa: PLC0415
+    from grader.checks.context import CheckContext  # noqa: PLC0415
     from grader.core.seeding import SeedPlan  # noqa: PLC0415
+    from grader.engine.grading import load_checks, run_check  # noqa: PLC0415
 
     if notebook is not None:
         result = check_notebook(Path(notebook), course or _course_default(), assignment=assignment,

@@ -42,14 +42,14 @@ from nbclient import NotebookClient
 from nbclient.exceptions import CellExecutionError, CellTimeoutError, DeadKernelError
 from traitlets import default
 
-from grader.course.config import Course
-from grader.intake.submission_zip import MANIFEST_FORMAT, MANIFEST_NAME, read_submission_zip
 from grader.core.errors import GraderError, NotebookError
+from grader.course.config import Course
 from grader.course.notebook import SKIP_TAG, cell_questions, code_cells, read_notebook, sanitize_student_id
-from grader.student.check import infer_assignment
 from grader.course.parameters import notebook_parameters
-from grader.engine.lock_cells import restore_locked_cells
 from grader.course.per_student import render_parameters
+from grader.engine.lock_cells import restore_locked_cells
+from grader.intake.submission_zip import MANIFEST_FORMAT, MANIFEST_NAME, read_submission_zip
+from grader.student.check import infer_assignment
 
 __all__ = ["MANIFEST_NAME", "CellFailure", "Submission", "SubmissionRefused", "read_submission_zip", "submit_notebook"]
 

@@ -27,16 +27,16 @@ from dataclasses import dataclass, field
 from types import FrameType
 from typing import Any
 
-from grader.checks.context import CheckContext
-from grader.course.config import Assignment, CheckSpec
-from grader.core.errors import UsageError
-from grader.engine.grading import LoadedChecks, load_checks, run_check
-from grader.boundary.local import LocalStudent
 from grader.authoring.mutants.operators import _collect, _mutated, _order, _Site
 from grader.authoring.mutants.report import MutantResult, MutationReport
 from grader.authoring.mutants.sources import Source, _quiet, notebook_source, reference_source
+from grader.boundary.local import LocalStudent
+from grader.checks.context import CheckContext
+from grader.core.errors import UsageError
 from grader.core.results import CheckResult
 from grader.core.seeding import SeedPlan
+from grader.course.config import Assignment, CheckSpec
+from grader.engine.grading import LoadedChecks, load_checks, run_check
 
 __all__ = ["SOURCES", "mutation_report"]
 
@@ -114,7 +114,8 @@ class _Session:
     reach: dict[str, set[tuple[str, str]]] = field(default_factory=dict)
     """Declared training check -> the top-level definitions its protocol can reach."""
     variant: Any = None
-    """Per-student parameters the checks see: the common template's (``grader.course.parameters.default_parameters``)."""
+    """Per-student parameters the checks see: the common template's
+    (``grader.course.parameters.default_parameters``)."""
 
     def __post_init__(self) -> None:
         if self.variant is None:

@@ -21,12 +21,12 @@ import shutil
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from grader.course.config import NAME_RE, load_assignment
-from grader.core.errors import UsageError
 from grader.authoring.scaffold.basic import BASIC
 from grader.authoring.scaffold.kind import Kind, fill
 from grader.authoring.scaffold.policy_gradient import POLICY_GRADIENT
 from grader.authoring.scaffold.tabular_rl import TABULAR_RL
+from grader.core.errors import UsageError
+from grader.course.config import NAME_RE, load_assignment
 
 if TYPE_CHECKING:  # imported where notebooks are made: `rlgrade --help` lists the kinds without them
     import nbformat

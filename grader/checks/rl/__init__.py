@@ -20,7 +20,6 @@ calls to the student's side. See ``docs/authoring.md`` (RL checks).
 """
 
 from grader.checks.rl.attempts import Attempt, best_of_attempts, score_thresholds
-from grader.core.step_budget import StepBudget
 from grader.checks.rl.calls import StudentSide, student_error
 from grader.checks.rl.cem import MlpCEM, TabularCEM, WeightsCEM, linear_actions, lockstep_sessions
 from grader.checks.rl.curves import add_curve, learning_curve_png
@@ -33,10 +32,11 @@ from grader.checks.rl.evaluation import (
     greedy_from_probs,
     greedy_from_table,
 )
-from grader.envs.fast import FastEnv, fast_env_pool
 from grader.checks.rl.pg import Reinforce
-from grader.envs.tabular import TabularModel
 from grader.checks.rl.td import TabularTD
+from grader.core.step_budget import StepBudget
+from grader.envs.fast import FastEnv, fast_env_pool
+from grader.envs.tabular import TabularModel
 
 __all__ = [
     "PROTOCOLS", "Attempt", "EvalResult", "FastEnv", "MlpCEM", "PolicyQuery", "Reinforce", "StepBudget", "StudentSide",

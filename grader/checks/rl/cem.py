@@ -26,20 +26,20 @@ from typing import Any
 import numpy as np
 
 from grader.checks.numeric import as_array, as_number, describe, expect_shape
-from grader.core.outcomes import CheckFailed, CheckTimeout
 from grader.checks.rl.attempts import Attempt, score_thresholds
-from grader.core.step_budget import StepBudget
 from grader.checks.rl.calls import StudentSide
 from grader.checks.rl.curves import add_curve
 from grader.checks.rl.evaluation import EvalResult, evaluate_policy, greedy_from_probs, greedy_from_table
-from grader.envs.fast import fast_env_pool, step_all
 from grader.checks.rl.replay import Diverged, SessionReplay, start_playing, with_play_ahead
-from grader.course.training import TabularCEMDeclaration, WeightsCEMDeclaration, MlpCEMDeclaration
-from grader.envs.tabular import TabularModel
-from grader.envs.make import episode_seeds
+from grader.core.outcomes import CheckFailed, CheckTimeout
 from grader.core.seeding import derive_seed
+from grader.core.step_budget import StepBudget
 from grader.core.wire import Ref
+from grader.course.training import MlpCEMDeclaration, TabularCEMDeclaration, WeightsCEMDeclaration
+from grader.envs.fast import fast_env_pool, step_all
 from grader.envs.lockstep import checked_probabilities, lockstep_sessions, sample_actions
+from grader.envs.make import episode_seeds
+from grader.envs.tabular import TabularModel
 
 __all__ = ["MlpCEM", "TabularCEM", "WeightsCEM", "linear_actions"]
 
@@ -86,7 +86,7 @@ def _in_training(where: str, exc: CheckFailed) -> CheckFailed:
 
 
 class TabularCEM(TabularCEMDeclaration):
-    """Tabular CEM on a discrete environment with the student's four functions (see the module docstring). (the training, for its declaration in ``assignment.toml``)."""
+    """How the grader trains and scores the protocol :class:`~grader.course.training.TabularCEMDeclaration` declares."""
 
     def _sessions(self, model: TabularModel | None, envs: Any, policy: np.ndarray, seeds: list[int],
                   rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -191,9 +191,9 @@ def linear_actions(weights: np.ndarray, observations: np.ndarray) -> np.ndarray:
 
 
 class WeightsCEM(WeightsCEMDeclaration):
-    """CEM over the weights of a linear two-action policy with the student's ``cem_update`` (module docstring). (the training, for its declaration in ``assignment.toml``)."""
+    """How the grader trains and scores the protocol :class:`~grader.course.training.WeightsCEMDeclaration` declares."""
 
-    def attempt(self, ctx: Any, side: StudentSide, seed: int, number: int = 1) -> Attempt:  # noqa: ARG002
+    def attempt(self, ctx: Any, side: StudentSide, seed: int, number: int = 1) -> Attempt:
         ctx.student.seed(seed)
         envs = fast_env_pool(self.env, self.population, self.env_kwargs)
         dim = int(envs[0].observation_space.shape[0]) + 1
@@ -266,7 +266,7 @@ def _linear_rollouts(ctx: Any, envs: list[Any], seeds: Sequence[int], weights: n
 
 
 class MlpCEM(MlpCEMDeclaration):
-    """Approximate CEM with the student's agent class: ``predict_probs`` and ``partial_fit`` (module docstring). (the training, for its declaration in ``assignment.toml``)."""
+    """How the grader trains and scores the protocol :class:`~grader.course.training.MlpCEMDeclaration` declares."""
 
     def attempt(self, ctx: Any, side: StudentSide, seed: int, number: int = 1) -> Attempt:
         return with_play_ahead(ctx, seed, self.play_ahead, lambda ahead: self._attempt(ctx, side, seed, ahead=ahead))

@@ -31,12 +31,12 @@ import dataclasses
 import itertools
 from typing import Any
 
-from grader.core.outcomes import MissingName, Partial
 from grader.checks.rl.attempts import best_of_attempts
 from grader.checks.rl.calls import StudentSide
 from grader.checks.rl.cem import MlpCEM, TabularCEM, WeightsCEM
 from grader.checks.rl.pg import Reinforce
 from grader.checks.rl.td import TabularTD
+from grader.core.outcomes import MissingName, Partial
 from grader.course.training import declaration_from_table
 
 __all__ = ["PROTOCOLS", "declared_check", "implementation", "protocol_from_table", "train"]

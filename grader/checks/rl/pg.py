@@ -26,24 +26,24 @@ from typing import Any
 
 import numpy as np
 
-from grader.core.outcomes import CheckFailed, Partial
 from grader.checks.rl.attempts import Attempt, score_thresholds
-from grader.core.step_budget import StepBudget
 from grader.checks.rl.calls import StudentSide
 from grader.checks.rl.curves import add_curve
 from grader.checks.rl.evaluation import evaluate_policy, greedy_from_probs
-from grader.envs.fast import CartPoleBatch, fast_env_pool, step_all
 from grader.checks.rl.replay import SessionReplay, start_playing, with_play_ahead
-from grader.course.training import ReinforceDeclaration
-from grader.envs.make import validate_actions
+from grader.core.outcomes import CheckFailed, Partial
 from grader.core.seeding import derive_seed
+from grader.core.step_budget import StepBudget
 from grader.core.wire import Ref
+from grader.course.training import ReinforceDeclaration
+from grader.envs.fast import CartPoleBatch, fast_env_pool, step_all
+from grader.envs.make import validate_actions
 
 __all__ = ["Reinforce"]
 
 
 class Reinforce(ReinforceDeclaration):
-    """REINFORCE with the student's losses (see the module docstring). (the training, for its declaration in ``assignment.toml``)."""
+    """How the grader trains and scores the protocol :class:`~grader.course.training.ReinforceDeclaration` declares."""
 
     def _rollout(self, ctx: Any, side: StudentSide, envs: list[Any], seeds: list[int], budget: StepBudget,
                  trained: int, ahead: bool) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:

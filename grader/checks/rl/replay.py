@@ -7,7 +7,8 @@ same steps in its own environments, compares them, and validates and counts ever
 trip's. The training the grader records is its own and equals the step-by-step one call for call.
 
 This module holds what the protocols (``tabular_td``, ``mlp_cem``, ``reinforce``) share:
-(the ``play_ahead`` setting: :func:`grader.course.training.play_ahead_field`), :func:`with_play_ahead` (when to play ahead,
+the ``play_ahead`` setting (:func:`grader.course.training.play_ahead_field`), :func:`with_play_ahead` (when
+to play ahead,
 and the step-by-step training again when a transcript disagrees: :class:`Diverged`),
 :func:`start_playing` (the student side's copy of the environments) and :class:`SessionReplay`, the
 replay of a batch of episodes played by ``_play_sessions`` in :mod:`grader.inside.rl_side`

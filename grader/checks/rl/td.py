@@ -32,18 +32,18 @@ from typing import Any
 
 import numpy as np
 
-from grader.core.outcomes import CheckFailed, CheckTimeout
 from grader.checks.rl.attempts import Attempt, score_thresholds
-from grader.core.step_budget import StepBudget
 from grader.checks.rl.calls import StudentSide, student_error
 from grader.checks.rl.curves import add_curve
 from grader.checks.rl.evaluation import evaluate_policy, greedy_from_table
-from grader.envs.fast import fast_env_pool
 from grader.checks.rl.replay import Diverged, start_playing, with_play_ahead
-from grader.course.training import TabularTDDeclaration
-from grader.envs.streams import EpisodeStreams
+from grader.core.outcomes import CheckFailed, CheckTimeout
 from grader.core.seeding import derive_seed
+from grader.core.step_budget import StepBudget
 from grader.core.wire import Ref
+from grader.course.training import TabularTDDeclaration
+from grader.envs.fast import fast_env_pool
+from grader.envs.streams import EpisodeStreams
 
 __all__ = ["PLAY_AHEAD_ENV_STEPS", "TabularTD"]
 
@@ -52,7 +52,7 @@ PLAY_AHEAD_ENV_STEPS = 2000
 
 
 class TabularTD(TabularTDDeclaration):
-    """Training of a tabular TD agent class in the grader's environments (see the module docstring). (the training, for its declaration in ``assignment.toml``)."""
+    """How the grader trains and scores the protocol :class:`~grader.course.training.TabularTDDeclaration` declares."""
 
     def attempt(self, ctx: Any, side: StudentSide, seed: int, number: int = 1) -> Attempt:
         """Train from ``seed``, evaluate, score."""

@@ -28,14 +28,14 @@ from typing import Any
 from flask import Blueprint, Flask, abort, flash, g, redirect, render_template, request, session, url_for
 from markupsafe import Markup
 
-from grader.course.config import Assignment, ManualPart
 from grader.core.errors import GraderError, NotebookError, UsageError
-from grader.outputs.feedback import render_feedback
+from grader.course.config import Assignment, ManualPart
 from grader.manual.answers import marked_cells
 from grader.manual.render import render_answer, render_cell
-from grader.records.manual_store import AnswerRow, GradingConflict, ManualBook
+from grader.outputs.feedback import render_feedback
 from grader.portal.auth import staff_only
 from grader.portal.context import portal
+from grader.records.manual_store import AnswerRow, GradingConflict, ManualBook
 
 bp = Blueprint("manual", __name__, url_prefix="/staff/assignments/<name>/manual")
 
@@ -360,7 +360,7 @@ def live_feedback(sub: Any, assignment: Assignment, *, staff: bool, released: bo
             manual = {}
         by_name = {t.name: t for t in result.tests}
         scores = {n: s for n, s in grade["checks"].items()
-                  if n in by_name and (by_name[n].manual and n not in manual and not grade["manual"][n]["pending"]
-                                       or not by_name[n].manual and abs(s - by_name[n].score) > 1e-9)}
+                  if n in by_name and ((by_name[n].manual and n not in manual and not grade["manual"][n]["pending"])
+                                       or (not by_name[n].manual and abs(s - by_name[n].score) > 1e-9))}
     return render_feedback(result, title=assignment.title, questions=[(q.id, q.title) for q in assignment.questions],
                            show_hidden_details=staff, manual=manual, scores=scores)

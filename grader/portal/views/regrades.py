@@ -20,9 +20,9 @@ from markupsafe import Markup
 
 from grader.core.errors import GraderError
 from grader.manual.render import render_answer
-from grader.records.manual_store import ManualBook
 from grader.portal.auth import signed_in, staff_only
 from grader.portal.context import portal
+from grader.records.manual_store import ManualBook
 
 bp = Blueprint("regrades", __name__)
 

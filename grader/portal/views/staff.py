@@ -12,15 +12,15 @@ from typing import Any
 
 from flask import Blueprint, Response, abort, flash, g, redirect, render_template, request, send_file, url_for
 
-from grader.course.config import Assignment
 from grader.core.errors import GraderError, NotebookError
+from grader.course.config import Assignment
 from grader.outputs.feedback import render_feedback
 from grader.portal.auth import staff_only
 from grader.portal.context import FEEDBACK_CSP, portal
-from grader.portal.views.manual import live_feedback
 from grader.portal.pages import read_page, with_bar
-from grader.portal.views.student import STATE_LABELS, status_of
 from grader.portal.queue_worker import feedback_folder
+from grader.portal.views.manual import live_feedback
+from grader.portal.views.student import STATE_LABELS, status_of
 
 bp = Blueprint("staff", __name__, url_prefix="/staff")
 

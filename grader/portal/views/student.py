@@ -12,16 +12,16 @@ from typing import Any
 
 from flask import Blueprint, Response, abort, g, redirect, render_template, request, url_for
 
-from grader.course.config import Assignment
 from grader.core.errors import NotebookError
-from grader.outputs.feedback import render_feedback
+from grader.course.config import Assignment
 from grader.course.notebook import read_notebook_bytes, sanitize_student_id
+from grader.outputs.feedback import render_feedback
 from grader.portal.auth import signed_in
 from grader.portal.context import FEEDBACK_CSP, portal
-from grader.portal.views.manual import live_feedback
 from grader.portal.pages import public_result, read_page, with_bar
-from grader.records.portal_store import PortalSubmission, RateLimited, now_utc
 from grader.portal.queue_worker import feedback_folder
+from grader.portal.views.manual import live_feedback
+from grader.records.portal_store import PortalSubmission, RateLimited, now_utc
 
 bp = Blueprint("student", __name__)
 
