@@ -15,7 +15,7 @@ import sys
 import warnings
 from types import ModuleType
 
-REMOVED_IN = "0.2"
+REMOVED_IN = "0.3"
 
 MOVED: dict[str, str] = {
     "grader.backup": "grader.records.backup",

@@ -22,7 +22,7 @@ a token is shown once, when it is issued.
 ...     token = store.add_user("ana", "Ana", "ana@example.edu", "student")
 ...     sid = store.enqueue("hw1", "ana", "hw1.ipynb", b"{}", max_per_hour=6)
 ...     job = store.claim("worker-1")
-...     (store.user_by_token(token).id, job.id == sid, store.submission(sid).state)
+...     (store.user_by_token(token).id, job.submission.id == sid, store.submission(sid).state)
 ...     store.close()
 ('ana', True, 'running')
 """
