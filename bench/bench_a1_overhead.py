@@ -22,11 +22,11 @@ import statistics
 import time
 from pathlib import Path
 
+from grader.boundary.local import LocalStudent, namespace_of_notebook
 from grader.checks.context import CheckContext
+from grader.core.seeding import SeedPlan
 from grader.course.config import find_course
 from grader.engine.grading import AssignmentGrader, load_checks, run_check
-from grader.boundary.local import LocalStudent, namespace_of_notebook
-from grader.core.seeding import SeedPlan
 
 
 def grade_in_process(assignment, checks, notebook: Path) -> float:

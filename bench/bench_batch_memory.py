@@ -21,10 +21,9 @@ import threading
 import time
 from pathlib import Path
 
-from grader.runners.batch import BatchGrader, default_workers
-
-from grader.intake.submissions import collect_submissions
 from grader.course.config import find_course
+from grader.intake.submissions import collect_submissions
+from grader.runners.batch import BatchGrader, default_workers
 
 
 def rss(pid: int) -> int:

@@ -50,7 +50,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=100)
     args = parser.parse_args()
     local_ns: dict = {}
-    exec(POLICY_CODE, local_ns)  # noqa: S102 - the benchmark's own policy
+    exec(POLICY_CODE, local_ns)
     with SandboxHost(SandboxPolicy(preload=("numpy", "torch"))) as host:
         box = host.spawn(Limits())
         reply = box.request({"op": "run_cell", "code": POLICY_CODE, "label": "1"}, timeout=120)

@@ -20,14 +20,14 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_workers import make_batch  # noqa: E402
+from bench_workers import make_batch
 
-from grader.runners.batch import BatchGrader
 from grader.course.config import find_course
+from grader.runners.batch import BatchGrader
 
 
 def main() -> None:
-    import distributed  # noqa: PLC0415
+    import distributed
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--assignment", default="a1_math")

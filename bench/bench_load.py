@@ -22,8 +22,8 @@ import sys
 import time
 from typing import Any
 
-from grader.core.budgets import Budget, CpuMeter
 from grader.checks.context import CheckContext
+from grader.core.budgets import Budget, CpuMeter
 from grader.course.config import CheckSpec, find_course
 from grader.engine.grading import AssignmentGrader
 

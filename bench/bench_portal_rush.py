@@ -193,7 +193,7 @@ class Client:
         return self.request("GET", path)
 
     def post_form(self, path: str, fields: dict[str, str]) -> tuple[int, dict[str, str], bytes]:
-        from urllib.parse import urlencode  # noqa: PLC0415
+        from urllib.parse import urlencode
 
         return self.request("POST", path, urlencode({"csrf_token": self.csrf, **fields}).encode(),
                             {"Content-Type": "application/x-www-form-urlencoded"})
@@ -353,7 +353,7 @@ def pct(values: list[float], q: float) -> float:
 
 
 def run_rush(args: argparse.Namespace, course: Path, tmp: Path, books: dict[str, bytes]) -> dict[str, float]:
-    from grader.records.portal_store import PortalStore, iso, now_utc  # noqa: PLC0415
+    from grader.records.portal_store import PortalStore, iso, now_utc
 
     db = tmp / "rush.db"
     with PortalStore(db) as store:
@@ -456,8 +456,8 @@ def run_batch(course: Path, subs_dir: Path, out: Path, n: int) -> float:
 
 def fill_gradebook(db: Path, course: Path, size: int, template_db: Path) -> str:
     """``size`` students, each with one portal upload (graded) and one real result copied from the rush."""
-    from grader.records.gradebook import Gradebook  # noqa: PLC0415
-    from grader.records.portal_store import PortalStore  # noqa: PLC0415
+    from grader.records.gradebook import Gradebook
+    from grader.records.portal_store import PortalStore
 
     with Gradebook(template_db) as src:
         row = src.current(ASSIGNMENT)[0]

@@ -40,11 +40,11 @@ CHECK = "qlearning_taxi"
 
 def in_process() -> Callable[[], tuple[float, str]]:
     """A function that runs the check once in process: its time and output."""
+    from grader.boundary.local import LocalStudent, namespace_of_notebook
     from grader.checks.context import CheckContext
+    from grader.core.seeding import SeedPlan
     from grader.course.config import Course
     from grader.engine.grading import load_checks, run_check
-    from grader.boundary.local import LocalStudent, namespace_of_notebook
-    from grader.core.seeding import SeedPlan
 
     course = Course(ROOT)
     a2 = course.load("a2_cem_qlearning")
@@ -53,7 +53,8 @@ def in_process() -> Callable[[], tuple[float, str]]:
     spec = a2.check(CHECK)
 
     def once() -> tuple[float, str]:
-        ctx = CheckContext(spec=spec, student=LocalStudent(ns), seed=SeedPlan(a2.seed, a2.name, "full_marks").check(CHECK),
+        ctx = CheckContext(spec=spec, student=LocalStudent(ns),
+                           seed=SeedPlan(a2.seed, a2.name, "full_marks").check(CHECK),
                            assignment=a2.name, deadline=time.monotonic() + 600, data_dir=a2.public_dir)
         started = time.perf_counter()
         result = run_check(spec, checks.functions[CHECK], ctx)
@@ -83,7 +84,8 @@ def through_sandbox(only: set[str] | None) -> Iterator[Callable[[], tuple[float,
             test = next(t for t in result.tests if t.name == CHECK)
             assert test.status == "passed", test.output
             if only is None:
-                assert result.score == result.max_score, [(t.name, t.output) for t in result.tests if t.score < t.max_score]
+                assert result.score == result.max_score, \
+                    [(t.name, t.output) for t in result.tests if t.score < t.max_score]
             return test.duration_s, total, test.output
 
         yield once
@@ -157,7 +159,8 @@ def main() -> None:
                                capture_output=True)
                 shutil.rmtree(old, ignore_errors=True)
         print(f"a2 + a3 example batches (rlgrade demo), median of {args.rounds} alternating rounds: "
-              f"{args.baseline}: {before:.0f} s, this checkout: {after:.0f} s, ratio {after / before:.2f} (goal <= 0.70)")
+              f"{args.baseline}: {before:.0f} s, this checkout: {after:.0f} s, "
+              f"ratio {after / before:.2f} (goal <= 0.70)")
         print(f"  runs {args.baseline}: {', '.join(f'{w:.0f}' for w in befores)} s; "
               f"this checkout: {', '.join(f'{w:.0f}' for w in afters)} s")
         print(f"  scores {args.baseline}: {scores_before}")

@@ -49,9 +49,9 @@ from pathlib import Path
 import nbformat
 from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
 
+from grader.authoring.nbgrader_import import import_nbgrader
 from grader.course.config import Course
 from grader.engine.grading import AssignmentGrader
-from grader.authoring.nbgrader_import import import_nbgrader
 
 NBGRADER_VERSION = "0.9.6"
 DEFAULT_VENV = Path.home() / ".cache" / "rlgrade-bench" / "nbgrader-venv"

@@ -18,10 +18,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from grader.runners.batch import BatchGrader
-
-from grader.intake.submissions import collect_submissions
 from grader.course.config import find_course
+from grader.intake.submissions import collect_submissions
+from grader.runners.batch import BatchGrader
 
 
 def make_batch(assignment, n: int, where: Path) -> list:

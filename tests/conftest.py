@@ -208,7 +208,7 @@ def _probe_unprivileged(candidate: UnprivilegedPython) -> str:
     try:
         proc = subprocess.run(["setpriv", f"--reuid={NOBODY}", f"--regid={NOBODY}", "--clear-groups",
                                candidate.python, "-c", code], capture_output=True, text=True, timeout=120,
-                              env=candidate.env, cwd="/")
+                              env=candidate.env, cwd="/", check=False)
     except (OSError, subprocess.TimeoutExpired) as exc:
         return str(exc)
     return "" if proc.returncode == 0 else (proc.stderr.strip().splitlines() or ["no output"])[-1]

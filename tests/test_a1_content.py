@@ -21,8 +21,8 @@ import numpy as np
 import pytest
 
 from grader.checks import CheckContext, CheckFailed, MissingName, Partial, StudentCodeError, StudentProxy
-from grader.course.config import Assignment, CheckSpec, load_assignment
 from grader.core.wire import decode_frame_bytes, encode_frame
+from grader.course.config import Assignment, CheckSpec, load_assignment
 
 ROOT = Path(__file__).resolve().parent.parent
 PUBLIC = ROOT / "assignments" / "a1_math"
@@ -110,7 +110,8 @@ def _run_cell(source: str, ns: dict[str, Any], label: str) -> None:
 
 def run_check(spec: CheckSpec, proxy: StudentProxy, seed: int = 123,
               variant: dict[str, Any] | None = None) -> tuple[float, str]:
-    """The fraction of ``spec``'s points ``proxy`` earns against ``variant`` (default: the template's), and the message."""
+    """The fraction of ``spec``'s points ``proxy`` earns against ``variant`` (default: the template's),
+    and the message."""
     from grader.course.parameters import Parameters
 
     module = HIDDEN_CHECKS if spec.hidden else PUBLIC_CHECKS
@@ -552,7 +553,8 @@ def test_assignment_totals() -> None:
         points[part.question] += part.points
     assert all(p == 10.0 for p in points.values())
     # 4b is written, graded by a TA: 4 of question 4's points, with a rubric that can give them all.
-    assert [(m.name, m.question, m.points) for m in ASSIGNMENT.manual] == [("q4_justification", "q4_markov_property", 4)]
+    assert [(m.name, m.question, m.points) for m in ASSIGNMENT.manual] == \
+        [("q4_justification", "q4_markov_property", 4)]
     assert sum(i.points for i in ASSIGNMENT.manual[0].rubric if i.points > 0) == 4
     for _question, checks in ASSIGNMENT.questions_with_checks():
         assert {c.visibility for c in checks} == {"visible", "hidden"}

@@ -22,12 +22,12 @@ import numpy as np
 import pytest
 import torch
 
-from grader.checks.context import CheckContext
-from grader.course.config import Assignment, load_assignment
-from grader.engine.grading import LoadedChecks, load_checks, run_check
 from grader.boundary.local import LocalStudent
+from grader.checks.context import CheckContext
 from grader.core.results import CheckResult
 from grader.core.seeding import SeedPlan, derive_seed
+from grader.course.config import Assignment, load_assignment
+from grader.engine.grading import LoadedChecks, load_checks, run_check
 
 ROOT = Path(__file__).resolve().parent.parent
 PUBLIC = ROOT / "assignments" / "a3_policy_gradient"
@@ -184,8 +184,9 @@ def test_public_pins_match_the_reference() -> None:
         if isinstance(pinned[key], dict):
             assert pinned[key].keys() == computed[key].keys()
             for sub in pinned[key]:
-                np.testing.assert_allclose(pinned[key][sub], computed[key][sub], rtol=1e-9, atol=1e-12,
-                                           err_msg="run reference_solutions/a3_policy_gradient/public_values.py --write")
+                np.testing.assert_allclose(
+                    pinned[key][sub], computed[key][sub], rtol=1e-9, atol=1e-12,
+                    err_msg="run reference_solutions/a3_policy_gradient/public_values.py --write")
         else:
             np.testing.assert_allclose(pinned[key], computed[key], rtol=1e-9, atol=1e-12)
     for hints, values in ((PUBLIC_CHECKS.LOSS_HINTS, pinned["loss"]), (PUBLIC_CHECKS.ENTROPY_HINTS, pinned["entropy"])):
@@ -352,8 +353,10 @@ def _scripted_student(good: bool) -> LocalStudent:
 
 def _run_protocol(student: LocalStudent, seed: int, protocol: Any) -> Any:
     """One attempt of the REINFORCE protocol (``grader.checks.rl.Reinforce``), as the learning check runs it."""
-    from grader.checks.rl import StudentSide  # noqa: PLC0415
+    from grader.checks.rl import StudentSide
+    from grader.checks.rl.declare import implementation
 
+    protocol = implementation(protocol)  # assignment.toml gives the declaration; the training is the grader's
     spec = ASSIGNMENT.check("q6_reinforce_learns")
     ctx = CheckContext(spec=spec, student=student, seed=seed, assignment=ASSIGNMENT.name,
                        deadline=time.monotonic() + 120, data_dir=ASSIGNMENT.public_dir)
@@ -371,7 +374,7 @@ def _updates_seen(student: LocalStudent, seed: int, lr: float) -> float:
 
 
 def _protocol(**changes: Any) -> Any:
-    import dataclasses  # noqa: PLC0415
+    import dataclasses
 
     return dataclasses.replace(ASSIGNMENT.check("q6_reinforce_learns").training, **changes)
 
@@ -526,7 +529,9 @@ def test_reinforce_sessions_played_in_changed_environments_are_caught(monkeypatc
 
     from conftest import shift_student_side_environments
 
-    protocol = dataclasses.replace(ASSIGNMENT.check("q6_reinforce_learns").training, max_episodes=120,
+    from grader.checks.rl.declare import implementation
+
+    protocol = dataclasses.replace(implementation(ASSIGNMENT.check("q6_reinforce_learns").training), max_episodes=120,
                                    eval_episodes=5)
 
     logged: list[str] = []

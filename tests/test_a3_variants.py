@@ -20,12 +20,12 @@ from types import ModuleType
 import pytest
 import torch
 
-from grader.checks.context import CheckContext
-from grader.course.config import load_assignment
-from grader.engine.grading import load_checks, run_check
 from grader.boundary.local import LocalStudent
+from grader.checks.context import CheckContext
 from grader.core.results import CheckResult
 from grader.core.seeding import SeedPlan
+from grader.course.config import load_assignment
+from grader.engine.grading import load_checks, run_check
 
 ROOT = Path(__file__).resolve().parent.parent
 PUBLIC = ROOT / "assignments" / "a3_policy_gradient"

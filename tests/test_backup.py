@@ -9,13 +9,13 @@ import time
 from pathlib import Path
 
 import pytest
-
 from conftest import build_course, make_notebook
-from grader.records.backup import backup, describe, restore
-from grader.core.errors import GradebookError, UsageError
-from grader.records.gradebook import Gradebook
-from grader.core.results import CheckResult, SubmissionResult
 from test_cli import rlgrade
+
+from grader.core.errors import GradebookError, UsageError
+from grader.core.results import CheckResult, SubmissionResult
+from grader.records.backup import backup, describe, restore
+from grader.records.gradebook import Gradebook
 
 
 def _small_gradebook(db: Path) -> None:
@@ -125,7 +125,7 @@ def test_backup_during_a_rush_then_restore_finds_every_graded_submission_and_ove
         conn.close()
 
     copy, graded, known = mid_rush[0]
-    code, out, err = rlgrade("restore", str(copy), str(db))
+    code, _out, err = rlgrade("restore", str(copy), str(db))
     assert code == 0, err
     with PortalStore(db) as store:
         store.requeue_running(reason="restored")  # as `rlgrade serve` does on start

@@ -11,13 +11,13 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-
 from conftest import build_course, make_notebook
-from grader.runners.batch import BatchGrader, BatchSummary
-from grader.intake.submissions import Submission, collect_submissions
-from grader.course.config import Assignment, Course
+
 from grader.core.errors import UsageError
+from grader.course.config import Assignment, Course
+from grader.intake.submissions import Submission, collect_submissions
 from grader.records.gradebook import Gradebook
+from grader.runners.batch import BatchGrader, BatchSummary
 
 RIGHT_ADD = "def add(a, b):\n    return a + b"
 EXPECTED = {"alice": (4.0, "graded"), "bob": (0.0, "graded"), "carol": (3.0, "graded"), "dave": (0.0, "failed")}
@@ -220,8 +220,9 @@ def test_submission_ids_are_file_names(tmp_path: Path, assignment: Assignment) -
 def test_submit_zips_are_graded_as_their_students_with_the_intakes_notes(tmp_path: Path,
                                                                           assignment: Assignment) -> None:
     """A TA's folder of `rlgrade submit` zips: ids from the manifests; a damaged zip is that student's result."""
-    from grader.intake.downloads import collect
     from test_intake import make_zip, submit_zip
+
+    from grader.intake.downloads import collect
 
     uploads = tmp_path / "uploads"
     uploads.mkdir()
@@ -243,7 +244,7 @@ def test_submit_zips_are_graded_as_their_students_with_the_intakes_notes(tmp_pat
 def test_batch_workers_are_forked_from_the_batch_before_it_starts_a_thread(
         tmp_path: Path, assignment: Assignment, subs: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """The pool starts before the batch's own thread (output imports), so on Linux its workers are forked."""
-    import grader.runners.pool  # noqa: PLC0415
+    import grader.runners.pool
 
     if threading.active_count() > 1:
         pytest.skip(f"another test left {threading.active_count() - 1} thread(s) running in this process")
@@ -262,7 +263,7 @@ def test_batch_workers_are_forked_from_the_batch_before_it_starts_a_thread(
 
 
 def test_workers_are_spawned_beside_another_thread() -> None:
-    from grader.runners.pool import start_method  # noqa: PLC0415
+    from grader.runners.pool import start_method
 
     stop = threading.Event()
     other = threading.Thread(target=stop.wait)
@@ -277,7 +278,7 @@ def test_workers_are_spawned_beside_another_thread() -> None:
 def test_spawned_workers_grade_as_forked_ones(tmp_path: Path, assignment: Assignment, subs: Path,
                                               first_run: tuple[Path, BatchSummary, list],
                                               monkeypatch: pytest.MonkeyPatch) -> None:
-    import grader.runners.pool  # noqa: PLC0415
+    import grader.runners.pool
 
     monkeypatch.setattr(grader.runners.pool, "start_method", lambda: "spawn")
     spawned = BatchGrader(assignment, tmp_path / "out", workers=2).run(collect_submissions([subs]))
@@ -292,7 +293,7 @@ def test_spawned_workers_grade_as_forked_ones(tmp_path: Path, assignment: Assign
 
 def test_the_next_submission_goes_out_before_a_result_is_handed_over(assignment: Assignment, subs: Path) -> None:
     """While the batch stores one result (feedback page, gradebook), the worker already grades the next."""
-    from grader.runners.pool import WorkerPool  # noqa: PLC0415
+    from grader.runners.pool import WorkerPool
 
     files = sorted(subs.glob("*.ipynb"))[:3]
     pool = WorkerPool(assignment, 1, forbidden=(subs.resolve(),), require_isolation=True)
@@ -303,8 +304,8 @@ def test_the_next_submission_goes_out_before_a_result_is_handed_over(assignment:
 def test_batches_of_two_assignments_share_one_pool_and_grade_as_alone(
         tmp_path: Path, assignment: Assignment, subs: Path, first_run: tuple[Path, BatchSummary, list],
         monkeypatch: pytest.MonkeyPatch) -> None:
-    import grader.runners.pool  # noqa: PLC0415
-    from grader.runners.batch import grade_batches  # noqa: PLC0415
+    import grader.runners.pool
+    from grader.runners.batch import grade_batches
 
     pools: list[int] = []
     real_init = grader.runners.pool.WorkerPool.__init__
@@ -339,9 +340,9 @@ def test_batches_of_two_assignments_share_one_pool_and_grade_as_alone(
 
 def test_the_live_progress_bar_starts_its_thread_only_once_grading_starts() -> None:
     """Its refresh thread must not exist when the batch forks its workers (after the skips, before 'start')."""
-    import io  # noqa: PLC0415
+    import io
 
-    from grader.runners.progress import Progress  # noqa: PLC0415
+    from grader.runners.progress import Progress
 
     class Terminal(io.StringIO):
         def isatty(self) -> bool:

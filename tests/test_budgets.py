@@ -24,8 +24,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-
 from conftest import NOBODY, REPO, build_course, make_notebook
+
 from grader.core import budgets
 from grader.core.budgets import Budget, CpuMeter
 from grader.course.config import Assignment, Course

@@ -15,7 +15,6 @@ from typing import Any
 import numpy as np
 import pytest
 
-from grader.core import wire
 from grader.checks import (
     CheckContext,
     CheckFailed,
@@ -32,8 +31,9 @@ from grader.checks import (
     expect_equivalent,
     expect_shape,
 )
-from grader.course.config import CheckSpec
+from grader.core import wire
 from grader.core.wire import Opaque
+from grader.course.config import CheckSpec
 
 
 def _wire(value: Any) -> Any:

@@ -10,10 +10,10 @@ from contextlib import redirect_stderr, redirect_stdout
 from pathlib import Path
 
 import pytest
+from conftest import SOLUTION_CELLS, build_course, make_notebook
 from rich.console import Console
 
 import grader.cli as cli
-from conftest import SOLUTION_CELLS, build_course, make_notebook
 from grader.authoring.strip_solutions import write_template
 
 RIGHT_ADD = "def add(a, b):\n    return a + b"
@@ -79,7 +79,7 @@ EXPECTED = {"alice": ("4", "graded", "1", "2", "1"), "bob": ("0", "graded", "0",
 @pytest.mark.slow
 
 def test_grade_writes_every_output(graded: tuple[Path, int, str, str]) -> None:
-    out, code, stdout, stderr = graded
+    out, code, _stdout, stderr = graded
     assert code == 0, stderr
     for student in EXPECTED:
         assert (out / "results" / f"{student}.json").is_file()
@@ -272,7 +272,8 @@ def test_check_runs_only_public_checks(trapped: tuple[Path, Path], tmp_path: Pat
     assert not marker.exists(), marker.read_text() if marker.exists() else ""
     assert "expected 42, got 41" in stdout
     assert "bad [/] value [b]: q[s][a]" in stdout  # the student's text, not rich markup
-    assert "0 of 2 public checks pass" in stdout and "Hidden checks run when the course grades your submission" in stdout
+    assert "0 of 2 public checks pass" in stdout
+    assert "Hidden checks run when the course grades your submission" in stdout
 
 @pytest.mark.slow
 
@@ -363,7 +364,8 @@ def test_course_is_accepted_after_every_command(tmp_path: Path) -> None:
 def test_roster_import_takes_course_after_the_command(course: Path, tmp_path: Path) -> None:
     roster = tmp_path / "roster.csv"
     roster.write_text("student_id,name,email\nana,Ana,ana@example.edu\n")
-    code, out, err = rlgrade("roster", "import", str(roster), "--db", str(tmp_path / "portal.db"), "--course", str(course))
+    code, out, err = rlgrade("roster", "import", str(roster), "--db", str(tmp_path / "portal.db"),
+                             "--course", str(course))
     assert code == 0, err
     assert "ana" in out and "#token=" in out
 
@@ -432,7 +434,8 @@ def test_submit_exit_statuses(bundle: Path, tmp_path: Path) -> None:
 def test_check_skip_training_leaves_out_the_performance_checks(tmp_path: Path) -> None:
     root = build_course(tmp_path / "course")
     toml = root / "assignments" / "demo" / "assignment.toml"
-    toml.write_text(toml.read_text().replace('function = "check_answer"', 'function = "check_answer"\nkind = "performance"'))
+    toml.write_text(toml.read_text().replace('function = "check_answer"',
+                                             'function = "check_answer"\nkind = "performance"'))
     nb = make_notebook([RIGHT_ADD, "ANSWER = 42"], tmp_path / "demo.ipynb")
     assert nb.cells
     code, out, _ = rlgrade("--course", str(root), "check", str(tmp_path / "demo.ipynb"), "--skip-training")
@@ -441,7 +444,7 @@ def test_check_skip_training_leaves_out_the_performance_checks(tmp_path: Path) -
 
 
 def test_demo_grades_every_assignments_examples_in_one_run(tmp_path: Path) -> None:
-    import shutil  # noqa: PLC0415
+    import shutil
 
     root = build_course(tmp_path / "course")
     for folder in ("assignments", "reference_solutions"):

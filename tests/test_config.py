@@ -9,10 +9,10 @@ import shutil
 from pathlib import Path
 
 import pytest
-
 from conftest import REPO, build_course
-from grader.course.config import COURSE_ENV_VAR, Assignment, Course, Limits, find_course, load_assignment
+
 from grader.core.errors import ConfigError, UsageError
+from grader.course.config import COURSE_ENV_VAR, Assignment, Course, Limits, find_course, load_assignment
 
 
 def toml_path(course: Path) -> Path:

@@ -13,12 +13,12 @@ from pathlib import Path
 
 import nbformat
 import pytest
-
-from grader.course.config import Course
-from grader.outputs.copies import ClassParameters, class_parameters
-from grader.course.parameters import ParameterSource
-from grader.core.results import SubmissionResult
 from test_parameters import build_vary_course
+
+from grader.core.results import SubmissionResult
+from grader.course.config import Course
+from grader.course.parameters import ParameterSource
+from grader.outputs.copies import ClassParameters, class_parameters
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -109,8 +109,8 @@ def test_annotate_notes_the_result_without_naming_the_other_student(vary) -> Non
 
 
 def test_the_class_report_lists_who_holds_whose_numbers(vary, tmp_path: Path) -> None:
-    from grader.outputs.report import render_class_report, write_class_report
     from grader.outputs.copies import ParameterMatch
+    from grader.outputs.report import render_class_report, write_class_report
     from grader.records.gradebook import Gradebook
 
     page = render_class_report(vary, [], parameter_matches=[ParameterMatch("<b>", "alice", ("data cells",))])
@@ -128,10 +128,10 @@ def test_the_class_report_lists_who_holds_whose_numbers(vary, tmp_path: Path) ->
 @pytest.mark.slow
 def test_two_students_two_variants_copying_flagged_regrades_identical(tmp_path: Path) -> None:
     """The issue's test, on a1_math, through the batch grader with the real sandbox."""
-    from grader.runners.batch import BatchGrader
-    from grader.intake.submissions import Submission
     from grader.course.notebook import file_sha256
+    from grader.intake.submissions import Submission
     from grader.release.student_notebooks import student_notebook
+    from grader.runners.batch import BatchGrader
 
     a1 = Course(REPO).load("a1_math")
     solution = nbformat.read(a1.solution_notebook, as_version=4)

@@ -5,11 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-
 from conftest import make_notebook
-from grader.runners.batch import BatchGrader
+
 from grader.intake.submissions import collect_submissions
 from grader.records.gradebook import Gradebook
+from grader.runners.batch import BatchGrader
 
 distributed = pytest.importorskip("distributed", reason="Dask is not installed: pip install -e '.[dask]' (or .[test])")
 

@@ -1,4 +1,5 @@
-"""Tests for grader/outputs/exports.py: grades.csv, Gradescope results.json and Canvas CSV from a temporary gradebook."""
+"""Tests for grader/outputs/exports.py: grades.csv, Gradescope results.json and Canvas CSV
+from a temporary gradebook."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from grader.core.errors import ConfigError, UsageError
+from grader.core.results import CheckResult, SubmissionResult
 from grader.outputs.exports import (
     CANVAS_COLUMNS,
     GRADESCOPE_VISIBILITIES,
@@ -21,7 +23,6 @@ from grader.outputs.exports import (
     write_grades_csv,
 )
 from grader.records.gradebook import Gradebook
-from grader.core.results import CheckResult, SubmissionResult
 
 SECRET_OUTPUT = "expected 0.8731, got 0.5"
 
@@ -49,7 +50,8 @@ def book(tmp_path: Path):
                   penalty=0.0)
         # Ben's first attempt was better, but his second (late) one counts.
         gb.record(result("ben", (1.0, 2.0, 1.0), sha="ben-1"), submitted_at="2025-03-07T21:00:00+00:00")
-        gb.record(result("ben", (1.0, 1.0, 0.0), sha="ben-2", notes=["Submitted 1 day late: \u221210% (\u22120.4 points)."]),
+        gb.record(result("ben", (1.0, 1.0, 0.0), sha="ben-2",
+                         notes=["Submitted 1 day late: \u221210% (\u22120.4 points)."]),
                   submitted_at="2025-03-08T23:00:00+00:00", late_days=1.0, penalty=0.4)
         gb.record(result("cat", (0.0, 0.0, 0.0), status="failed", error="`cat.ipynb` is not a notebook: it is a PDF"))
         gb.record(result("dan", (0.0, 0.5, 0.0)), late_days=3.0, penalty=4.0)

@@ -6,10 +6,10 @@ import sys
 from pathlib import Path
 
 import pytest
+from test_cli import rlgrade
 
 from grader.core.errors import MissingDependency
 from grader.core.extras import install_hint, missing_extra, require
-from test_cli import rlgrade
 
 
 def _hide(monkeypatch: pytest.MonkeyPatch, *modules: str) -> None:
@@ -54,8 +54,8 @@ def test_serve_without_the_extra(monkeypatch: pytest.MonkeyPatch, course_dir: Pa
 
 
 def test_a_check_module_that_needs_torch_says_which_extra(monkeypatch: pytest.MonkeyPatch, course_dir: Path) -> None:
-    from grader.course.config import Course
     from grader.core.errors import ConfigError
+    from grader.course.config import Course
     from grader.engine.grading import load_checks
 
     _hide(monkeypatch, "torch")

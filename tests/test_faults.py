@@ -10,12 +10,12 @@ import time
 from pathlib import Path
 
 import pytest
-
 from conftest import REPO, build_course, make_notebook
-from grader.runners.batch import BatchGrader
-from grader.intake.submissions import collect_submissions
+
 from grader.cli import main
 from grader.course.config import Course
+from grader.intake.submissions import collect_submissions
+from grader.runners.batch import BatchGrader
 
 
 def _subs(tmp_path: Path, n: int = 2) -> Path:
@@ -79,7 +79,8 @@ def test_full_disk_gives_a_clear_error_and_no_half_written_files(course_dir: Pat
     try:
         proc = subprocess.run([sys.executable, "-m", "grader", "--course", str(course_dir), "grade", "demo",
                                str(subs), "--out", str(small / "out"), "--workers", "1"],
-                              capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(REPO)})
+                              capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(REPO)},
+                              check=False)
         assert proc.returncode != 0
         assert "Traceback" not in proc.stderr
         assert "space" in proc.stderr.lower() or "disk" in proc.stderr.lower(), proc.stderr

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from grader.outputs.feedback import MAX_OUTPUT_CHARS, render_feedback, write_feedback
 from grader.core.results import Artifact, CellRun, CheckResult, SubmissionResult
+from grader.outputs.feedback import MAX_OUTPUT_CHARS, render_feedback, write_feedback
 
 XSS = '<script>alert("pwned")</script><img src=x onerror=alert(1)>'
 SECRET = "EXPECTED_VALUE_0.8731"

@@ -15,8 +15,8 @@ from pathlib import Path
 import pytest
 
 from grader.core.errors import GradebookError
-from grader.records.gradebook import SCHEMA_VERSION, Gradebook
 from grader.core.results import CheckResult, SubmissionResult
+from grader.records.gradebook import SCHEMA_VERSION, Gradebook
 
 # Holds a write lock on the gradebook from another process: it says "locked" once
 # it has the lock, then keeps it for HOLD seconds, or until stdin is closed.

@@ -18,13 +18,13 @@ from pathlib import Path
 import nbformat
 import numpy as np
 import pytest
-
 from conftest import SOLUTION_CELLS, build_course, make_notebook
+
 from grader.checks.numeric import describe
-from grader.course.config import Assignment, Course
-from grader.engine.grading import AssignmentGrader, grade_submission
-from grader.course.notebook import MAX_NOTEBOOK_BYTES, file_sha256
 from grader.core.results import SubmissionResult
+from grader.course.config import Assignment, Course
+from grader.course.notebook import MAX_NOTEBOOK_BYTES, file_sha256
+from grader.engine.grading import AssignmentGrader, grade_submission
 
 pytestmark = pytest.mark.slow
 
@@ -182,7 +182,8 @@ def test_executed_notebook_holds_this_runs_outputs(grader: AssignmentGrader, sub
 
 
 def test_the_first_cell_finds_a_fresh_shell_after_the_zygotes_warm_up(grader: AssignmentGrader, subs: Path) -> None:
-    """The zygote runs a silent cell before forking (grader.inside.shell.warm_up): no trace of it reaches a submission."""
+    """The zygote runs a silent cell before forking (grader.inside.shell.warm_up): no trace of it reaches
+    a submission."""
     probe = ("import sys\n"
              "print(len(In), [k for k in globals() if k.startswith('_') and k[1:].isdigit()], repr(_),"
              " 'numpy.random' in sys.modules)\n"
@@ -208,7 +209,8 @@ def test_a_failing_cell_is_formatted_once_for_the_student_not_again_for_ipythons
     nb = nbformat.from_dict(result.executed_notebook)
     (error,) = [o for o in nb.cells[1].outputs if o.output_type == "error"]
     assert (error.ename, error.evalue) == ("AssertionError", "x is too small")
-    assert any("inner(0)" in line for line in error.traceback) and any("assert x > 1" in line for line in error.traceback)
+    assert any("inner(0)" in line for line in error.traceback)
+    assert any("assert x > 1" in line for line in error.traceback)
     (printed,) = [o.text for o in nb.cells[2].outputs if o.output_type == "stream"]
     assert printed == "0 {2: {'ename': 'AssertionError', 'evalue': 'x is too small', 'traceback': []}}\n"
 

@@ -302,7 +302,7 @@ def test_broken_gradescope_metadata_is_a_usage_error(tmp_path):
     (folder / "submission_1").mkdir(parents=True)
     (folder / "submission_metadata.yml").write_text('submission_1:\n  :submitters: "never closed\n')
     (folder / "submission_1" / "hw1.ipynb").write_bytes(nb_bytes())
-    with pytest.raises(UsageError, match="cannot read .*submission_metadata.yml: line 2"):
+    with pytest.raises(UsageError, match=r"cannot read .*submission_metadata.yml: line 2"):
         collect([folder], tmp_path / "work")
 
 
@@ -364,7 +364,7 @@ def test_zip_bomb_is_refused_by_declared_and_by_actual_size(tmp_path):
         data[offset:offset + 4] = (10).to_bytes(4, "little")
     liar.write_bytes(bytes(data))
     assert zi.file_size == 3 * 2**20
-    with pytest.raises(UsageError, match="expands to more than|cannot be extracted"):
+    with pytest.raises(UsageError, match=r"expands to more than|cannot be extracted"):
         safe_extract(liar, tmp_path / "out", max_total_bytes=2 * 2**20)
     assert not (tmp_path / "out").exists()
 

@@ -15,16 +15,16 @@ from pathlib import Path
 import pytest
 from manual_course import MODEL_ANSWER, build_manual_course, student_notebook
 
-from grader.course.config import Course
 from grader.core.errors import ConfigError, UsageError
-from grader.outputs.exports import export_canvas_csv, gradescope_results, write_grades_csv
-from grader.records.gradebook import Gradebook
+from grader.core.results import CheckResult, SubmissionResult
+from grader.course.config import Course
 from grader.manual.answers import answer_cell_ids, extract_answer, pending_result
 from grader.manual.offline import export_csv, import_csv
 from grader.manual.render import math_to_mathml, render_answer, render_markdown
-from grader.records.manual_store import GradingConflict, ManualBook
+from grader.outputs.exports import export_canvas_csv, gradescope_results, write_grades_csv
 from grader.outputs.report import write_class_report
-from grader.core.results import CheckResult, SubmissionResult
+from grader.records.gradebook import Gradebook
+from grader.records.manual_store import GradingConflict, ManualBook
 
 PART = "q3_explain"
 
@@ -107,7 +107,7 @@ def test_a_private_rubric_adds_items_students_never_see(tmp_path: Path) -> None:
     assert [i.description for i in part.rubric][-1] == "Names the answer of a hidden check"
     (tmp_path / "c" / "reference_solutions" / "demo" / "rubrics.toml").write_text(
         '[[q9_typo]]\ndescription = "x"\npoints = 1\n')
-    with pytest.raises(ConfigError, match="q9_typo, which assignment.toml does not declare"):
+    with pytest.raises(ConfigError, match=r"q9_typo, which assignment.toml does not declare"):
         Course(tmp_path / "c").load("demo")
 
 

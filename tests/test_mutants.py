@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from grader.course.config import Course
-from grader.core.errors import UsageError
 from grader.authoring.mutants import _mutated, _sites, generate_mutations, mutation_report
+from grader.core.errors import UsageError
+from grader.course.config import Course
 
 REPO = Path(__file__).resolve().parent.parent
 

@@ -10,14 +10,12 @@ import nbformat
 import pytest
 from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
 
+from grader.authoring.nbgrader_import import import_nbgrader
+from grader.authoring.strip_solutions import template_is_current
+from grader.authoring.validate import validate_assignment
+from grader.boundary.local import LocalStudent
 from grader.boundary.proxy import CodeRun
 from grader.checks.context import CheckContext
-from grader.core.outcomes import CheckFailed, Partial
-from grader.course.config import CheckSpec, Course
-from grader.core.errors import ConfigError, UsageError
-from grader.engine.grading import AssignmentGrader
-from grader.boundary.local import LocalStudent
-from grader.authoring.nbgrader_import import import_nbgrader
 from grader.checks.nbgrader import (
     TRUST_NOTE,
     PartialCreditAboveMaximum,
@@ -26,8 +24,10 @@ from grader.checks.nbgrader import (
     run_test_cell,
     score_test_outputs,
 )
-from grader.authoring.strip_solutions import template_is_current
-from grader.authoring.validate import validate_assignment
+from grader.core.errors import ConfigError, UsageError
+from grader.core.outcomes import CheckFailed, Partial
+from grader.course.config import CheckSpec, Course
+from grader.engine.grading import AssignmentGrader
 
 # --------------------------------------------------------------------- scoring rules (nbgrader 0.9's determine_grade)
 

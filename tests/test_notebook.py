@@ -15,8 +15,8 @@ import pytest
 from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook, new_output
 from nbformat.validator import iter_validate
 
-from grader.course import notebook
 from grader.core.errors import NotebookError
+from grader.course import notebook
 from grader.course.notebook import (
     MAX_NOTEBOOK_BYTES,
     CodeCell,

@@ -14,10 +14,10 @@ from pathlib import Path
 import nbformat
 import numpy as np
 import pytest
-
 from conftest import make_notebook
-from grader.course.config import Course
+
 from grader.core.errors import ConfigError
+from grader.course.config import Course
 from grader.course.parameters import Parameters, ParameterSource, normalise
 from grader.course.per_student import (
     data_fingerprint,

@@ -12,10 +12,10 @@ import nbformat
 import pytest
 from nbformat.v4 import new_code_cell
 
-from grader.course.config import Course
-from grader.core.errors import UsageError
-from grader.release.bundle import MARKER_FILE, ReleaseLeakError, release_assignment
 from grader.authoring.scaffold import new_assignment
+from grader.core.errors import UsageError
+from grader.course.config import Course
+from grader.release.bundle import MARKER_FILE, ReleaseLeakError, release_assignment
 from grader.student.check import check_notebook
 
 REPO = Path(__file__).resolve().parent.parent

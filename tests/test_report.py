@@ -10,10 +10,10 @@ from pathlib import Path
 import pytest
 
 from grader.core.errors import ConfigError
-from grader.records.gradebook import Gradebook
-from grader.outputs.report import failure_kind, render_class_report, similarity_settings, write_class_report
 from grader.core.results import CheckResult, SubmissionResult
+from grader.outputs.report import failure_kind, render_class_report, similarity_settings, write_class_report
 from grader.outputs.similarity import Fragment, Pair
+from grader.records.gradebook import Gradebook
 
 XSS = '<script>alert("pwned")</script><img src=x onerror=alert(1)>'
 GENERATED_RE = re.compile(r'<p class="generated">Generated at [^<]*</p>')

@@ -51,14 +51,14 @@ def test_sigkill_mid_batch_then_resume(course_dir: Path, tmp_path: Path) -> None
     proc.stderr.close()
     # The sandboxes die with the grader (parent-death signal down the whole chain).
     time.sleep(1.0)
-    ps = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
+    ps = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True, check=False).stdout
     assert mark not in ps
 
     with sqlite3.connect(db) as conn:
         before = conn.execute("SELECT COUNT(*) FROM submissions").fetchone()[0]
     assert 2 <= before < N
 
-    second = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    second = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300, check=False)
     assert second.returncode == 0, second.stderr
     assert f"{before} submission(s) already graded earlier were skipped" in second.stdout.replace("\n", " ")
 

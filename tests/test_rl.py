@@ -8,7 +8,6 @@ and the scaffolds' (tests/test_scaffold.py).
 from __future__ import annotations
 
 import base64
-
 import dataclasses
 import textwrap
 import time
@@ -18,8 +17,8 @@ from typing import Any
 import numpy as np
 import pytest
 
+from grader.boundary.local import LocalStudent
 from grader.checks.context import CheckContext
-from grader.checks.rl import td as td_module
 from grader.checks.rl import (
     StudentSide,
     TabularCEM,
@@ -27,11 +26,11 @@ from grader.checks.rl import (
     declared_check,
     protocol_from_table,
 )
-from grader.course.config import CheckSpec, load_assignment
+from grader.checks.rl import td as td_module
 from grader.core.errors import ConfigError
-from grader.engine.grading import run_check
-from grader.boundary.local import LocalStudent
 from grader.core.results import CheckResult
+from grader.course.config import CheckSpec, load_assignment
+from grader.engine.grading import run_check
 
 Q_AGENT = '''
 import random
@@ -91,7 +90,7 @@ def td(**changes: Any) -> TabularTD:
 def namespace(*sources: str) -> dict[str, Any]:
     ns: dict[str, Any] = {"__name__": "__notebook__"}
     for source in sources:
-        exec(textwrap.dedent(source), ns)  # noqa: S102 - the tests' own student code
+        exec(textwrap.dedent(source), ns)
     return ns
 
 
@@ -351,9 +350,9 @@ def test_a_student_side_that_plays_other_transitions_is_caught_and_trained_again
      "steps": 1},  # states the grader's environments never give
 ], ids=["scalars", "a-scalar", "nested", "lengths", "no-steps", "other-states"])
 def test_a_forged_td_transcript_is_a_divergence_never_a_grader_error(transcript: dict[str, Any]) -> None:
+    from grader.checks.rl.replay import Diverged
     from grader.core.step_budget import StepBudget
     from grader.envs.fast import new_env_pool
-    from grader.checks.rl.replay import Diverged
     from grader.envs.streams import EpisodeStreams
 
     protocol = td()

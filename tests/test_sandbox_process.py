@@ -17,8 +17,8 @@ from pathlib import Path
 import pytest
 from conftest import make_notebook
 
-from grader.course.config import Course
 from grader.core.errors import SandboxError
+from grader.course.config import Course
 from grader.engine.grading import AssignmentGrader
 from grader.sandbox import host as host_module
 from grader.sandbox.portable import ProcessHost

@@ -10,11 +10,11 @@ from pathlib import Path
 import nbformat
 import pytest
 
-from grader.course.config import Course
-from grader.core.errors import UsageError
 from grader.authoring.scaffold import new_assignment
 from grader.authoring.strip_solutions import template_is_current
 from grader.authoring.validate import validate_assignment
+from grader.core.errors import UsageError
+from grader.course.config import Course
 
 
 @pytest.fixture(scope="module")

@@ -9,8 +9,8 @@ import sys
 from pathlib import Path
 
 import pytest
-
 from conftest import REPO
+
 from grader.core.seeding import RESERVED_NAMES, SEED_BITS, SeedPlan, derive_seed
 
 
@@ -135,15 +135,17 @@ def test_reserved_record_keys_cannot_name_a_check(name: str) -> None:
 
 # --------------------------------------------------------------------- in the sandbox
 
-DRAWS = "import random\nimport numpy as np\nimport torch\nDRAWS = [random.random(), *np.random.rand(2).tolist(), *torch.rand(2).tolist()]"
+DRAWS = ("import random\nimport numpy as np\nimport torch\n"
+         "DRAWS = [random.random(), *np.random.rand(2).tolist(), *torch.rand(2).tolist()]")
 
 
 @pytest.mark.parametrize("preload", [[], ["numpy"], ["numpy", "torch"]], ids=["none", "numpy", "numpy+torch"])
 def test_a_cell_draws_the_same_numbers_whatever_the_zygote_preloaded(tmp_path: Path, preload: list[str]) -> None:
     """numpy and torch imported by the notebook itself are seeded on import, as preloaded ones are before it runs."""
-    from conftest import build_course, make_notebook  # noqa: PLC0415
-    from grader.course.config import Course  # noqa: PLC0415
-    from grader.engine.grading import AssignmentGrader  # noqa: PLC0415
+    from conftest import build_course, make_notebook
+
+    from grader.course.config import Course
+    from grader.engine.grading import AssignmentGrader
 
     # The assignments' default memory: torch imported by a cell counts its address space against the limit.
     root = build_course(tmp_path / "course", memory_mb=2048)
@@ -187,5 +189,6 @@ def test_a_students_own_module_named_like_a_seeded_library_imports_as_theirs(tmp
     (tmp_path / "torch.py").write_text("X = 1\n")
     code = ("import sys\nsys.path.insert(0, sys.argv[1])\nfrom grader.inside.shell import seed_everything\n"
             "seed_everything(3)\nimport torch\nprint(torch.X)\n")
-    out = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True, text=True, cwd=REPO)
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True, text=True, cwd=REPO,
+                         check=False)
     assert (out.returncode, out.stdout.strip()) == (0, "1"), out.stderr

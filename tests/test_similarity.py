@@ -7,12 +7,12 @@ import time
 
 import nbformat
 import pytest
-
 from conftest import make_notebook
+
 from grader.outputs.similarity import (
     collect_solution_code,
-    fingerprints,
     find_similar,
+    fingerprints,
     normalise,
     solution_code,
     template_code,

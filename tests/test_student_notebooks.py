@@ -7,13 +7,13 @@ from pathlib import Path
 
 import nbformat
 import pytest
+from test_parameters import build_vary_course
 
 from grader.cli import main
 from grader.course.config import Course
 from grader.course.parameters import ParameterSource
 from grader.release.bundle import MARKER_FILE, ReleaseLeakError, release_assignment
 from grader.release.student_notebooks import student_notebook
-from test_parameters import build_vary_course
 
 REPO = Path(__file__).resolve().parent.parent
 

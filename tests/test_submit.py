@@ -13,9 +13,9 @@ import nbformat
 import pytest
 from nbformat.v4 import new_code_cell
 
-from grader.course.config import Course
-from grader.core.errors import NotebookError
 from grader.authoring.scaffold import new_assignment
+from grader.core.errors import NotebookError
+from grader.course.config import Course
 from grader.student.submit import MANIFEST_NAME, SubmissionRefused, read_submission_zip, run_notebook, submit_notebook
 
 

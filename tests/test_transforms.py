@@ -12,9 +12,9 @@ import pytest
 from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook, new_output, new_raw_cell
 from nbformat.validator import iter_validate
 
+from grader.authoring.strip_solutions import make_template, template_is_current, write_template
 from grader.core.errors import ConfigError
 from grader.course.notebook import read_notebook
-from grader.authoring.strip_solutions import make_template, template_is_current, write_template
 
 FILES = Path(__file__).parent / "files" / "notebooks"
 SOLUTION = FILES / "solution.ipynb"
@@ -295,7 +295,7 @@ def test_write_template_makes_a_readable_file(tmp_path: Path) -> None:
     write_template(SOLUTION, path)
     assert stat.S_IMODE(path.stat().st_mode) == 0o644
     assert [p.name for p in tmp_path.iterdir()] == ["template.ipynb"]
-    nb, notes = read_notebook(path)
+    _nb, notes = read_notebook(path)
     assert notes == []
 
 

@@ -19,7 +19,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-
 from conftest import REPO
 
 from grader.core import wire

@@ -83,10 +83,10 @@ def start_portal(course: Path, db: Path, files: Path, *, max_per_hour: int | Non
     from werkzeug.serving import make_server
 
     from grader.course.config import Course
-    from grader.records.gradebook import Gradebook
     from grader.portal.app import PortalSettings, create_app
-    from grader.records.portal_store import PortalStore
     from grader.portal.queue_worker import GradingService, WorkerSettings
+    from grader.records.gradebook import Gradebook
+    from grader.records.portal_store import PortalStore
 
     store = PortalStore(db)
     book = Gradebook(db)

@@ -7,13 +7,13 @@ from pathlib import Path
 
 import pytest
 
+from grader.core.results import CheckResult, SubmissionResult
 from grader.course.config import Course
-from grader.records.gradebook import Gradebook
 from grader.portal.app import PortalSettings, create_app
 from grader.portal.deadlines import schedule
 from grader.portal.pages import public_result, visible_points, with_bar
+from grader.records.gradebook import Gradebook
 from grader.records.portal_store import PortalStore
-from grader.core.results import CheckResult, SubmissionResult
 
 
 @pytest.mark.parametrize(("behind_proxy", "secure"), [(True, True), (False, False)])

@@ -10,7 +10,6 @@ import csv
 import io
 import re
 from collections.abc import Iterator
-from pathlib import Path
 
 import pytest
 from manual_course import MODEL_ANSWER, build_manual_course, student_notebook

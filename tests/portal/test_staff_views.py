@@ -10,10 +10,10 @@ from typing import Any
 
 import pytest
 
-from grader.records.gradebook import Gradebook
-from grader.portal.app import PortalSettings, create_app
-from grader.records.portal_store import PortalStore
 from grader.core.results import CheckResult, SubmissionResult
+from grader.portal.app import PortalSettings, create_app
+from grader.records.gradebook import Gradebook
+from grader.records.portal_store import PortalStore
 
 CSRF = re.compile(r'name="csrf_token" value="([^"]+)"')
 

@@ -20,7 +20,6 @@ import threading
 from pathlib import Path
 
 import pytest
-
 from conftest import NOBODY, REPO, build_course, make_notebook
 
 MARKER = "hidden-material-7f3a"  # written into the course's reference.py by build_course
@@ -303,7 +302,7 @@ def graded(request):
         nobody = request.getfixturevalue("unprivileged_python")
         env |= nobody.env
         cmd = nobody.command(RUNNER, *args)
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env, cwd=base)
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env, cwd=base, check=False)
     listener.close()
     if proc.returncode != 0:
         pytest.fail(f"grader crashed ({mode}):\n{proc.stderr[-4000:]}")
@@ -412,7 +411,7 @@ def test_output_flood_is_truncated(graded):
 
 
 def test_no_process_left_behind(graded):
-    ps = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
+    ps = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True, check=False).stdout
     assert SLEEP_MARK not in ps
     assert "time.sleep(600)" not in ps
 
