@@ -135,6 +135,34 @@ def demo(course_dir: Path):
     return Course(course_dir).load("demo")
 
 
+def _toml_value(value: object) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    return repr(value)
+
+
+def reconfigured(assignment, top: str = "", **tables: dict[str, object]):
+    """``assignment`` loaded again with ``tables`` added to its ``assignment.toml`` (and ``top``, TOML text, put
+    before its first table), the file put back afterwards.
+
+    What the grader reads of a table is decided when the file loads, so a test of a table goes through the
+    loader: a bad table raises its ``ConfigError`` here.
+    """
+    from grader.course.config import load_assignment
+
+    path = assignment.public_dir / "assignment.toml"
+    original = path.read_text(encoding="utf-8")
+    extra = "".join(f"\n[{name}]\n" + "".join(f"{k} = {_toml_value(v)}\n" for k, v in table.items())
+                    for name, table in tables.items())
+    path.write_text((top + "\n" if top else "") + original + extra, encoding="utf-8")
+    try:
+        return load_assignment(assignment.public_dir, assignment.private_dir)
+    finally:
+        path.write_text(original, encoding="utf-8")
+
+
 # --------------------------------------------------------------------- running the grader as an unprivileged user
 
 

@@ -378,3 +378,33 @@ def test_a_bad_course_toml_says_what_is_wrong(course_dir: Path, text: str, messa
     with pytest.raises(ConfigError) as info:
         Course(course_dir).settings()
     assert message in info.value.message and "course.toml" in info.value.message
+
+
+def test_every_table_is_validated_when_the_assignment_loads(demo):
+    """One schema: a misspelt table or key, or a bad value in any table, is refused with the file and key."""
+    from conftest import reconfigured
+
+    with pytest.raises(ConfigError, match=r"toml: unknown table\(s\) or key\(s\) 'lat'; did you mean 'late'\?"):
+        reconfigured(demo, lat={"deadline": "2025-03-07T23:59:00+00:00"})
+    with pytest.raises(ConfigError, match=r"\[late\]: unknown key\(s\) penalty \(did you mean 'penalty_per_day'\?\)"):
+        reconfigured(demo, late={"deadline": "2025-03-07T23:59:00+00:00", "penalty": 0.1})
+    with pytest.raises(ConfigError, match=r"\[similarity\]: unknown key\(s\) 'window'"):
+        reconfigured(demo, similarity={"window": 3})
+    with pytest.raises(ConfigError, match=r"\[similarity\] k must be >= 1"):
+        reconfigured(demo, similarity={"k": 0})
+    with pytest.raises(ConfigError, match=r"\[canvas\] points_possible must be a positive number"):
+        reconfigured(demo, canvas={"points_possible": 0})
+    with pytest.raises(ConfigError, match=r"\[gradescope\] hidden_visibility 'secret' is not a Gradescope visibility"):
+        reconfigured(demo, gradescope={"hidden_visibility": "secret"})
+    loaded = reconfigured(demo, similarity={"k": 12}, canvas={"assignment_id": "A7", "points_possible": 10})
+    assert loaded.similarity.as_kwargs() == {"k": 12}
+    assert (loaded.exports.canvas_assignment_id, loaded.exports.canvas_points_possible) == ("A7", 10.0)
+
+
+def test_nothing_reads_the_toml_after_loading():
+    """The parsed TOML is not kept: every table reaches the rest of the grader as a validated field."""
+    from dataclasses import fields
+
+    from grader.course.config import Assignment
+
+    assert "raw" not in {f.name for f in fields(Assignment)}

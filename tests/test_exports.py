@@ -4,12 +4,12 @@ from a temporary gradebook."""
 from __future__ import annotations
 
 import csv
-import dataclasses
 import io
 import json
 from pathlib import Path
 
 import pytest
+from conftest import reconfigured
 
 from grader.core.errors import ConfigError, UsageError
 from grader.core.results import CheckResult, SubmissionResult
@@ -104,7 +104,7 @@ def test_gradescope_results(book, demo, tmp_path):
 
 
 def test_gradescope_hidden_visibility_setting(book, demo, tmp_path):
-    configured = dataclasses.replace(demo, raw=dict(demo.raw, gradescope={"hidden_visibility": "hidden"}))
+    configured = reconfigured(demo, gradescope={"hidden_visibility": "hidden"})
     export_gradescope(book, configured, tmp_path / "gs")
     ana = json.loads((tmp_path / "gs" / "ana" / "results.json").read_text())
     assert [t["visibility"] for t in ana["tests"]] == ["visible", "hidden", "visible"]
@@ -113,9 +113,8 @@ def test_gradescope_hidden_visibility_setting(book, demo, tmp_path):
     assert ana["tests"][1]["visibility"] == "after_due_date"
     with pytest.raises(ConfigError, match="not a Gradescope visibility"):
         export_gradescope(book, demo, tmp_path / "gs3", hidden_visibility="secret")
-    bad = dataclasses.replace(demo, raw=dict(demo.raw, gradescope={"visibility": "hidden"}))
-    with pytest.raises(ConfigError, match="unknown key"):
-        export_gradescope(book, bad, tmp_path / "gs4")
+    with pytest.raises(ConfigError, match="unknown key"):  # refused when the assignment loads
+        export_gradescope(book, reconfigured(demo, gradescope={"visibility": "hidden"}), tmp_path / "gs4")
 
 
 def canvas_rows(path: Path) -> list[list[str]]:
@@ -123,7 +122,7 @@ def canvas_rows(path: Path) -> list[list[str]]:
 
 
 def test_canvas_csv_without_roster(book, demo, tmp_path):
-    configured = dataclasses.replace(demo, raw=dict(demo.raw, canvas={"assignment_id": 4711}))
+    configured = reconfigured(demo, canvas={"assignment_id": 4711})
     export = export_canvas_csv(book, configured, tmp_path / "canvas.csv")
     rows = canvas_rows(export.path)
     assert rows[0] == [*CANVAS_COLUMNS, "Demo assignment (4711)"]
@@ -138,7 +137,7 @@ def test_canvas_csv_without_roster(book, demo, tmp_path):
 
 
 def test_canvas_csv_without_assignment_id_and_with_scaling(book, demo, tmp_path):
-    scaled = dataclasses.replace(demo, raw=dict(demo.raw, canvas={"points_possible": 10}))
+    scaled = reconfigured(demo, canvas={"points_possible": 10})
     export = export_canvas_csv(book, scaled, tmp_path / "canvas.csv")
     rows = canvas_rows(export.path)
     assert export.missing_id and rows[0][-1] == "Demo assignment"
@@ -148,7 +147,7 @@ def test_canvas_csv_without_assignment_id_and_with_scaling(book, demo, tmp_path)
     assert explicit.column == "Demo assignment (99)"
     for bad in ({"points_possible": 0}, {"points_possible": "ten"}, {"id": 3}):
         with pytest.raises(ConfigError):
-            export_canvas_csv(book, dataclasses.replace(demo, raw=dict(demo.raw, canvas=bad)), tmp_path / "b.csv")
+            export_canvas_csv(book, reconfigured(demo, canvas=bad), tmp_path / "b.csv")
 
 
 def test_canvas_csv_with_roster(book, demo, tmp_path):

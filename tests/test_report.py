@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import dataclasses
 import re
 from html.parser import HTMLParser
 from pathlib import Path
 
 import pytest
+from conftest import reconfigured
 
 from grader.core.errors import ConfigError
 from grader.core.results import CheckResult, SubmissionResult
@@ -144,7 +144,7 @@ def test_empty_report(demo):
 
 def test_write_class_report_from_a_gradebook(tmp_path: Path, demo):
     # The snippets are short: the [similarity] table makes k-grams short enough to see them.
-    demo = dataclasses.replace(demo, raw=dict(demo.raw, similarity={"k": 10, "w": 5}))
+    demo = reconfigured(demo, similarity={"k": 10, "w": 5})
     with Gradebook(tmp_path / "grades.db") as book:
         book.record(result("ana", ("passed", "passed", "passed")), submitted_at="2025-03-07T20:00:00+00:00",
                     late_days=0.0, penalty=0.0)
@@ -180,8 +180,8 @@ def test_write_class_report_without_code_skips_similarity(tmp_path: Path, demo):
 
 def test_similarity_settings(demo):
     assert similarity_settings(demo) == {}
-    configured = dataclasses.replace(demo, raw=dict(demo.raw, similarity={"k": 15, "w": 10, "threshold": 0.4}))
+    configured = reconfigured(demo, similarity={"k": 15, "w": 10, "threshold": 0.4})
     assert similarity_settings(configured) == {"k": 15, "w": 10, "threshold": 0.4}
     for bad in ({"k": 0}, {"threshold": 2}, {"w": 2.5}, {"window": 3}, {"k": True}):
         with pytest.raises(ConfigError, match=r"\[similarity\]"):
-            similarity_settings(dataclasses.replace(demo, raw=dict(demo.raw, similarity=bad)))
+            similarity_settings(reconfigured(demo, similarity=bad))

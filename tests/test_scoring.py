@@ -6,6 +6,7 @@ import datetime as dt
 import tomllib
 
 import pytest
+from conftest import reconfigured
 
 from grader.core.errors import ConfigError, UsageError
 from grader.core.results import CheckResult, SubmissionResult
@@ -68,16 +69,16 @@ def test_from_toml_rejects_bad_tables_with_clear_messages(table, message):
 
 
 def test_late_policy_of_an_assignment(demo):
+    """The [late] table is validated when assignment.toml loads, so the CLI, the batch and the portal agree."""
     assert late_policy(demo) is None
-    raw = dict(demo.raw, late={"deadline": DEADLINE, "penalty_per_day": 0.2})
-    from dataclasses import replace
-
-    p = late_policy(replace(demo, raw=raw))
+    p = late_policy(reconfigured(demo, late={"deadline": DEADLINE, "penalty_per_day": 0.2}))
     assert p is not None and p.penalty_per_day == 0.2
-    with pytest.raises(ConfigError, match=r"demo: \[late\]"):
-        late_policy(replace(demo, raw=dict(demo.raw, late={"penalty_per_day": 0.2})))
+    with pytest.raises(ConfigError, match=r"demo/assignment.toml: \[late\]"):
+        reconfigured(demo, late={"penalty_per_day": 0.2})
+    with pytest.raises(ConfigError, match=r"demo/assignment.toml: \[late\] penalty_per_day must be a number"):
+        reconfigured(demo, late={"deadline": DEADLINE, "penalty_per_day": "ten"})
     with pytest.raises(ConfigError, match="must be a table"):
-        late_policy(replace(demo, raw=dict(demo.raw, late="2025-03-07")))
+        reconfigured(demo, top='late = "2025-03-07"')
 
 
 # -- penalties ---------------------------------------------------------------------

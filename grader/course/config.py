@@ -12,17 +12,20 @@ import math
 import os
 import re
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 from grader.core.errors import ConfigError, UsageError
 from grader.core.seeding import RESERVED_NAMES
+from grader.course.late import LatePolicy
 from grader.course.training import declaration_from_table
 
 COURSE_ENV_VAR = "RLGRADE_COURSE"
 NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,63}$")
 VISIBILITIES = ("visible", "hidden")
+GRADESCOPE_VISIBILITIES = ("visible", "hidden", "after_due_date", "after_published")
+"""Gradescope's visibility values for a test (its results.json), for ``[gradescope] hidden_visibility``."""
 MANUAL_SCORINGS = ("positive", "negative")
 """How a manual part is scored: ``positive`` from zero up (items add points), ``negative`` from full points down."""
 
@@ -197,6 +200,36 @@ class ManualPart:
 
 
 @dataclass(frozen=True)
+class SimilaritySettings:
+    """The ``[similarity]`` table: how copy detection fingerprints code (``None``: its default)."""
+
+    k: int | None = None
+    """Tokens per k-gram (>= 1)."""
+    w: int | None = None
+    """Winnowing window, in k-grams (>= 1)."""
+    threshold: float | None = None
+    """Share of fingerprints two submissions must have in common to be reported (0 to 1)."""
+    max_shared: int | None = None
+    """Fingerprints shared by more submissions than this are ignored (>= 2)."""
+
+    def as_kwargs(self) -> dict[str, Any]:
+        """The settings given, as keyword arguments of :func:`grader.outputs.similarity.find_similar`."""
+        return {key: value for key, value in asdict(self).items() if value is not None}
+
+
+@dataclass(frozen=True)
+class ExportSettings:
+    """The ``[gradescope]`` and ``[canvas]`` tables: what the LMS exports need to know."""
+
+    gradescope_hidden_visibility: str = "after_published"
+    """Gradescope's visibility for hidden checks (one of :data:`GRADESCOPE_VISIBILITIES`)."""
+    canvas_assignment_id: int | str | None = None
+    """The Canvas assignment the column is for (its id goes into the column's name)."""
+    canvas_points_possible: float | None = None
+    """Canvas's points for the assignment; scores are scaled to it. ``None``: the assignment's own."""
+
+
+@dataclass(frozen=True)
 class Assignment:
     """An assignment loaded from a course directory."""
 
@@ -221,9 +254,14 @@ class Assignment:
     """Modules imported once per worker before any submission runs."""
     parameters: ParametersSpec | None = None
     """Per-student parameters (``[parameters]``), or ``None``: every student gets the same numbers."""
-    raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
     manual: tuple[ManualPart, ...] = ()
     """Parts graded by TAs with a rubric (``[[manual]]``); their points count in ``max_score``."""
+    late: LatePolicy | None = None
+    """The ``[late]`` table: the deadline and what lateness costs; ``None``: no deadline."""
+    similarity: SimilaritySettings = field(default_factory=SimilaritySettings)
+    exports: ExportSettings = field(default_factory=ExportSettings)
+    hidden_checks_name: str = "hidden_checks.py"
+    """The hidden checks module's file name as declared (kept to say what is missing)."""
 
     @property
     def template_notebook(self) -> Path:
@@ -487,6 +525,13 @@ def _limits(table: dict[str, Any], where: str) -> Limits:
     return Limits(**values)
 
 
+TOP_KEYS = ("name", "title", "version", "seed", "limits", "questions", "checks", "files", "manual", "preload",
+            "parameters", "late", "similarity", "gradescope", "canvas")
+"""Every table and key ``assignment.toml`` may hold at the top level; anything else is refused at load time."""
+SIMILARITY_RULES: dict[str, tuple[type | tuple[type, ...], float, float | None]] = {
+    "k": (int, 1, None), "w": (int, 1, None), "threshold": ((int, float), 0, 1), "max_shared": (int, 2, None)}
+GRADESCOPE_KEYS = ("hidden_visibility",)
+CANVAS_KEYS = ("assignment_id", "points_possible")
 CHECK_KEYS = ("name", "question", "points", "visibility", "function", "timeout_s", "description", "after", "kind",
               "training")
 CHECK_KINDS = ("unit", "performance")
@@ -561,6 +606,10 @@ def load_assignment(public_dir: Path, private_dir: Path) -> Assignment:
     except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{where}: cannot read: {exc}") from None
 
+    unknown = sorted(set(raw) - set(TOP_KEYS))
+    if unknown:
+        hints = [f"{k!r}{_did_you_mean(k, list(TOP_KEYS))}" for k in unknown]
+        raise ConfigError(f"{where}: unknown table(s) or key(s) {', '.join(hints)}; known: {', '.join(TOP_KEYS)}")
     name = raw.get("name", public_dir.name)
     if name != public_dir.name or not NAME_RE.match(name):
         raise ConfigError(f"{where}: name must match the folder name and be an identifier, got {name!r}")
@@ -662,6 +711,7 @@ def load_assignment(public_dir: Path, private_dir: Path) -> Assignment:
         raise ConfigError(f"{where}: an assignment needs at least one [[checks]] entry (or a [[manual]] part)")
     preload = _strings(raw.get("preload", ["numpy"]), f"{where}: preload")
     parameters = _parameters(raw, private_dir, where)
+    late = LatePolicy.from_toml(raw["late"], where=f"{where}: [late]") if "late" in raw else None
 
     return Assignment(
         name=name, title=title, version=version, seed=seed, limits=limits,
@@ -670,8 +720,45 @@ def load_assignment(public_dir: Path, private_dir: Path) -> Assignment:
         hidden_checks_file=hidden.resolve() if hidden.is_file() else None,
         reference_file=reference.resolve() if reference.is_file() else None,
         solution_notebook=solution.resolve() if solution.is_file() else None,
-        data_files=data_files, preload=preload, parameters=parameters, raw=raw, manual=manual,
+        data_files=data_files, preload=preload, parameters=parameters, manual=manual, late=late,
+        similarity=_similarity(raw, where), exports=_exports(raw, where),
+        hidden_checks_name=files.get("hidden_checks", "hidden_checks.py"),
     )
+
+
+def _similarity(raw: dict[str, Any], where: str) -> SimilaritySettings:
+    w = f"{where}: [similarity]"
+    table = _table(raw.get("similarity", {}), w)
+    _no_unknown(table, tuple(SIMILARITY_RULES), w)
+    for key, (kind, low, high) in SIMILARITY_RULES.items():
+        value = table.get(key)
+        if value is None:
+            continue
+        if isinstance(value, bool) or not isinstance(value, kind) or value < low or (high is not None and value > high):
+            bounds = f"between {low} and {high}" if high is not None else f">= {low}"
+            raise ConfigError(f"{w} {key} must be {bounds}, got {value!r}")
+    return SimilaritySettings(**table)
+
+
+def _exports(raw: dict[str, Any], where: str) -> ExportSettings:
+    gw, cw = f"{where}: [gradescope]", f"{where}: [canvas]"
+    gradescope = _table(raw.get("gradescope", {}), gw)
+    _no_unknown(gradescope, GRADESCOPE_KEYS, gw)
+    canvas = _table(raw.get("canvas", {}), cw)
+    _no_unknown(canvas, CANVAS_KEYS, cw)
+    visibility = gradescope.get("hidden_visibility", "after_published")
+    if visibility not in GRADESCOPE_VISIBILITIES:
+        raise ConfigError(f"{gw} hidden_visibility {visibility!r} is not a Gradescope visibility "
+                          f"({', '.join(GRADESCOPE_VISIBILITIES)})")
+    cid = canvas.get("assignment_id")
+    if cid is not None and (isinstance(cid, bool) or not isinstance(cid, int | str)):
+        raise ConfigError(f"{cw} assignment_id must be a number or a string, got {cid!r}")
+    points = canvas.get("points_possible")
+    if points is not None and (isinstance(points, bool) or not isinstance(points, int | float)
+                               or not math.isfinite(points) or points <= 0):
+        raise ConfigError(f"{cw} points_possible must be a positive number, got {points!r}")
+    return ExportSettings(gradescope_hidden_visibility=visibility, canvas_assignment_id=cid,
+                          canvas_points_possible=float(points) if points is not None else None)
 
 
 def _private_rubrics(path: Path) -> dict[str, list[dict[str, Any]]]:

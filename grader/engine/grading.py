@@ -133,7 +133,7 @@ def load_checks(assignment: Assignment, *, hidden: bool = True) -> LoadedChecks:
         module = hidden_mod if spec.hidden else public
         where = assignment.hidden_checks_file if spec.hidden else assignment.public_checks_file
         if module is None:
-            missing = assignment.private_dir / assignment.raw.get("files", {}).get("hidden_checks", "hidden_checks.py")
+            missing = assignment.private_dir / assignment.hidden_checks_name
             raise ConfigError(f"check {spec.name} is hidden, but the hidden checks module {missing} is missing")
         func = getattr(module, spec.function, None)
         if not callable(func):

@@ -61,7 +61,7 @@ from typing import Any
 
 from grader.core.errors import ConfigError, UsageError
 from grader.core.results import CheckResult, SubmissionResult, write_bytes_atomic
-from grader.course.config import Assignment
+from grader.course.config import GRADESCOPE_VISIBILITIES, Assignment
 from grader.course.notebook import sanitize_student_id
 from grader.records.gradebook import Gradebook
 
@@ -79,7 +79,6 @@ __all__ = [
 ]
 
 CANVAS_COLUMNS = ("Student", "ID", "SIS User ID", "SIS Login ID", "Section")
-GRADESCOPE_VISIBILITIES = ("visible", "hidden", "after_due_date", "after_published")
 _MAX_OUTPUT = 10_000
 """Characters of one check's output kept in results.json (Gradescope limits the file's size)."""
 _FORMULA_START = ("=", "+", "-", "@", "\t", "\r")
@@ -179,8 +178,7 @@ def export_gradescope(book: Gradebook, assignment: Assignment, out_dir: Path, *,
     Raises:
         ConfigError: a bad ``[gradescope]`` table or visibility.
     """
-    visibility = hidden_visibility or _settings(assignment, "gradescope", {"hidden_visibility": str}).get(
-        "hidden_visibility", "after_published")
+    visibility = hidden_visibility or assignment.exports.gradescope_hidden_visibility
     if visibility not in GRADESCOPE_VISIBILITIES:
         raise ConfigError(f"{assignment.name}: hidden_visibility {visibility!r} is not a Gradescope visibility "
                           f"({', '.join(GRADESCOPE_VISIBILITIES)})")
@@ -307,15 +305,12 @@ def export_canvas_csv(book: Gradebook, assignment: Assignment, path: Path, *, ro
         ConfigError: a bad ``[canvas]`` table.
         UsageError: an unreadable roster or a bad ``id_column``.
     """
-    settings = _settings(assignment, "canvas", {"assignment_id": (int, str), "points_possible": (int, float)})
     if id_column not in CANVAS_COLUMNS[1:4]:
         raise UsageError(f"id_column must be one of {', '.join(CANVAS_COLUMNS[1:4])}, got {id_column!r}")
-    cid = canvas_assignment_id if canvas_assignment_id is not None else settings.get("assignment_id")
+    cid = canvas_assignment_id if canvas_assignment_id is not None else assignment.exports.canvas_assignment_id
     cid_text = str(cid).strip() if cid is not None else ""
     column = f"{assignment.title} ({cid_text})" if cid_text else assignment.title
-    points = settings.get("points_possible")
-    if points is not None and (isinstance(points, bool) or points <= 0):
-        raise ConfigError(f"{assignment.name}: [canvas] points_possible must be a positive number")
+    points = assignment.exports.canvas_points_possible  # validated when assignment.toml was loaded
     scale = float(points) / assignment.max_score if points is not None and assignment.max_score > 0 else 1.0
     possible = float(points) if points is not None else assignment.max_score
 
@@ -403,20 +398,6 @@ def export_all(book: Gradebook, assignment: Assignment, out_dir: Path, *, roster
 
 
 # --------------------------------------------------------------------- helpers
-
-
-def _settings(assignment: Assignment, table: str, types: Mapping[str, type | tuple[type, ...]]) -> dict[str, Any]:
-    raw = assignment.raw.get(table, {})
-    if not isinstance(raw, Mapping):
-        raise ConfigError(f"{assignment.name}: [{table}] must be a table")
-    unknown = sorted(set(raw) - set(types))
-    if unknown:
-        raise ConfigError(f"{assignment.name}: [{table}] has unknown key(s) {', '.join(unknown)}; "
-                          f"known: {', '.join(types)}")
-    for key, want in types.items():
-        if key in raw and (isinstance(raw[key], bool) or not isinstance(raw[key], want)):
-            raise ConfigError(f"{assignment.name}: [{table}] {key} has the wrong type: {raw[key]!r}")
-    return dict(raw)
 
 
 def _safe_name(student: str) -> str:

@@ -32,7 +32,6 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from grader.core import svgcharts
-from grader.core.errors import ConfigError
 from grader.core.results import CheckResult, SubmissionResult, write_bytes_atomic
 from grader.course.config import Assignment
 from grader.outputs.exports import final_score
@@ -210,32 +209,9 @@ def manual_summary(book: Gradebook, assignment: Assignment) -> tuple[list[dict[s
 
 
 def similarity_settings(assignment: Assignment) -> dict[str, Any]:
-    """The ``[similarity]`` table of ``assignment.toml`` as keyword arguments of ``find_similar``.
-
-    Keys: ``k`` and ``w`` (whole numbers >= 1), ``threshold`` (0 to 1),
-    ``max_shared`` (whole number >= 2).
-
-    Raises:
-        ConfigError: an unknown key or a bad value.
-    """
-    table = assignment.raw.get("similarity", {})
-    if not isinstance(table, Mapping):
-        raise ConfigError(f"{assignment.name}: [similarity] must be a table")
-    rules = {"k": (int, 1, None), "w": (int, 1, None), "threshold": ((int, float), 0, 1), "max_shared": (int, 2, None)}
-    unknown = sorted(set(table) - set(rules))
-    if unknown:
-        raise ConfigError(f"{assignment.name}: [similarity] has unknown key(s) {', '.join(unknown)}; "
-                          f"known: {', '.join(rules)}")
-    out: dict[str, Any] = {}
-    for key, (kind, low, high) in rules.items():
-        if key not in table:
-            continue
-        value = table[key]
-        if isinstance(value, bool) or not isinstance(value, kind) or value < low or (high is not None and value > high):
-            bounds = f"between {low} and {high}" if high is not None else f">= {low}"
-            raise ConfigError(f"{assignment.name}: [similarity] {key} must be {bounds}, got {value!r}")
-        out[key] = value
-    return out
+    """The ``[similarity]`` table of ``assignment.toml`` (validated when it was loaded) as keyword arguments of
+    ``find_similar``: ``k`` and ``w`` (whole numbers >= 1), ``threshold`` (0 to 1), ``max_shared`` (>= 2)."""
+    return assignment.similarity.as_kwargs()
 
 
 # --------------------------------------------------------------------- sections

@@ -11,7 +11,6 @@ from __future__ import annotations
 import datetime as dt
 from dataclasses import dataclass
 
-from grader.core.errors import ConfigError
 from grader.core.results import SubmissionResult
 from grader.course.config import Assignment
 from grader.records.scoring import LatePolicy, apply_late_policy, late_policy, with_late_note
@@ -24,11 +23,9 @@ class Schedule:
     """When an assignment is due and until when it takes uploads."""
 
     policy: LatePolicy | None
-    """``None``: no ``[late]`` table (no deadline), or an invalid one (see ``error``)."""
+    """``None``: no ``[late]`` table (no deadline)."""
     closes: dt.datetime | None
     """After this, uploads are refused; ``None``: never."""
-    error: str | None = None
-    """Why the ``[late]`` table was ignored, for staff."""
 
     @property
     def deadline(self) -> dt.datetime | None:
@@ -64,11 +61,8 @@ class Schedule:
 
 
 def schedule(assignment: Assignment) -> Schedule:
-    """The assignment's schedule; an invalid ``[late]`` table is reported, not raised."""
-    try:
-        policy = late_policy(assignment)
-    except ConfigError as exc:
-        return Schedule(None, None, exc.message)
+    """The assignment's schedule (its ``[late]`` table was validated when it loaded: a bad one does not load)."""
+    policy = late_policy(assignment)
     if policy is None:
         return Schedule(None, None)
     grace = dt.timedelta(minutes=policy.grace_minutes)

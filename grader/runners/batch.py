@@ -83,10 +83,10 @@ class BatchGrader:
 
     def _open(self, stack: ExitStack, submissions: list[Submission],
               on_event: Callable[..., None] | None) -> _OpenBatch:
-        """Open the gradebook, check the ``[late]`` table, and sort out what is already graded."""
+        """Open the gradebook and sort out what is already graded."""
         from grader.records.scoring import late_policy  # noqa: PLC0415
 
-        job = _OpenBatch(self, submissions, time.monotonic(), late_policy(self.assignment))  # fails before grading
+        job = _OpenBatch(self, submissions, time.monotonic(), late_policy(self.assignment))
         self.out_dir.mkdir(parents=True, exist_ok=True)
         job.forbidden = self.forbidden + tuple(sorted({s.path.resolve().parent for s in submissions}))
         job.book = stack.enter_context(Gradebook(self.db_path, timeout_s=self.db_timeout_s / 3, retries=2))
