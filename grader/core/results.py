@@ -115,6 +115,9 @@ class SubmissionResult:
     """What the process wrote to its file descriptors outside any cell capture."""
     parameters: dict[str, Any] | None = None
     """Per-student parameters this submission was graded against, and what it held (``grader.course.parameters``)."""
+    infrastructure_failure: bool = False
+    """The grader itself could not finish this submission (a lost worker, a failed Dask task): not a grade, not
+    recorded in the gradebook, graded again by the next run. Never shown to the student as a note."""
 
     @property
     def score(self) -> float:
@@ -156,6 +159,7 @@ class SubmissionResult:
             "duration_s": round(self.duration_s, 3),
             "graded_at": self.graded_at,
             **({"parameters": self.parameters} if self.parameters is not None else {}),
+            **({"infrastructure_failure": True} if self.infrastructure_failure else {}),
         }
 
     @classmethod
@@ -179,6 +183,7 @@ class SubmissionResult:
             cells=[CellRun(**{k: v for k, v in c.items() if k in cell_fields}) for c in data.get("cells", [])],
             notes=list(data.get("notes", [])), duration_s=data.get("duration_s", 0.0),
             graded_at=data.get("graded_at", ""), parameters=data.get("parameters"),
+            infrastructure_failure=bool(data.get("infrastructure_failure", False)),
         )
 
     def comparable(self) -> dict[str, Any]:

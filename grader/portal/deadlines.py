@@ -11,11 +11,10 @@ from __future__ import annotations
 import datetime as dt
 from dataclasses import dataclass
 
-from grader.core.results import SubmissionResult
 from grader.course.config import Assignment
-from grader.records.scoring import LatePolicy, apply_late_policy, late_policy, with_late_note
+from grader.records.scoring import LatePolicy, late_policy
 
-__all__ = ["Schedule", "late_outcome", "schedule"]
+__all__ = ["Schedule", "schedule"]
 
 
 @dataclass(frozen=True)
@@ -72,19 +71,3 @@ def schedule(assignment: Assignment) -> Schedule:
     if policy.max_days is not None:
         ends.append(policy.deadline + max(dt.timedelta(days=policy.max_days), grace))
     return Schedule(policy, min(ends) if ends else None)
-
-
-def late_outcome(assignment: Assignment, result: SubmissionResult, submitted_at: str
-                 ) -> tuple[SubmissionResult, float | None, float | None]:
-    """Apply the late policy to a graded result.
-
-    Returns:
-        ``(result with the late note, late_days, penalty)``; the last two are
-        ``None`` when the assignment has no (valid) late policy, as
-        :meth:`Gradebook.record` expects.
-    """
-    policy = schedule(assignment).policy
-    if policy is None:
-        return result, None, None
-    outcome = apply_late_policy(result, submitted_at, policy)
-    return with_late_note(result, outcome), outcome.late_days, outcome.penalty_points

@@ -46,6 +46,7 @@ from typing import Any
 from grader.core.errors import GraderError
 from grader.course.config import Assignment, Course, Limits
 from grader.records.portal_store import Job, PortalStore, iso, now_utc, parse_iso
+from grader.runners.finish import finish
 
 __all__ = ["GradingService", "WorkerSettings", "choose_workers", "feedback_folder", "grade_job"]
 
@@ -205,7 +206,6 @@ class _Graders:
 
 def grade_job(job: Job, *, worker: str, store: PortalStore, book: Any, graders: _Graders, files_dir: Path) -> None:
     """Grade one claimed submission and record the outcome (never raises for the submission's content)."""
-    from grader.portal.deadlines import late_outcome  # noqa: PLC0415
     from grader.portal.pages import visible_points, write_pages  # noqa: PLC0415
 
     sub = job.submission
@@ -222,11 +222,10 @@ def grade_job(job: Job, *, worker: str, store: PortalStore, book: Any, graders: 
         graders.drop(assignment.name)  # a host in an unknown state is not reused
         store.finish(sub.id, worker, state="failed", error=_INFRA_MESSAGE, internal_error=traceback.format_exc())
         return
-    result, late_days, penalty = late_outcome(assignment, result, sub.submitted_at)
-
     try:
-        write_pages(result, assignment, feedback_folder(files_dir, sub.id))
-        gradebook_id = book.record(result, submitted_at=sub.submitted_at, late_days=late_days, penalty=penalty)
+        done = finish(result, book, policy=assignment.late, submitted_at=sub.submitted_at,
+                      show=lambda final: write_pages(final, assignment, feedback_folder(files_dir, sub.id)))
+        result, gradebook_id = done.result, done.gradebook_id
     except (GraderError, OSError) as exc:
         store.finish(sub.id, worker, state="failed", error=_INFRA_MESSAGE,
                      internal_error=f"the result could not be saved: {exc}")

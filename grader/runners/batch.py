@@ -13,7 +13,6 @@ half-recorded.
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import time
 from collections.abc import Callable
@@ -29,6 +28,7 @@ from grader.intake.submissions import Submission
 from grader.outputs.copies import class_parameters
 from grader.outputs.feedback import write_feedback
 from grader.records.gradebook import Gradebook
+from grader.runners.finish import finish
 
 # --------------------------------------------------------------------- parent side
 
@@ -131,26 +131,20 @@ class BatchGrader:
         return write_class_report(book, self.assignment, self.out_dir, code)
 
     def _store(self, book: Gradebook, sub: Submission, result: SubmissionResult, policy: Any) -> SubmissionResult:
-        """Write one result (JSON, feedback page) and then record it: the record is the 'done' mark."""
-        from grader.records.scoring import apply_late_policy, with_late_note  # noqa: PLC0415
-
-        outcome = apply_late_policy(result, sub.submitted_at, policy, lms_late=bool(sub.meta.get("late")))
-        result = with_late_note(result, outcome)
-        intake_notes = [*([sub.meta["note"]] if sub.meta.get("note") else []), *sub.meta.get("notes", [])]
-        if intake_notes:
-            # What the intake noticed (a zip's student id the LMS contradicts, no notebook at all) goes on the result.
-            result = dataclasses.replace(result, notes=[*result.notes, *intake_notes])
+        """Write one result (JSON, feedback page) and then record it (:func:`grader.runners.finish.finish`)."""
         old = bool(sub.meta.get("superseded"))
         name = f"{sub.student}.attempt-{sub.meta.get('attempt')}" if old else sub.student
-        write_json_atomic(self.out_dir / "results" / f"{name}.json", result.to_json())
-        if not old:
-            write_feedback(result, self.out_dir, title=self.assignment.title,
-                           questions=[(q.id, q.title) for q in self.assignment.questions])
-        if "infrastructure-failure" in result.notes:
-            return result  # not recorded: the next run grades it again
-        book.record(result, submitted_at=sub.submitted_at, late_days=outcome.late_days,
-                    penalty=outcome.penalty_points)
-        return result
+
+        def show(final: SubmissionResult) -> None:
+            write_json_atomic(self.out_dir / "results" / f"{name}.json", final.to_json())
+            if not old:
+                write_feedback(final, self.out_dir, title=self.assignment.title,
+                               questions=[(q.id, q.title) for q in self.assignment.questions])
+
+        # What the intake noticed (a zip's student id the LMS contradicts, no notebook at all) goes on the result.
+        intake_notes = [*([sub.meta["note"]] if sub.meta.get("note") else []), *sub.meta.get("notes", [])]
+        return finish(result, book, policy=policy, submitted_at=sub.submitted_at, show=show, notes=intake_notes,
+                      lms_late=bool(sub.meta.get("late"))).result
 
 
 @dataclass

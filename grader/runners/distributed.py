@@ -23,6 +23,7 @@ from typing import Any
 
 from grader.core.results import SubmissionResult
 from grader.course.config import Assignment
+from grader.runners.finish import infrastructure_failure
 
 _local = threading.local()
 
@@ -68,8 +69,6 @@ def run_on_dask(address: str | Any, assignment: Assignment, tasks: list[tuple[An
     """
     require_dask()
     from distributed import Client, as_completed  # noqa: PLC0415
-
-    from grader.runners.pool import infrastructure_failure  # noqa: PLC0415
 
     own = not isinstance(address, Client)
     client = Client(address) if own else address

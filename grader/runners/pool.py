@@ -33,8 +33,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from grader.core.results import CheckResult, SubmissionResult
+from grader.core.results import SubmissionResult
 from grader.course.config import Assignment
+from grader.runners.finish import infrastructure_failure
 
 WATCHDOG_MARGIN_S = 60.0
 START_TIMEOUT_S = 180.0
@@ -85,20 +86,6 @@ def _worker_main(conn: mpc.Connection, parts: list[tuple[Assignment, tuple[Path,
             conn.send(("crash", (key, traceback.format_exc())))
     for grader in graders.values():
         grader.close()
-
-
-def infrastructure_failure(assignment: Assignment, student: str, path: str, sha256: str, message: str
-                           ) -> SubmissionResult:
-    """The result of a submission the grader itself could not finish (not the student's fault)."""
-    tests = [CheckResult(s.name, s.question, 0.0, s.points, "error", f"not run: {message}", s.visibility,
-                         s.description) for s in assignment.checks]
-    result = SubmissionResult(
-        assignment=assignment.name, assignment_version=assignment.version, student=student, submission_path=path,
-        sha256=sha256, status="failed", tests=tests,
-        error=f"The grader could not finish this submission ({message}). It is not the student's fault: "
-              "grade it again.")
-    result.notes.append("infrastructure-failure")
-    return result
 
 
 def start_method() -> str:
