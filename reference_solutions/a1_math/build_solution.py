@@ -27,39 +27,14 @@ from __future__ import annotations
 from pathlib import Path
 
 import nbformat
-from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
+
+from grader.authoring.notebook_builder import code, markdown, notebook, write_notebook
+from grader.authoring.strip_solutions import write_template
+from grader.course.per_student import render_parameters
 
 HERE = Path(__file__).resolve().parent
 NOTEBOOK = HERE / "a1_math_solution.ipynb"
-
-
-def md(text: str) -> nbformat.NotebookNode:
-    return new_markdown_cell(text.strip("\n"))
-
-
-def code(text: str) -> nbformat.NotebookNode:
-    return new_code_cell(text.strip("\n"))
-
-
-def md_with_parameters(text: str) -> nbformat.NotebookNode:
-    """A markdown cell that quotes per-student parameters (``{{name}}``): rendered for each student."""
-    cell = md(text)
-    cell.metadata["rlgrade"] = {"parameterised_source": cell.source}
-    return cell
-
-
-def data(text: str) -> nbformat.NotebookNode:
-    """A locked code cell defining per-student data (``{{name}}``): restored from the student's own parameters."""
-    cell = code(text)
-    cell.metadata["rlgrade"] = {"locked": True, "parameterised_source": cell.source}
-    return cell
-
-
-def written(text: str, part: str) -> nbformat.NotebookNode:
-    """A markdown answer cell graded by a TA: the ``[[manual]]`` part ``part`` of assignment.toml."""
-    cell = new_markdown_cell(text.strip("\n"))
-    cell.metadata["rlgrade"] = {"manual": part}
-    return cell
+TEMPLATE = HERE.parent.parent / "assignments" / "a1_math" / "a1_math.ipynb"
 
 
 INTRO = r"""
@@ -672,42 +647,33 @@ OUTRO = r"""
 
 
 def build() -> nbformat.NotebookNode:
-    """The solution notebook, cell by cell in reading order."""
-    q3_data = data(Q3_DATA)
-    cells = [
-        md(INTRO), code(IMPORTS),
-        md_with_parameters(Q1_TEXT), data(Q1_DATA), code(Q1_FUNCTION), code(Q1_VALUE),
-        md(Q2_TEXT), code(Q2_FUNCTION),
-        md_with_parameters(Q3_TEXT), code(Q3_FUNCTION), q3_data, code(Q3_VALUE),
-        md(Q4_TEXT), code(Q4_VALUE), md(Q4_WHY_TEXT), written(Q4_WHY, "q4_justification"),
-        md_with_parameters(Q5_TEXT), data(Q5_DATA), code(Q5_FUNCTION), code(Q5_VALUE),
-        md(Q6_TEXT), code(Q6_FUNCTION),
-        md_with_parameters(Q7_TEXT), code(Q7_FUNCTION),
-        md(Q8_TEXT), code(Q8_FUNCTION),
-        md(Q9_TEXT), code(Q9_FUNCTION),
-        md(Q10_TEXT), code(Q10_FUNCTION),
-        md(OUTRO),
-    ]
-    nb = new_notebook(cells=cells, metadata={
-        "kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"},
-        "language_info": {"name": "python"},
-        # Lets `rlgrade check my_copy.ipynb` tell which assignment a student's notebook belongs to.
-        "rlgrade": {"assignment": "a1_math"},
-    })
-    # Stable cell ids keep the committed file identical from one build to the next.
-    # The written part's two cells and question 3b's data cell get their own ids, so that the other cells keep theirs.
-    written_cells = [c for c in nb.cells if "manual" in c.metadata.get("rlgrade", {})]
-    extra = {id(c) for c in written_cells} | {id(nb.cells[nb.cells.index(c) - 1]) for c in written_cells}
-    extra.add(id(nb.cells[cells.index(q3_data)]))
-    for i, cell in enumerate(c for c in nb.cells if id(c) not in extra):
-        cell["id"] = f"a1-cell-{i:02d}"
-    for cell in written_cells:
-        before = nb.cells[nb.cells.index(cell) - 1]
-        before["id"], cell["id"] = "a1-cell-04b-text", "a1-cell-04b-answer"
-    nb.cells[cells.index(q3_data)]["id"] = "a1-cell-03b-data"
-    # The common template's numbers; each student's notebook is rendered with their own (grader.course.parameters).
-    from grader.course.per_student import render_parameters  # noqa: PLC0415
+    """The solution notebook, cell by cell in reading order.
 
+    Cells quoting per-student numbers are ``parameterised``; the cells defining them are also ``locked``.
+    The written part's two cells and question 3b's data cell have their own ids, so that the other cells
+    keep theirs (``a1-cell-NN``, numbered in order).
+    """
+    cells = [
+        markdown(INTRO), code(IMPORTS),
+        markdown(Q1_TEXT, parameterised=True), code(Q1_DATA, locked=True, parameterised=True),
+        code(Q1_FUNCTION), code(Q1_VALUE),
+        markdown(Q2_TEXT), code(Q2_FUNCTION),
+        markdown(Q3_TEXT, parameterised=True), code(Q3_FUNCTION),
+        code(Q3_DATA, id="a1-cell-03b-data", locked=True, parameterised=True), code(Q3_VALUE),
+        markdown(Q4_TEXT), code(Q4_VALUE),
+        markdown(Q4_WHY_TEXT, id="a1-cell-04b-text"),
+        markdown(Q4_WHY, id="a1-cell-04b-answer", manual="q4_justification"),
+        markdown(Q5_TEXT, parameterised=True), code(Q5_DATA, locked=True, parameterised=True),
+        code(Q5_FUNCTION), code(Q5_VALUE),
+        markdown(Q6_TEXT), code(Q6_FUNCTION),
+        markdown(Q7_TEXT, parameterised=True), code(Q7_FUNCTION),
+        markdown(Q8_TEXT), code(Q8_FUNCTION),
+        markdown(Q9_TEXT), code(Q9_FUNCTION),
+        markdown(Q10_TEXT), code(Q10_FUNCTION),
+        markdown(OUTRO),
+    ]
+    nb = notebook(cells, "a1_math", id_prefix="a1-cell")
+    # The common template's numbers; each student's notebook is rendered with their own (grader.course.parameters).
     nb = render_parameters(nb, _defaults())
     nbformat.validate(nb)
     return nb
@@ -724,15 +690,10 @@ def _defaults() -> dict:
 
 
 def main() -> None:
-    nbformat.write(build(), NOTEBOOK)
+    write_notebook(build(), NOTEBOOK)
     print(f"wrote {NOTEBOOK}")
-    try:
-        from grader.authoring.strip_solutions import write_template  # noqa: PLC0415
-    except ImportError:  # the framework is not importable: write the template later
-        return
-    template = HERE.parent.parent / "assignments" / "a1_math" / "a1_math.ipynb"
-    write_template(NOTEBOOK, template)
-    print(f"wrote {template}")
+    write_template(NOTEBOOK, TEMPLATE)
+    print(f"wrote {TEMPLATE}")
 
 
 if __name__ == "__main__":

@@ -18,23 +18,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import nbformat
-from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
+
+from grader.authoring.notebook_builder import code, markdown, notebook, write_notebook
+from grader.authoring.strip_solutions import write_template
 
 HERE = Path(__file__).resolve().parent
 NOTEBOOK = HERE / "a2_cem_qlearning_solution.ipynb"
 TEMPLATE = HERE.parent.parent / "assignments" / "a2_cem_qlearning" / "a2_cem_qlearning.ipynb"
-SKIP = "skip-grading"
-
-
-def md(text: str) -> nbformat.NotebookNode:
-    return new_markdown_cell(text.strip("\n"))
-
-
-def code(text: str, *tags: str) -> nbformat.NotebookNode:
-    cell = new_code_cell(text.strip("\n"))
-    if tags:
-        cell.metadata["tags"] = list(tags)
-    return cell
 
 
 INTRO = r"""
@@ -631,39 +621,25 @@ OUTRO = r"""
 
 
 def build() -> nbformat.NotebookNode:
-    """The solution notebook, cell by cell in reading order."""
+    """The solution notebook, cell by cell in reading order (cell ids ``a2-cell-NN``, numbered in order)."""
     cells = [
-        md(INTRO), code(IMPORTS), md(ENVS_TEXT), code(ENVS),
-        md(P1_TEXT), code(INIT_POLICY), code(GENERATE_SESSION),
-        md(P1_ELITES_TEXT), code(SELECT_ELITES),
-        md(P1_UPDATE_TEXT), code(GET_NEW_POLICY),
-        md(P1_TRAIN_TEXT), code(P1_TRAIN, SKIP),
-        md(P2_TEXT), code(MLP_POLICY), md(P2_TRAIN_TEXT), code(P2_TRAIN, SKIP),
-        md(P2_WEIGHTS_TEXT), code(CEM_UPDATE), code(P2_WEIGHTS_TRAIN, SKIP),
-        md(P3_TEXT), code(Q_AGENT), md(P3_TRAIN_TEXT), code(P3_TRAIN, SKIP),
-        md(P3_EV_TEXT), code(EV_SARSA), code(P3_EV_TRAIN, SKIP),
-        md(OUTRO),
+        markdown(INTRO), code(IMPORTS), markdown(ENVS_TEXT), code(ENVS),
+        markdown(P1_TEXT), code(INIT_POLICY), code(GENERATE_SESSION),
+        markdown(P1_ELITES_TEXT), code(SELECT_ELITES),
+        markdown(P1_UPDATE_TEXT), code(GET_NEW_POLICY),
+        markdown(P1_TRAIN_TEXT), code(P1_TRAIN, skip=True),
+        markdown(P2_TEXT), code(MLP_POLICY), markdown(P2_TRAIN_TEXT), code(P2_TRAIN, skip=True),
+        markdown(P2_WEIGHTS_TEXT), code(CEM_UPDATE), code(P2_WEIGHTS_TRAIN, skip=True),
+        markdown(P3_TEXT), code(Q_AGENT), markdown(P3_TRAIN_TEXT), code(P3_TRAIN, skip=True),
+        markdown(P3_EV_TEXT), code(EV_SARSA), code(P3_EV_TRAIN, skip=True),
+        markdown(OUTRO),
     ]
-    nb = new_notebook(cells=cells, metadata={
-        "kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"},
-        "language_info": {"name": "python"},
-        # Lets `rlgrade check my_copy.ipynb` tell which assignment a student's notebook belongs to.
-        "rlgrade": {"assignment": "a2_cem_qlearning"},
-    })
-    # Stable cell ids keep the committed file identical from one build to the next.
-    for i, cell in enumerate(nb.cells):
-        cell["id"] = f"a2-cell-{i:02d}"
-    nbformat.validate(nb)
-    return nb
+    return notebook(cells, "a2_cem_qlearning", id_prefix="a2-cell")
 
 
 def main() -> None:
-    nbformat.write(build(), NOTEBOOK)
+    write_notebook(build(), NOTEBOOK)
     print(f"wrote {NOTEBOOK}")
-    try:
-        from grader.authoring.strip_solutions import write_template  # noqa: PLC0415
-    except ImportError:  # the framework is not importable: write the template later
-        return
     write_template(NOTEBOOK, TEMPLATE)
     print(f"wrote {TEMPLATE}")
 

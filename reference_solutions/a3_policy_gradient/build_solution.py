@@ -20,34 +20,17 @@ from __future__ import annotations
 from pathlib import Path
 
 import nbformat
-from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
+
+from grader.authoring.notebook_builder import code, markdown, notebook, write_notebook
+from grader.authoring.strip_solutions import write_template
 
 HERE = Path(__file__).resolve().parent
 NAME = "a3_policy_gradient"
 NOTEBOOK = HERE / f"{NAME}_solution.ipynb"
+TEMPLATE = HERE.parent.parent / "assignments" / NAME / f"{NAME}.ipynb"
 
-INSTRUCTOR = "instructor"
-"""Tag of the cells that fix the protocol; students run them as they are."""
-SKIP = "skip-grading"
-"""Tag of the cells the grader does not run (the student's own training loops)."""
-
-
-def md(text: str) -> nbformat.NotebookNode:
-    return new_markdown_cell(text.strip("\n"))
-
-
-def written(text: str, part: str) -> nbformat.NotebookNode:
-    """A markdown answer cell graded by a TA: the ``[[manual]]`` part ``part`` of assignment.toml."""
-    cell = new_markdown_cell(text.strip("\n"))
-    cell.metadata["rlgrade"] = {"manual": part}
-    return cell
-
-
-def code(text: str, *tags: str) -> nbformat.NotebookNode:
-    cell = new_code_cell(text.strip("\n"))
-    if tags:
-        cell.metadata["tags"] = list(tags)
-    return cell
+INSTRUCTOR = ("instructor",)
+"""Tags of the cells that fix the protocol; students run them as they are."""
 
 
 INTRO = r"""
@@ -641,53 +624,39 @@ OUTRO = r"""
 
 
 def build() -> nbformat.NotebookNode:
-    """The solution notebook, cell by cell in reading order."""
+    """The solution notebook, cell by cell in reading order.
+
+    The written part's two cells have their own ids, so that the other cells keep theirs (``a3-cell-NN``,
+    numbered in order).
+    """
     cells = [
-        md(INTRO), code(IMPORTS, INSTRUCTOR),
-        md(ENV_TEXT), code(ENV, INSTRUCTOR),
-        md(NETWORK_TEXT), code(NETWORK, INSTRUCTOR),
-        md(Q1_TEXT), code(Q1),
-        md(Q2_TEXT), code(Q2),
-        md(SESSION_TEXT), code(SESSION, INSTRUCTOR),
-        md(Q3_TEXT), code(Q3),
-        md(Q4_TEXT), code(Q4),
-        md(Q5_TEXT), code(Q5),
-        md(TRAIN_TEXT), code(TRAIN, INSTRUCTOR),
-        md(Q6_TEXT), code(TRAIN_LOOP, SKIP),
-        md(Q7_TEXT), code(VALUE_NETWORK, INSTRUCTOR), code(Q7),
-        md(Q8_TEXT), code(Q8), code(TRAIN_BASELINE, INSTRUCTOR),
-        md(Q9_TEXT), code(TRAIN_LOOP_BASELINE, SKIP),
-        md(Q10_TEXT), code(Q10A), code(Q10B),
-        md(Q10C_TEXT), written(Q10C, "q10_explain_baseline"),
-        md(OUTRO),
+        markdown(INTRO), code(IMPORTS, tags=INSTRUCTOR),
+        markdown(ENV_TEXT), code(ENV, tags=INSTRUCTOR),
+        markdown(NETWORK_TEXT), code(NETWORK, tags=INSTRUCTOR),
+        markdown(Q1_TEXT), code(Q1),
+        markdown(Q2_TEXT), code(Q2),
+        markdown(SESSION_TEXT), code(SESSION, tags=INSTRUCTOR),
+        markdown(Q3_TEXT), code(Q3),
+        markdown(Q4_TEXT), code(Q4),
+        markdown(Q5_TEXT), code(Q5),
+        markdown(TRAIN_TEXT), code(TRAIN, tags=INSTRUCTOR),
+        markdown(Q6_TEXT), code(TRAIN_LOOP, skip=True),
+        markdown(Q7_TEXT), code(VALUE_NETWORK, tags=INSTRUCTOR), code(Q7),
+        markdown(Q8_TEXT), code(Q8), code(TRAIN_BASELINE, tags=INSTRUCTOR),
+        markdown(Q9_TEXT), code(TRAIN_LOOP_BASELINE, skip=True),
+        markdown(Q10_TEXT), code(Q10A), code(Q10B),
+        markdown(Q10C_TEXT, id="a3-cell-10c-text"),
+        markdown(Q10C, id="a3-cell-10c-answer", manual="q10_explain_baseline"),
+        markdown(OUTRO),
     ]
-    nb = new_notebook(cells=cells, metadata={
-        "kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"},
-        "language_info": {"name": "python"},
-        "rlgrade": {"assignment": NAME},
-    })
-    # The written part's two cells get their own ids, so that the other cells keep theirs.
-    written_cells = [c for c in nb.cells if "manual" in c.metadata.get("rlgrade", {})]
-    extra = {id(c) for c in written_cells} | {id(nb.cells[nb.cells.index(c) - 1]) for c in written_cells}
-    for i, cell in enumerate(c for c in nb.cells if id(c) not in extra):
-        cell["id"] = f"a3-cell-{i:02d}"
-    for cell in written_cells:
-        before = nb.cells[nb.cells.index(cell) - 1]
-        before["id"], cell["id"] = "a3-cell-10c-text", "a3-cell-10c-answer"
-    nbformat.validate(nb)
-    return nb
+    return notebook(cells, NAME, id_prefix="a3-cell")
 
 
 def main() -> None:
-    nbformat.write(build(), NOTEBOOK)
+    write_notebook(build(), NOTEBOOK)
     print(f"wrote {NOTEBOOK}")
-    try:
-        from grader.authoring.strip_solutions import write_template  # noqa: PLC0415
-    except ImportError:  # the framework is not importable: write the template later
-        return
-    template = HERE.parent.parent / "assignments" / NAME / f"{NAME}.ipynb"
-    write_template(NOTEBOOK, template)
-    print(f"wrote {template}")
+    write_template(NOTEBOOK, TEMPLATE)
+    print(f"wrote {TEMPLATE}")
 
 
 if __name__ == "__main__":

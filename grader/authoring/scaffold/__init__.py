@@ -21,6 +21,7 @@ import shutil
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from grader.authoring.notebook_builder import markdown, notebook, write_notebook
 from grader.authoring.scaffold.basic import BASIC
 from grader.authoring.scaffold.kind import Kind, fill
 from grader.authoring.scaffold.policy_gradient import POLICY_GRADIENT
@@ -65,17 +66,11 @@ _AUTHOR_NOTES = """\
 
 
 def _solution_notebook(kind: Kind, name: str) -> nbformat.NotebookNode:
-    from nbformat.v4 import new_markdown_cell, new_notebook  # noqa: PLC0415
-
     from grader.authoring.strip_solutions import SOLUTION_ONLY_TAG  # noqa: PLC0415
 
-    nb = new_notebook()
-    nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
-    nb.metadata["rlgrade"] = {"assignment": name}
     notes = _AUTHOR_NOTES + (f"{kind.notes.strip(chr(10))}\n" if kind.notes else "")
-    nb.cells = [new_markdown_cell(fill(notes, name=name), id="author-notes",
-                                  metadata={"tags": [SOLUTION_ONLY_TAG]}), *kind.cells(name)]
-    return nb
+    author_notes = markdown(fill(notes, name=name), id="author-notes", tags=[SOLUTION_ONLY_TAG], strip=False)
+    return notebook([author_notes, *kind.cells(name)], name, language_info=False)
 
 
 def new_assignment(course_root: Path, name: str, kind: str = "basic") -> Path:
@@ -97,8 +92,6 @@ def new_assignment(course_root: Path, name: str, kind: str = "basic") -> Path:
     Raises:
         UsageError: If the name or the kind is not valid, or the assignment already exists.
     """
-    import nbformat  # noqa: PLC0415
-
     from grader.authoring.strip_solutions import write_template  # noqa: PLC0415
 
     course_root = Path(course_root)
@@ -123,9 +116,7 @@ def new_assignment(course_root: Path, name: str, kind: str = "basic") -> Path:
                            (private_dir / "reference.py", spec.reference),
                            (private_dir / "make_template.py", _MAKE_TEMPLATE)):
             path.write_text(fill(text, **fields), encoding="utf-8")
-        solution = private_dir / f"{name}_solution.ipynb"
-        with solution.open("w", encoding="utf-8", newline="\n") as out:
-            nbformat.write(_solution_notebook(spec, name), out)
+        solution = write_notebook(_solution_notebook(spec, name), private_dir / f"{name}_solution.ipynb")
         write_template(solution, public_dir / f"{name}.ipynb")
         load_assignment(public_dir, private_dir)
     except BaseException:

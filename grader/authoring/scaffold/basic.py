@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from grader.authoring.scaffold.kind import Kind, check_cell, code, intro, markdown
+from grader.authoring.notebook_builder import code, markdown
+from grader.authoring.scaffold.kind import Kind, check_cell, intro
 
 if TYPE_CHECKING:  # nbformat is imported when a notebook is made, not for `rlgrade --help`
     import nbformat
@@ -152,9 +153,9 @@ def discounted_return(rewards, gamma):
 def _cells(name: str) -> list[nbformat.NotebookNode]:
     return [
         intro(name),
-        code("imports", "import numpy as np", locked=True),
-        markdown("q1-text", _QUESTION),
-        code("q1-answer", _ANSWER),
+        code("import numpy as np", id="imports", locked=True),
+        markdown(_QUESTION, id="q1-text"),
+        code(_ANSWER, id="q1-answer"),
         check_cell("q1-check", "q1_discounted_return", "1"),
     ]
 

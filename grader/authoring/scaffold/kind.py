@@ -11,10 +11,12 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+from grader.authoring.notebook_builder import code, markdown
+
 if TYPE_CHECKING:  # nbformat is imported when a notebook is made, not for `rlgrade --help`
     import nbformat
 
-__all__ = ["HIDDEN_DOCSTRING", "Kind", "check_cell", "code", "fill", "intro", "markdown"]
+__all__ = ["HIDDEN_DOCSTRING", "Kind", "check_cell", "fill", "intro"]
 
 HIDDEN_DOCSTRING = '''\
 """Hidden checks of {name}: private, they run only when grading and never reach students.
@@ -63,37 +65,18 @@ def fill(text: str, **fields: object) -> str:
     return text
 
 
-def markdown(cell_id: str, text: str) -> nbformat.NotebookNode:
-    """A markdown cell of the solution notebook."""
-    from nbformat.v4 import new_markdown_cell  # noqa: PLC0415
-
-    return new_markdown_cell(text.strip("\n"), id=cell_id)
-
-
-def code(cell_id: str, source: str, *, locked: bool = False, skip: bool = False) -> nbformat.NotebookNode:
-    """A code cell: ``locked`` restores the original before grading, ``skip`` is never run by the grader."""
-    metadata: dict[str, object] = {}
-    if locked:
-        metadata["rlgrade"] = {"locked": True}
-    if skip:
-        metadata["tags"] = ["skip-grading"]
-    from nbformat.v4 import new_code_cell  # noqa: PLC0415
-
-    return new_code_cell(source.strip("\n"), id=cell_id, metadata=metadata)
-
-
 def check_cell(cell_id: str, question: str, title: str) -> nbformat.NotebookNode:
     """The cell a student runs to see the public checks of one question (never graded)."""
-    return code(cell_id, f"# Run the public checks of question {title} (this cell is not graded).\n"
-                         f'from grader import check\n\ncheck("{question}")', skip=True)
+    return code(f"# Run the public checks of question {title} (this cell is not graded).\n"
+                f'from grader import check\n\ncheck("{question}")', id=cell_id, skip=True)
 
 
 def intro(title: str, names: str = "the functions") -> nbformat.NotebookNode:
     """The notebook's first cell: its title and how to answer (``names``: what the grader calls by name)."""
-    return markdown("intro", f"""
+    return markdown(f"""
 # {title}
 
 Write your answers where a cell says `# YOUR CODE HERE`, and delete the `raise NotImplementedError()`
 line below it. Keep the names and arguments of {names}: the grader calls them by name. Before you
 submit, restart the kernel and run all cells: the grader runs the notebook from top to bottom.
-""")
+""", id="intro")

@@ -12,7 +12,8 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from grader.authoring.scaffold.kind import HIDDEN_DOCSTRING, Kind, check_cell, code, intro, markdown
+from grader.authoring.notebook_builder import code, markdown
+from grader.authoring.scaffold.kind import HIDDEN_DOCSTRING, Kind, check_cell, intro
 
 if TYPE_CHECKING:  # nbformat is imported when a notebook is made, not for `rlgrade --help`
     import nbformat
@@ -418,17 +419,17 @@ _NOTES = """\
 def _cells(name: str) -> list[nbformat.NotebookNode]:
     return [
         intro(f"{name}: REINFORCE on CartPole"),
-        code("imports", _IMPORTS, locked=True),
-        markdown("network-text", _NETWORK_TEXT),
-        code("network", _NETWORK, locked=True),
-        markdown("q1-text", _Q1),
-        code("q1-answer", _RETURNS),
+        code(_IMPORTS, id="imports", locked=True),
+        markdown(_NETWORK_TEXT, id="network-text"),
+        code(_NETWORK, id="network", locked=True),
+        markdown(_Q1, id="q1-text"),
+        code(_RETURNS, id="q1-answer"),
         check_cell("q1-check", "q1_returns", "1"),
-        markdown("q2-text", _Q2),
-        code("q2-answer", _LOSS),
-        markdown("q3-text", _Q3),
-        code("q3-answer", _POLICY),
-        code("q3-try", _TRY, skip=True),
+        markdown(_Q2, id="q2-text"),
+        code(_LOSS, id="q2-answer"),
+        markdown(_Q3, id="q3-text"),
+        code(_POLICY, id="q3-answer"),
+        code(_TRY, id="q3-try", skip=True),
         check_cell("q3-check", "q3_training", "3"),
     ]
 

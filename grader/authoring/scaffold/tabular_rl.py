@@ -11,7 +11,8 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from grader.authoring.scaffold.kind import HIDDEN_DOCSTRING, Kind, check_cell, code, intro, markdown
+from grader.authoring.notebook_builder import code, markdown
+from grader.authoring.scaffold.kind import HIDDEN_DOCSTRING, Kind, check_cell, intro
 
 if TYPE_CHECKING:  # nbformat is imported when a notebook is made, not for `rlgrade --help`
     import nbformat
@@ -413,13 +414,13 @@ _NOTES = """\
 def _cells(name: str) -> list[nbformat.NotebookNode]:
     return [
         intro(f"{name}: Q-learning on FrozenLake", "the class and its methods"),
-        code("imports", "import random\nfrom collections import defaultdict\n\nimport gymnasium as gym\n"
-                        "import numpy as np", locked=True),
-        markdown("q1-text", _Q1),
-        code("q1-answer", _AGENT),
+        code("import random\nfrom collections import defaultdict\n\nimport gymnasium as gym\nimport numpy as np",
+             id="imports", locked=True),
+        markdown(_Q1, id="q1-text"),
+        code(_AGENT, id="q1-answer"),
         check_cell("q1-check", "q1_update", "1"),
-        markdown("q2-text", _Q2),
-        code("q2-try", _TRY, skip=True),
+        markdown(_Q2, id="q2-text"),
+        code(_TRY, id="q2-try", skip=True),
         check_cell("q2-check", "q2_training", "2"),
     ]
 
