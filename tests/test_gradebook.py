@@ -345,7 +345,7 @@ def test_a_newer_schema_is_refused(tmp_path: Path) -> None:
 
 def test_a_full_disk_gives_a_clear_error_and_keeps_earlier_results(gb: Gradebook) -> None:
     gb.record(result(student="bob"))
-    conn = gb._conn
+    conn = gb.db.connection()
     assert conn is not None
     # SQLite reports a database that reached max_page_count exactly as a full disk.
     pages = conn.execute("PRAGMA page_count").fetchone()[0]

@@ -9,12 +9,18 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from grader.authoring.strip_solutions import template_is_current
 from grader.core.results import SubmissionResult
 from grader.course.config import Assignment
 from grader.engine.grading import AssignmentGrader
+
+
+class _Console(Protocol):
+    """Where a sweep reports its progress: a ``rich.console.Console``, or anything with its ``print``."""
+
+    def print(self, *objects: Any, **kwargs: Any) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -152,7 +158,7 @@ def _first_difference(a: SubmissionResult, b: SubmissionResult) -> str:
     return "results differ"
 
 
-def seed_sweep(assignment: Assignment, n_seeds: int, *, console: object | None = None) -> list[ValidationItem]:
+def seed_sweep(assignment: Assignment, n_seeds: int, *, console: _Console | None = None) -> list[ValidationItem]:
     """Run the performance checks against the solution over ``n_seeds`` seeds (in process).
 
     The solution notebook's cells run once in this process (it is the
@@ -229,7 +235,7 @@ def sweep_figures(spec: Any, results: list[tuple[Any, float]], statistics: Any) 
         if "graded_mean" in result.details:
             graded.append(float(result.details["graded_mean"]))
         elif runs:
-            values = [_attempt_value(a)[0] for a in runs if _attempt_value(a)[0] is not None]
+            values = [v for v in (_attempt_value(a)[0] for a in runs) if v is not None]
             if values:
                 graded.append(max(values))
 
@@ -249,7 +255,7 @@ def sweep_figures(spec: Any, results: list[tuple[Any, float]], statistics: Any) 
 
 
 def parameter_sweep(assignment: Assignment, n_students: int, *, require_isolation: bool = True,
-                    console: object | None = None) -> list[ValidationItem]:
+                    console: _Console | None = None) -> list[ValidationItem]:
     """Grade the solution with the per-student parameters of ``n_students`` students, in the sandbox.
 
     For pseudo-students ``validate-0``, ``validate-1``, ... the solution notebook
@@ -295,7 +301,7 @@ def parameter_sweep(assignment: Assignment, n_students: int, *, require_isolatio
                     f"{result.score:g}/{automatic:g}; not passed: {_not_passed(result)}"
                     + (f"; {result.error}" if result.error else "") + f"; parameters: {parameters.as_dict()}"))
             if console is not None and ((k + 1) % 50 == 0 or k + 1 == n_students):
-                console.print(f"  parameters of {k + 1}/{n_students} students graded, "  # type: ignore[attr-defined]
+                console.print(f"  parameters of {k + 1}/{n_students} students graded, "
                               f"{len(failures)} without full marks ({time.monotonic() - started:.0f} s)")
     elapsed = time.monotonic() - started
     passed = n_students - len(failures)

@@ -91,7 +91,11 @@ class LocalStudent(StudentProxy):
         try:
             with contextlib.redirect_stdout(buf):
                 tree = ast.parse(source)
-                last = tree.body.pop() if tree.body and isinstance(tree.body[-1], ast.Expr) else None
+                last = tree.body[-1] if tree.body else None
+                if isinstance(last, ast.Expr):
+                    tree.body.pop()
+                else:
+                    last = None
                 exec(compile(tree, f"<cell {label}>", "exec"), self.namespace)  # noqa: S102 - trusted code only
                 if last is not None:
                     value = eval(compile(ast.Expression(last.value), f"<cell {label}>", "eval"),  # noqa: S307

@@ -147,7 +147,8 @@ def run_cell(box: Sandbox, cell: CodeCell, budget: Budget) -> CellOutcome:
         box.kill()
         return CellOutcome(CellRun(cell.index, "error", time.monotonic() - start,
                                    f"Cell [{cell.label}] stopped the notebook: {exc}"), fatal=True)
-    outputs = reply.get("outputs") if isinstance(reply.get("outputs"), list) else []
+    raw_outputs = reply.get("outputs")
+    outputs = raw_outputs if isinstance(raw_outputs, list) else []
     error = reply.get("error") if isinstance(reply.get("error"), dict) else None
     status = "error" if error else "ok"
     return CellOutcome(CellRun(cell.index, status, time.monotonic() - start, _error_text(error)),

@@ -37,7 +37,7 @@ def install_hint(module: str) -> str:
     return f"pip install 'rlgrade[{extra}]' (from a clone: pip install -e '.[{extra}]')"
 
 
-def missing_extra(exc: ImportError) -> str | None:
+def missing_extra(exc: BaseException) -> str | None:
     """The extra whose absence caused ``exc``, or ``None`` when it is not an optional dependency's."""
     name = getattr(exc, "name", None) or ""
     return EXTRAS.get(name.split(".")[0]) if isinstance(exc, ModuleNotFoundError) else None

@@ -2,11 +2,17 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Protocol
 
 from grader.core.outcomes import CheckTimeout
 
-__all__ = ["StepBudget"]
+__all__ = ["StepBudget", "StepCounter"]
+
+
+class StepCounter(Protocol):
+    """What a loop that plays environment steps needs of its budget: a :class:`StepBudget`, or a stand-in."""
+
+    def spend(self, n: int = 1) -> None: ...
 
 
 class StepBudget:

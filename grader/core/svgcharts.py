@@ -117,10 +117,10 @@ def horizontal_bars(names: Sequence[str], percents: Sequence[float], *, label: s
         return left + max(0.0, min(100.0, p)) / 100.0 * plot_w
 
     body = []
-    for p in range(0, 101, 20):
-        body.append(f'<line x1="{_fmt(sx(p))}" x2="{_fmt(sx(p))}" y1="{top}" y2="{top + row * len(names)}" '
-                    f'stroke="#d0d7de" stroke-width="0.5"/><text x="{_fmt(sx(p))}" '
-                    f'y="{top + row * len(names) + 17}" text-anchor="middle" fill="{_AXIS}">{p}</text>')
+    for tick in range(0, 101, 20):
+        body.append(f'<line x1="{_fmt(sx(tick))}" x2="{_fmt(sx(tick))}" y1="{top}" y2="{top + row * len(names)}" '
+                    f'stroke="#d0d7de" stroke-width="0.5"/><text x="{_fmt(sx(tick))}" '
+                    f'y="{top + row * len(names) + 17}" text-anchor="middle" fill="{_AXIS}">{tick}</text>')
     for i, (name, p) in enumerate(zip(names, percents, strict=True)):
         y = top + i * row
         shown = name if len(name) <= 44 else name[:43] + "…"
@@ -214,9 +214,9 @@ def line_chart(series: Sequence[Series], *, title: str, xlabel: str, ylabel: str
             legend.append((s.label, s.color, ""))
     finite_hlines = [float(h) for h in hlines if math.isfinite(h)]
     for h in finite_hlines:
-        title = f"<title>{html.escape(hline_label)} {_fmt(h)}</title>"
+        tip = f"<title>{html.escape(hline_label)} {_fmt(h)}</title>"
         body.append(f'<line x1="{left}" x2="{left + plot_w}" y1="{_fmt(sy(h))}" y2="{_fmt(sy(h))}" stroke="#cf222e" '
-                    f'stroke-dasharray="6 4" stroke-width="1">{title}</line>')
+                    f'stroke-dasharray="6 4" stroke-width="1">{tip}</line>')
     if finite_hlines:
         legend.append((hline_label + ("s" if len(finite_hlines) > 1 else ""), "#cf222e", "6 4"))
     if vline is not None:

@@ -115,8 +115,8 @@ def _float_tag(x: float) -> Any:
     return {"__t": "float", "v": "nan" if math.isnan(x) else ("inf" if x > 0 else "-inf")}
 
 
-def _float_from_tag(v: str) -> float:
-    if v not in ("nan", "inf", "-inf"):
+def _float_from_tag(v: object) -> float:
+    if not isinstance(v, str) or v not in ("nan", "inf", "-inf"):
         raise WireError(f"bad float tag {v!r}")
     return float(v)
 

@@ -215,7 +215,7 @@ def code_cells(nb: nbformat.NotebookNode) -> list[CodeCell]:
     >>> [(c.index, c.label, c.source) for c in code_cells(nb)]
     [(1, '1', 'x = 1')]
     """
-    result = []
+    result: list[CodeCell] = []
     for index, cell in enumerate(nb.cells):
         if cell.get("cell_type") != "code":
             continue

@@ -259,7 +259,9 @@ class ParameterSource:
 def notebook_parameters(nb: Any) -> Parameters | None:
     """The parameters a notebook was rendered with (its ``metadata.rlgrade.parameters``), if any."""
     meta = (nb.get("metadata") or {}).get("rlgrade")
-    values = meta.get("parameters") if isinstance(meta, Mapping) else None
+    if not isinstance(meta, Mapping):
+        return None
+    values = meta.get("parameters")
     if not isinstance(values, Mapping):
         return None
     student = meta.get("student")

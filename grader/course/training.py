@@ -212,7 +212,7 @@ class ReinforceDeclaration:
     kind = "reinforce"
 
     def required(self) -> tuple[str, ...]:
-        names = (self.model, self.model_factory, self.predict, self.sample, self.loss)
+        names: tuple[str, ...] = (self.model, self.model_factory, self.predict, self.sample, self.loss)
         names = (*names, self.value_factory) if self.baseline else names
         return tuple(n for n in names if not n.startswith("harness:"))
 

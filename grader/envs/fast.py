@@ -120,7 +120,7 @@ Step = tuple[Any, float, bool, bool]
 """What :func:`step_all` gives for one environment: observation, reward, terminated, truncated."""
 
 
-def step_all(envs: list[Any], active: Sequence[int], actions: Sequence[int]) -> list[Step]:
+def step_all(envs: list[Any], active: Sequence[int] | np.ndarray, actions: Sequence[int] | np.ndarray) -> list[Step]:
     """Step ``envs[i]`` with ``actions[j]`` for the ``j``-th ``i`` of ``active``, as ``env.step`` would.
 
     Valid actions are the caller's to check first (grader.envs.make.validate_actions); an action a CartPole
@@ -166,7 +166,8 @@ def _cartpole_physics(c: Any, state: np.ndarray, chosen: np.ndarray) -> tuple[np
     return np.stack((x, x_dot, theta, theta_dot), axis=1), terminated
 
 
-def _cartpole_step(envs: list[FastEnv], active: Sequence[int], actions: Sequence[int]) -> list[Step] | None:
+def _cartpole_step(envs: list[FastEnv], active: Sequence[int] | np.ndarray, actions: Sequence[int] | np.ndarray
+                   ) -> list[Step] | None:
     """CartPoleEnv.step for many environments at once (``None``: leave it to each environment)."""
     chosen = np.asarray(actions)
     if chosen.dtype.kind not in "iub" or ((chosen != 0) & (chosen != 1)).any():

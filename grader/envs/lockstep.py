@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from grader.core.outcomes import CheckFailed
-from grader.core.step_budget import StepBudget
+from grader.core.step_budget import StepCounter
 from grader.core.values import as_array, describe
 from grader.envs.fast import CartPoleBatch, step_all
 
@@ -39,7 +39,7 @@ def sample_actions(probs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 
 
 def lockstep_sessions(ctx: Any, envs: list[Any], seeds: Sequence[int], act: Callable[[np.ndarray], np.ndarray],
-                      budget: StepBudget) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
+                      budget: StepCounter) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
     """Play one episode per env (grader side), asking ``act`` for all running episodes at once."""
     n = len(envs)
     obs = [env.reset(seed=s)[0] for env, s in zip(envs, seeds, strict=True)]
@@ -67,7 +67,7 @@ def lockstep_sessions(ctx: Any, envs: list[Any], seeds: Sequence[int], act: Call
 
 
 def _lockstep_together(together: CartPoleBatch, first: list[np.ndarray], act: Callable[[np.ndarray], np.ndarray],
-                       budget: StepBudget) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
+                       budget: StepCounter) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
     """:func:`lockstep_sessions` on a :class:`CartPoleBatch`: the same sessions, with no loop over episodes."""
 
     def choose(batch: np.ndarray) -> np.ndarray:

@@ -14,7 +14,7 @@ Nothing here is secret: the student side imports it.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -37,7 +37,7 @@ class Transitions:
         self.position: dict[int, int] = {}
         """Stream -> index of its transition, for a stream that goes on from that transition's next state."""
 
-    def arrays(self) -> tuple[np.ndarray, ...]:
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``states, actions, rewards, next_states, terminated``, as ``update`` is fed them."""
         return (np.asarray(self.states, dtype=np.int64), np.asarray(self.actions, dtype=np.int64),
                 np.asarray(self.rewards, dtype=np.float64), np.asarray(self.next_states, dtype=np.int64),
@@ -79,12 +79,13 @@ class EpisodeStreams:
     def observations(self, streams: Sequence[int]) -> np.ndarray:
         return np.asarray([self.obs[i] for i in streams], dtype=np.int64)
 
-    def play(self, streams: Sequence[int], actions: Sequence[int]) -> Transitions:
+    def play(self, streams: Sequence[int], actions: Sequence[int] | np.ndarray) -> Transitions:
         """Step each of ``streams`` with its action; an episode that ends starts the next one on its stream."""
         done = Transitions()
         for i, a in zip(streams, actions, strict=True):
             s2, reward, terminated, truncated, _ = self.envs[i].step(int(a))
-            done.states.append(int(self.obs[i]))  # type: ignore[arg-type] - active streams only
+            # cast: callers step active streams only (see active()), whose observation is set.
+            done.states.append(int(cast(int, self.obs[i])))
             done.actions.append(int(a))
             done.rewards.append(float(reward))
             done.next_states.append(int(s2))

@@ -21,9 +21,12 @@ from __future__ import annotations
 
 import inspect
 import traceback
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from grader.envs.streams import EpisodeStreams
 
 _RUN: dict[str, Any] = {}
 """The training run in progress (one per check; reinstalling this module starts afresh)."""
@@ -311,7 +314,7 @@ def td_play(n_steps: int) -> dict[str, Any]:
 
     def play() -> bool:
         nonlocal played
-        streams = _RUN["streams"]
+        streams: EpisodeStreams = _RUN["streams"]  # as td_play_start left it
         low, high = _RUN["actions_ok"]
         epsilon, decay, floor = _RUN["schedule"]
         while played < n_steps:

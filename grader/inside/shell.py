@@ -126,7 +126,7 @@ def _plain_data(data: dict[str, Any]) -> dict[str, Any]:
     """Keep only string (or JSON) mime bundles; bytes become base64 text as Jupyter does."""
     import base64  # noqa: PLC0415
 
-    out = {}
+    out: dict[str, Any] = {}
     for mime, value in data.items():
         if isinstance(value, bytes):
             out[str(mime)] = base64.b64encode(value).decode()
@@ -219,6 +219,7 @@ class Worker:
                 self.send({"id": request.get("id"), "status": "ok"})
                 return
             handler = getattr(self, f"op_{op}", None) if isinstance(op, str) else None
+            reply: dict[str, Any]
             if handler is None:
                 reply = {"status": "error", "error": f"unknown op {op!r}"}
             else:
@@ -251,7 +252,7 @@ class Worker:
         self.sink.reset()
         start = time.perf_counter()
         errors: list[dict[str, Any]] = []
-        self.shell._rlgrade_errors = errors  # type: ignore[attr-defined]
+        self.shell._rlgrade_errors = errors
         old = sys.stdout, sys.stderr
         sys.stdout, sys.stderr = self.stdout, self.stderr
         try:
@@ -344,7 +345,7 @@ def seed_everything(seed: int) -> None:
     if torch is not None and hasattr(torch, "manual_seed"):
         _seed_torch(torch, seed)
     if _SeedOnImport not in sys.meta_path and not (mtrand and torch):
-        sys.meta_path.insert(0, _SeedOnImport)  # type: ignore[arg-type]
+        sys.meta_path.insert(0, _SeedOnImport)
 
 
 def _seed_numpy(mtrand: Any, seed: int) -> None:
@@ -393,7 +394,9 @@ class _SeedOnImport:
 
         spec = importlib.machinery.PathFinder.find_spec(name, path, target)
         if spec is not None and spec.loader is not None:
-            spec.loader = _SeedingLoader(spec.loader, seeder)
+            # typeshed types ModuleSpec.loader as the importlib.abc.Loader ABC; the import system needs only
+            # create_module/exec_module, which the wrapper has (and it delegates the rest to the real loader).
+            spec.loader = _SeedingLoader(spec.loader, seeder)  # type: ignore[assignment]
         return spec
 
 
@@ -440,13 +443,14 @@ def _make_shell(sink: _OutputSink) -> Any:
     class GraderShell(InteractiveShell):
         def init_displayhook(self) -> None:
             self.displayhook = Hook(shell=self, cache_size=self.cache_size)
-            self.configurables.append(self.displayhook)
+            # IPython infers configurables as list[InteractiveShell] from its ``[self]``; it holds any Configurable.
+            self.configurables.append(self.displayhook)  # type: ignore[arg-type]
             self.display_trap = __import__("IPython.core.display_trap", fromlist=["DisplayTrap"]).DisplayTrap(
                 hook=self.displayhook)
 
         def init_display_pub(self) -> None:
             self.display_pub = Publisher(shell=self, parent=self)
-            self.configurables.append(self.display_pub)
+            self.configurables.append(self.display_pub)  # type: ignore[arg-type]  # as in init_displayhook
 
         def showtraceback(self, exc_tuple: Any = None, *args: Any, **kwargs: Any) -> None:
             _etype, value, tb = exc_tuple or sys.exc_info()

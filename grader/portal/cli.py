@@ -36,7 +36,7 @@ def cmd_roster(args: argparse.Namespace) -> int:
     return roster.roster_list(db)
 
 
-def add_parsers(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``serve`` and ``roster`` to the ``rlgrade`` command's subparsers."""
     from grader.portal.context import DEFAULT_BASE_URL  # noqa: PLC0415
 

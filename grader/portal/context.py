@@ -106,4 +106,4 @@ def portal() -> Portal:
     """The portal of the current request's app."""
     from flask import current_app  # noqa: PLC0415
 
-    return current_app.extensions["rlgrade_portal"]  # type: ignore[no-any-return]
+    return current_app.extensions["rlgrade_portal"]

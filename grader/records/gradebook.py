@@ -31,10 +31,7 @@ import io
 import json
 import math
 import sqlite3
-import threading
-import time
-from collections.abc import Callable, Iterable, Iterator
-from contextlib import contextmanager, suppress
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -44,6 +41,7 @@ from typing import Any, TypeVar
 from grader.core.errors import GradebookError
 from grader.core.results import SubmissionResult, write_bytes_atomic
 from grader.records import manual_tables
+from grader.records.sqlite import Schema, SqliteFile
 
 SCHEMA_VERSION = 1
 
@@ -102,8 +100,7 @@ _MIGRATIONS: tuple[tuple[str, ...], ...] = (
         "CREATE INDEX overrides_by_student ON overrides (assignment, student, check_name)",
     ),
 )
-if len(_MIGRATIONS) != SCHEMA_VERSION:
-    raise RuntimeError("grader.records.gradebook: one migration step is needed per schema version")
+SCHEMA = Schema("the gradebook's tables", SCHEMA_VERSION, _MIGRATIONS, "meta", "schema_version")
 
 _SUBMISSION_COLUMNS = (
     "id, assignment, assignment_version, student, sha256, path, submitted_at, graded_at, "
@@ -129,17 +126,8 @@ def _current_sql(students: list[str] | None) -> str:
     return _CURRENT_TEMPLATE.format(students=f" AND student IN ({', '.join('?' for _ in students)})")
 
 
-_CURRENT_SQL = _current_sql(None)
-
-# SQLite primary result codes (``sqlite3.Error.sqlite_errorcode & 0xFF``).
-_SQLITE_CORRUPT = 11
-_SQLITE_FULL = 13
-_SQLITE_CANTOPEN = 14
-_SQLITE_NOTADB = 26
-_SQLITE_BUSY = 5
-_SQLITE_LOCKED = 6
-_SQLITE_READONLY = 8
-_SQLITE_IOERR = 10
+CURRENT_ATTEMPTS_SQL = _current_sql(None)
+"""The current attempt of every student of one assignment (``?``: the assignment); manual grading builds on it."""
 
 _T = TypeVar("_T")
 
@@ -204,23 +192,10 @@ class Gradebook:
         self.path = Path(path)
         self.timeout_s = timeout_s
         self.retries = retries
-        self._lock = threading.RLock()
+        self.db = SqliteFile(self.path, timeout_s=timeout_s, retries=retries)
+        """The file's connection layer (:mod:`grader.records.sqlite`)."""
         try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise GradebookError(f"cannot create the folder of the gradebook {self.path}: {exc}") from exc
-        if self.path.is_dir():
-            raise GradebookError(f"the gradebook {self.path} is a folder; pass --db with a file name such as grades.db")
-        try:
-            # Autocommit mode: transactions are begun explicitly (BEGIN IMMEDIATE
-            # for writes), so a writer never fails half-way for want of a lock.
-            conn = sqlite3.connect(self.path, timeout=timeout_s, isolation_level=None, check_same_thread=False)
-        except sqlite3.Error as exc:
-            raise self._error(exc) from exc
-        self._conn: sqlite3.Connection | None = conn
-        try:
-            self._retrying(lambda: _configure(conn, timeout_s))
-            self._migrate()
+            self.db.migrate(SCHEMA, manual_tables.SCHEMA)
         except BaseException:
             self.close()
             raise
@@ -229,10 +204,7 @@ class Gradebook:
 
     def close(self) -> None:
         """Close the connection; later calls raise ``GradebookError``. Closing twice is fine."""
-        with self._lock:
-            if self._conn is not None:
-                self._conn.close()
-                self._conn = None
+        self.db.close()
 
     def __enter__(self) -> Gradebook:
         return self
@@ -248,7 +220,7 @@ class Gradebook:
     @property
     def schema_version(self) -> int:
         """The schema version of the open file (``SCHEMA_VERSION`` once opened)."""
-        return self._read(_stored_version)
+        return self._read(SCHEMA.stored_version)
 
     # -- writing -----------------------------------------------------------
 
@@ -574,131 +546,11 @@ class Gradebook:
         """Run ``fn(conn)`` in one write transaction (``BEGIN IMMEDIATE``, retried while the file is locked)."""
         return self._write(fn)
 
-    def _migrate(self) -> None:
-        current = self._read(lambda c: (_stored_version(c), manual_tables.stored_version(c)))
-        if current == (SCHEMA_VERSION, manual_tables.MANUAL_SCHEMA_VERSION):
-            return  # the usual case: no write lock needed to open the file
-
-        def migrate(conn: sqlite3.Connection) -> None:
-            version = _stored_version(conn)
-            if version > SCHEMA_VERSION:
-                raise GradebookError(
-                    f"the gradebook {self.path} has schema version {version}, newer than this rlgrade "
-                    f"understands ({SCHEMA_VERSION}); upgrade rlgrade or pass --db to use another file"
-                )
-            for step in _MIGRATIONS[version:]:
-                for statement in step:
-                    conn.execute(statement)
-            conn.execute("INSERT OR REPLACE INTO meta (key, value) VALUES ('schema_version', ?)",
-                         (str(SCHEMA_VERSION),))
-            try:
-                manual_tables.migrate(conn)
-            except ValueError as exc:
-                raise GradebookError(f"the gradebook {self.path} cannot be used by this rlgrade: {exc}; "
-                                     "upgrade rlgrade or pass --db to use another file") from None
-
-        self._write(migrate)
-
     def _write(self, fn: Callable[[sqlite3.Connection], _T]) -> _T:
-        return self._retrying(lambda: self._transaction(fn, "BEGIN IMMEDIATE"))
+        return self.db.write(fn)
 
     def _read(self, fn: Callable[[sqlite3.Connection], _T]) -> _T:
-        # A deferred transaction gives multi-query reads one consistent snapshot.
-        return self._retrying(lambda: self._transaction(fn, "BEGIN"))
-
-    def _transaction(self, fn: Callable[[sqlite3.Connection], _T], begin: str) -> _T:
-        with self._connection() as conn:
-            conn.execute(begin)
-            try:
-                value = fn(conn)
-                conn.execute("COMMIT")
-            except BaseException:
-                if conn.in_transaction:
-                    with suppress(sqlite3.Error):
-                        conn.execute("ROLLBACK")
-                raise
-            return value
-
-    @contextmanager
-    def _connection(self) -> Iterator[sqlite3.Connection]:
-        with self._lock:
-            if self._conn is None:
-                raise GradebookError(f"the gradebook {self.path} is closed")
-            yield self._conn
-
-    def _retrying(self, fn: Callable[[], _T]) -> _T:
-        start = time.monotonic()
-        pause = 0.05
-        attempt = 0
-        while True:
-            try:
-                return fn()
-            except sqlite3.Error as exc:
-                if _primary_code(exc) not in (_SQLITE_BUSY, _SQLITE_LOCKED) or attempt >= self.retries:
-                    raise self._error(exc, waited_s=time.monotonic() - start) from exc
-            attempt += 1
-            time.sleep(pause)  # outside self._lock: other threads may go on reading
-            pause *= 4
-
-    def _error(self, exc: sqlite3.Error, waited_s: float | None = None) -> GradebookError:
-        """Turn an sqlite3 error into a message that says what to do."""
-        code = _primary_code(exc)
-        where = f"the gradebook {self.path}"
-        if code in (_SQLITE_BUSY, _SQLITE_LOCKED):
-            waited = "" if waited_s is None else f" (waited {waited_s:.1f} s)"
-            return GradebookError(
-                f"{where} is locked by another process (another rlgrade run?){waited}; "
-                "wait for it to finish or pass --db to use another file"
-            )
-        if code == _SQLITE_FULL:
-            return GradebookError(
-                f"the disk holding {where} is full; free some space (or pass --db to use a file on another disk) "
-                "and run again: results recorded so far are kept"
-            )
-        if code == _SQLITE_NOTADB:
-            return GradebookError(
-                f"{self.path} is not an SQLite gradebook ({exc}); pass --db with the right file, "
-                "or move this file away to start a new gradebook"
-            )
-        if code == _SQLITE_CORRUPT:
-            return GradebookError(f"{where} is corrupt ({exc}); restore it from a backup or move it away")
-        if code == _SQLITE_READONLY:
-            return GradebookError(
-                f"{where} is read-only ({exc}); make it and its folder writable (SQLite writes -wal and -shm "
-                "files beside it) or pass --db to use another file"
-            )
-        if code == _SQLITE_CANTOPEN:
-            return GradebookError(f"cannot open {where} ({exc}); check that its folder exists and is writable")
-        if code == _SQLITE_IOERR:
-            return GradebookError(f"input/output error on {where} ({exc}); check the disk it is on")
-        return GradebookError(f"{where}: {exc}")
-
-
-def _configure(conn: sqlite3.Connection, timeout_s: float) -> None:
-    conn.execute(f"PRAGMA busy_timeout = {int(timeout_s * 1000)}")
-    conn.execute("PRAGMA foreign_keys = ON")
-    # WAL lets readers (reports, has_result) go on while a batch writes. The mode
-    # is stored in the file, so this only takes a lock on a file's first opening.
-    conn.execute("PRAGMA journal_mode = WAL").fetchone()
-
-
-def _primary_code(exc: sqlite3.Error) -> int | None:
-    code = getattr(exc, "sqlite_errorcode", None)
-    if isinstance(code, int):
-        return code & 0xFF
-    text = str(exc).lower()  # errors raised by the sqlite3 module itself carry no code
-    for needle, guess in (("locked", _SQLITE_BUSY), ("busy", _SQLITE_BUSY), ("disk is full", _SQLITE_FULL),
-                          ("not a database", _SQLITE_NOTADB), ("malformed", _SQLITE_CORRUPT)):
-        if needle in text:
-            return guess
-    return None
-
-
-def _stored_version(conn: sqlite3.Connection) -> int:
-    if conn.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'meta'").fetchone() is None:
-        return 0
-    row = conn.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()
-    return 0 if row is None else int(row[0])
+        return self.db.read(fn)
 
 
 def _row(values: tuple[Any, ...] | sqlite3.Row) -> SubmissionRow:

@@ -40,7 +40,7 @@ from typing import Any
 
 from grader.core.errors import GradebookError, GraderError, UsageError
 from grader.course.config import Assignment
-from grader.records.gradebook import _CURRENT_SQL, Gradebook
+from grader.records.gradebook import CURRENT_ATTEMPTS_SQL, Gradebook
 from grader.records.manual_tables import current_gradings
 
 __all__ = ["CLAIM_TTL_S", "AnswerRow", "Grading", "GradingConflict", "ManualBook", "RegradeRequest", "RubricChange",
@@ -311,7 +311,8 @@ class ManualBook:
         """Every student's current answer to the part, sorted by student."""
         def read(conn: sqlite3.Connection) -> list[AnswerRow]:
             rows = conn.execute(
-                f"WITH cur AS ({_CURRENT_SQL}) SELECT cur.student, cur.id, cur.sha256, a.answer_sha256, a.found, "  # noqa: S608
+                f"WITH cur AS ({CURRENT_ATTEMPTS_SQL}) "  # noqa: S608 - a constant query
+                "SELECT cur.student, cur.id, cur.sha256, a.answer_sha256, a.found, "
                 "a.blank, c.max_score FROM cur JOIN manual_answers a ON a.submission_id = cur.id AND a.part = ? "
                 "JOIN check_results c ON c.submission_id = cur.id AND c.name = a.part ORDER BY cur.student",
                 (assignment, part)).fetchall()
@@ -517,7 +518,7 @@ class ManualBook:
         now = _iso(self.clock())
 
         def write(conn: sqlite3.Connection) -> int:
-            cur = conn.execute(f"{_CURRENT_SQL} AND student = ?", (assignment, student)).fetchone()
+            cur = conn.execute(f"{CURRENT_ATTEMPTS_SQL} AND student = ?", (assignment, student)).fetchone()
             if cur is None:
                 raise UsageError("You have no graded submission for this assignment, so there is nothing to regrade.")
             row = conn.execute("SELECT visibility FROM check_results WHERE submission_id = ? AND name = ?",
@@ -680,7 +681,7 @@ class ManualBook:
 
     @staticmethod
     def _current_answer_sha(conn: sqlite3.Connection, assignment: str, part: str, student: str) -> str | None:
-        cur = conn.execute(f"{_CURRENT_SQL} AND student = ?", (assignment, student)).fetchone()
+        cur = conn.execute(f"{CURRENT_ATTEMPTS_SQL} AND student = ?", (assignment, student)).fetchone()
         if cur is None:
             return None
         row = conn.execute("SELECT answer_sha256 FROM manual_answers WHERE submission_id = ? AND part = ?",

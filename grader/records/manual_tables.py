@@ -23,7 +23,9 @@ import sqlite3
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["MANUAL_SCHEMA_VERSION", "CurrentGrading", "current_gradings", "migrate", "store_answers"]
+from grader.records.sqlite import Schema
+
+__all__ = ["MANUAL_SCHEMA_VERSION", "SCHEMA", "CurrentGrading", "current_gradings", "store_answers"]
 
 MANUAL_SCHEMA_VERSION = 1
 _VERSION_KEY = "manual_schema_version"
@@ -137,34 +139,9 @@ _MIGRATIONS: tuple[tuple[str, ...], ...] = (
         "CREATE INDEX regrade_requests_by_student ON regrade_requests (assignment, student, id)",
     ),
 )
-if len(_MIGRATIONS) != MANUAL_SCHEMA_VERSION:
-    raise RuntimeError("grader.records.manual_tables: one migration step is needed per schema version")
-
-
-def stored_version(conn: sqlite3.Connection) -> int:
-    """The manual tables' schema version in this file (0: none yet)."""
-    if conn.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'meta'").fetchone() is None:
-        return 0
-    row = conn.execute("SELECT value FROM meta WHERE key = ?", (_VERSION_KEY,)).fetchone()
-    return 0 if row is None else int(row[0])
-
-
-def migrate(conn: sqlite3.Connection) -> int:
-    """Bring the manual tables up to date inside the caller's write transaction; return the old version.
-
-    Raises:
-        ValueError: the file's manual tables are newer than this rlgrade (the gradebook turns it into a
-            message that says what to do).
-    """
-    version = stored_version(conn)
-    if version > MANUAL_SCHEMA_VERSION:
-        raise ValueError(f"its manual-grading tables have schema version {version}, newer than this rlgrade "
-                         f"understands ({MANUAL_SCHEMA_VERSION})")
-    for step in _MIGRATIONS[version:]:
-        for statement in step:
-            conn.execute(statement)
-    conn.execute("INSERT OR REPLACE INTO meta (key, value) VALUES (?, ?)", (_VERSION_KEY, str(MANUAL_SCHEMA_VERSION)))
-    return version
+SCHEMA = Schema("the manual-grading tables", MANUAL_SCHEMA_VERSION, _MIGRATIONS, "meta", _VERSION_KEY)
+"""Brought to its version by the gradebook when it opens the file, after the gradebook's own tables (their
+``meta`` table holds this version too)."""
 
 
 def store_answers(conn: sqlite3.Connection, submission_id: int, tests: list[Any]) -> None:
@@ -202,7 +179,7 @@ class CurrentGrading:
 def current_gradings(conn: sqlite3.Connection, assignment: str,
                      current: dict[int, str]) -> dict[tuple[str, str], CurrentGrading]:
     """The gradings in force, keyed by (student, part), for the current submissions ``{submission id: student}``."""
-    if not current or stored_version(conn) == 0:
+    if not current or SCHEMA.stored_version(conn) == 0:
         return {}
     answers: dict[tuple[str, str], str] = {}
     for sid, part, sha in conn.execute(

@@ -32,17 +32,15 @@ from __future__ import annotations
 import hashlib
 import secrets
 import sqlite3
-import threading
-import time
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any, TypeVar
 
-from grader.core.errors import GradebookError, GraderError, UsageError
+from grader.core.errors import GraderError, UsageError
 from grader.records.gradebook import Gradebook
+from grader.records.sqlite import Schema, SqliteFile
 
 __all__ = ["ROLES", "STATES", "Job", "PortalStore", "PortalSubmission", "RateLimited", "Release", "User",
            "hash_token", "new_token"]
@@ -119,8 +117,7 @@ _MIGRATIONS: tuple[tuple[str, ...], ...] = (
         )""",
     ),
 )
-if len(_MIGRATIONS) != PORTAL_SCHEMA_VERSION:
-    raise RuntimeError("grader.records.portal_store: one migration step is needed per schema version")
+SCHEMA = Schema("the portal tables", PORTAL_SCHEMA_VERSION, _MIGRATIONS, "portal_meta", "schema_version")
 
 _SUBMISSION_COLUMNS = (
     "id, assignment, student, filename, sha256, size, submitted_at, queued_at, requested_by, state, claimed_by, "
@@ -273,22 +270,15 @@ class PortalStore:
         self.clock = clock
         # The gradebook's own checks and migrations first: a file that is not a gradebook is refused there.
         Gradebook(self.path, timeout_s=timeout_s).close()
-        self._local = threading.local()
-        self._all: list[sqlite3.Connection] = []
-        self._all_lock = threading.Lock()
-        self._closed = False
-        self._migrate()
+        # One connection per thread: the portal's request threads read beside the one writer.
+        self.db = SqliteFile(self.path, timeout_s=timeout_s, retries=3, per_thread=True)
+        self.db.migrate(SCHEMA)
 
     # -- lifecycle ---------------------------------------------------------
 
     def close(self) -> None:
         """Close every thread's connection."""
-        with self._all_lock:
-            self._closed = True
-            for conn in self._all:
-                with suppress(sqlite3.Error):
-                    conn.close()
-            self._all.clear()
+        self.db.close()
 
     def __enter__(self) -> PortalStore:
         return self
@@ -606,7 +596,7 @@ class PortalStore:
 
     def uploads_of(self, assignment: str) -> Iterator[tuple[str, str, bytes]]:
         """``(student, sha256, notebook)`` of every upload of an assignment, oldest first, one row at a time."""
-        conn = self._conn()
+        conn = self.db.connection()
         cursor = conn.execute(
             "SELECT s.student, s.sha256, u.data FROM portal_submissions s JOIN portal_uploads u "
             "ON u.submission_id = s.id WHERE s.assignment = ? ORDER BY s.id", (assignment,))
@@ -675,90 +665,19 @@ class PortalStore:
 
     # -- plumbing ----------------------------------------------------------
 
-    def _migrate(self) -> None:
-        def migrate(conn: sqlite3.Connection) -> None:
-            version = _stored_version(conn)
-            if version > PORTAL_SCHEMA_VERSION:
-                raise GradebookError(
-                    f"the portal tables in {self.path} have schema version {version}, newer than this rlgrade "
-                    f"understands ({PORTAL_SCHEMA_VERSION}); upgrade rlgrade")
-            for step in _MIGRATIONS[version:]:
-                for statement in step:
-                    conn.execute(statement)
-            conn.execute("INSERT OR REPLACE INTO portal_meta (key, value) VALUES ('schema_version', ?)",
-                         (str(PORTAL_SCHEMA_VERSION),))
-
-        if self._read(_stored_version) != PORTAL_SCHEMA_VERSION:
-            self._write(migrate)
-
-    def _conn(self) -> sqlite3.Connection:
-        conn: sqlite3.Connection | None = getattr(self._local, "conn", None)
-        if conn is None:
-            with self._all_lock:
-                if self._closed:
-                    raise GradebookError(f"the portal store of {self.path} is closed")
-                try:
-                    conn = sqlite3.connect(self.path, timeout=self.timeout_s, isolation_level=None,
-                                           check_same_thread=False)
-                    conn.execute(f"PRAGMA busy_timeout = {int(self.timeout_s * 1000)}")
-                    conn.execute("PRAGMA foreign_keys = ON")
-                except sqlite3.Error as exc:
-                    raise GradebookError(f"cannot open the gradebook {self.path}: {exc}") from exc
-                self._all.append(conn)
-            self._local.conn = conn
-        return conn
-
-    @contextmanager
-    def _transaction(self, begin: str | None) -> Iterator[sqlite3.Connection]:
-        conn = self._conn()
-        if begin is None:  # one statement: atomic by itself, no BEGIN and COMMIT around it
-            yield conn
-            return
-        conn.execute(begin)
-        try:
-            yield conn
-            conn.execute("COMMIT")
-        except BaseException:
-            if conn.in_transaction:
-                with suppress(sqlite3.Error):
-                    conn.execute("ROLLBACK")
-            raise
-
-    def _run(self, fn: Callable[[sqlite3.Connection], _T], begin: str | None) -> _T:
-        pause = 0.05
-        for attempt in range(4):
-            try:
-                with self._transaction(begin) as conn:
-                    return fn(conn)
-            except sqlite3.OperationalError as exc:
-                if ("locked" not in str(exc).lower() and "busy" not in str(exc).lower()) or attempt == 3:
-                    raise GradebookError(f"the gradebook {self.path}: {exc}") from exc
-            except sqlite3.Error as exc:
-                raise GradebookError(f"the gradebook {self.path}: {exc}") from exc
-            time.sleep(pause)
-            pause *= 4
-        raise AssertionError("unreachable")
-
     def _write(self, fn: Callable[[sqlite3.Connection], _T]) -> _T:
-        return self._run(fn, "BEGIN IMMEDIATE")
+        return self.db.write(fn)
 
     def _read(self, fn: Callable[[sqlite3.Connection], _T]) -> _T:
-        return self._run(fn, "BEGIN")
+        return self.db.read(fn)
 
     def _read_one(self, fn: Callable[[sqlite3.Connection], _T]) -> _T:
         """A read of a single statement (the requests polled most often make only such reads)."""
-        return self._run(fn, None)
+        return self.db.read_one(fn)
 
 
 _INFRA_MESSAGE = ("The grader could not finish this submission. It is not your fault: the course staff have been "
                   "told and can grade it again.")
-
-
-def _stored_version(conn: sqlite3.Connection) -> int:
-    if conn.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'portal_meta'").fetchone() is None:
-        return 0
-    row = conn.execute("SELECT value FROM portal_meta WHERE key = 'schema_version'").fetchone()
-    return 0 if row is None else int(row[0])
 
 
 def _recent_uploads(conn: sqlite3.Connection, student: str, now: datetime) -> list[str]:

@@ -64,12 +64,12 @@ from pathlib import Path
 
 import nbformat
 
-from grader.release import code_likeness
-from grader.course.config import Assignment, load_assignment
-from grader.core.errors import ConfigError, GraderError, NotebookError, UsageError
-from grader.course.notebook import code_cells, imported_modules, read_notebook
-from grader.release.public_toml import public_toml
 from grader.authoring.strip_solutions import make_template, template_is_current
+from grader.core.errors import ConfigError, GraderError, NotebookError, UsageError
+from grader.course.config import Assignment, load_assignment
+from grader.course.notebook import code_cells, imported_modules, read_notebook
+from grader.release import code_likeness
+from grader.release.public_toml import public_toml
 from grader.release.wheel import WheelInfo, build_wheel
 
 __all__ = ["LeakFinding", "ReleaseLeakError", "ReleaseReport", "find_leaks", "release_assignment"]

@@ -219,7 +219,7 @@ class _Tokens:
         finally:
             self._depth -= 1
 
-    def _expr(self, node: ast.AST, called: bool) -> None:  # noqa: C901 - one case per node kind
+    def _expr(self, node: ast.AST, called: bool) -> None:
         if _literal(node):
             self.out.append("lit")
             return
@@ -277,7 +277,7 @@ class _Normaliser:
         for stmt in stmts:
             self.statement(stmt, env, in_loop)
 
-    def statement(self, stmt: ast.stmt, env: dict[str, ast.expr], in_loop: bool) -> None:  # noqa: C901, PLR0912
+    def statement(self, stmt: ast.stmt, env: dict[str, ast.expr], in_loop: bool) -> None:
         out = self.tokens.out
         if isinstance(stmt, ast.Assign) and len(stmt.targets) == 1 and isinstance(stmt.targets[0], ast.Tuple) \
                 and _rebinding(stmt.targets[0], stmt.value):

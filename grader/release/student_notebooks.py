@@ -24,10 +24,10 @@ from typing import Any
 
 import nbformat
 
-from grader.course.config import Assignment
-from grader.course.roster import read_roster
 from grader.core.errors import ConfigError, NotebookError, UsageError
+from grader.course.config import Assignment
 from grader.course.notebook import read_notebook
+from grader.course.roster import read_roster
 
 __all__ = ["NOTEBOOKS_DIR", "add_student_notebooks", "notebook_name", "roster_ids", "student_notebook"]
 

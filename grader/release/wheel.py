@@ -108,7 +108,8 @@ def _from_installed() -> _Metadata:
         raise ConfigError("rlgrade is not installed as a package (no metadata found): install it with "
                           "`pip install -e .` or from its wheel before releasing") from None
     meta = dist.metadata
-    core, extras = [], {}
+    core: list[str] = []
+    extras: dict[str, list[str]] = {}
     for req in dist.requires or []:
         m = re.search(r";\s*extra\s*==\s*['\"]([^'\"]+)['\"]\s*$", req)
         if m:
@@ -117,8 +118,13 @@ def _from_installed() -> _Metadata:
             core.append(req)
     scripts = {ep.name: ep.value for ep in dist.entry_points if ep.group == "console_scripts"}
     version = str(meta["Version"]).split("+", 1)[0]
-    return _Metadata(version, str(meta.get("Summary", "")), str(meta.get("Requires-Python", "") or ""), tuple(core),
+    return _Metadata(version, _header(meta, "Summary"), _header(meta, "Requires-Python"), tuple(core),
                      {k: tuple(v) for k, v in extras.items()}, scripts)
+
+
+def _header(meta: importlib.metadata.PackageMetadata, name: str) -> str:
+    """The metadata field ``name``, or "" when it is absent (``PackageMetadata`` declares no ``get`` before 3.12)."""
+    return str(meta[name] or "") if name in meta else ""
 
 
 def project_metadata() -> _Metadata:

@@ -349,8 +349,9 @@ def zygote_main(cfg: dict[str, Any], control: socket.socket) -> None:
     os.set_blocking(wake_r, False)
     signal.signal(signal.SIGCHLD, lambda *_: None)
     signal.set_wakeup_fd(wake_w)
+    watched: list[socket.socket | int] = [control, wake_r]
     while True:
-        ready, _, _ = select.select([control, wake_r], [], [], 1.0)
+        ready, _, _ = select.select(watched, [], [], 1.0)
         if wake_r in ready:
             try:
                 os.read(wake_r, 4096)

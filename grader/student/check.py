@@ -8,7 +8,7 @@ from typing import Any
 
 from grader.core.errors import GraderError, UsageError
 from grader.core.results import SubmissionResult
-from grader.course.config import Course
+from grader.course.config import Assignment, Course
 from grader.engine.grading import AssignmentGrader
 
 
@@ -110,7 +110,7 @@ class CheckReport:
                 f"{rows}</table><small>{html.escape(HIDDEN_CHECKS_NOTE)}</small></div>")
 
 
-def _assignment_for_kernel(course: Course | None, assignment: str | None, question: str | None):
+def _assignment_for_kernel(course: Course | None, assignment: str | None, question: str | None) -> Assignment:
     """Find the assignment from an explicit name, a bundle folder, or the question's name."""
     from grader.course.config import find_course, load_assignment  # noqa: PLC0415
 

@@ -55,8 +55,8 @@ def staff(portal_course: Path, tmp_path: Path, request: pytest.FixtureRequest) -
         csrf = CSRF.search(client.get("/signin").text).group(1)
         assert client.post("/signin", data={"token": token, "csrf_token": csrf}).status_code == 303
         # The test client runs requests in this thread: these are the connections the views use.
-        store._conn().set_trace_callback(statements.append)
-        book._conn.set_trace_callback(statements.append)  # type: ignore[union-attr]
+        store.db.connection().set_trace_callback(statements.append)
+        book.db.connection().set_trace_callback(statements.append)
         yield Staff(client, store, book, statements)
 
 
@@ -101,8 +101,8 @@ def test_staff_pages_make_the_same_queries_for_a_small_and_a_large_class(
             csrf = CSRF.search(client.get("/signin").text).group(1)
             client.post("/signin", data={"token": token, "csrf_token": csrf})
             statements: list[str] = []
-            store._conn().set_trace_callback(statements.append)
-            book._conn.set_trace_callback(statements.append)  # type: ignore[union-attr]
+            store.db.connection().set_trace_callback(statements.append)
+            book.db.connection().set_trace_callback(statements.append)
             assert client.get(path).status_code == 200
             counts.append(len([s for s in statements if not s.startswith(("BEGIN", "COMMIT"))]))
     assert counts[0] == counts[1], f"{path}: {counts[0]} queries for 30 students, {counts[1]} for 300"

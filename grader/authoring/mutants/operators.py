@@ -15,7 +15,7 @@ import copy
 from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass
 from functools import partial
-from typing import Any
+from typing import Any, Generic, TypeVar
 
 __all__ = ["Mutation", "generate_mutations"]
 
@@ -64,14 +64,18 @@ class Mutation:
         return f"{self.function}{where}, line {self.line}: `{self.before}` -> `{self.after}`"
 
 
+_P = TypeVar("_P", bound=Hashable)
+"""What names a piece of code: ``None`` for a lone module, ``(session, piece key)`` in a mutation run."""
+
+
 @dataclass(frozen=True)
-class _Site:
+class _Site(Generic[_P]):
     mutation: Mutation
     target: ast.AST
     parent: ast.AST
     make: Callable[[Any], ast.AST]
     """Builds the replacement from a copy of ``target``."""
-    piece: Hashable = None
+    piece: _P
     """Which piece of code (a module, a notebook cell) ``target`` is in."""
 
 
@@ -143,7 +147,9 @@ class _Collector(ast.NodeVisitor):
     """Finds mutation sites inside function bodies, in source order."""
 
     def __init__(self) -> None:
-        self.sites: list[tuple[str, str, ast.AST, ast.AST, str, Callable[[Any], ast.AST], ast.AST]] = []
+        # The mutated node (an expression or an augmented assignment), its parent, the operator, the replacement
+        # maker and the node a report shows.
+        self.sites: list[tuple[str, str, ast.expr | ast.stmt, ast.AST, str, Callable[[Any], ast.AST], ast.AST]] = []
         self.scope: list[str] = []
         """Enclosing classes and functions; ``<locals>`` follows a function's name."""
         self.unit: str | None = None
@@ -219,7 +225,7 @@ class _Collector(ast.NodeVisitor):
         parts = [s for s in self.scope if s != "<locals>"]
         return ".".join(parts)
 
-    def _add(self, node: ast.AST, operator: str, make: Callable[[Any], ast.AST],
+    def _add(self, node: ast.expr | ast.stmt, operator: str, make: Callable[[Any], ast.AST],
              shown: ast.AST | None = None) -> None:
         function = self._function()
         if function is None or self.unit is None:
@@ -315,12 +321,12 @@ def _collect(tree: ast.Module, lines: Sequence[tuple[int, int]] | None = None) -
     return raw
 
 
-def _order(groups: Sequence[tuple[Hashable, str, list[_Raw]]]) -> list[_Site]:
+def _order(groups: Sequence[tuple[_P, str, list[_Raw]]]) -> list[_Site[_P]]:
     """Number the sites of several pieces of code ``(piece, where, sites)``, round-robin over their functions.
 
     A capped run then still samples every function (of every piece) instead of the first few.
     """
-    by_function: dict[tuple[Hashable, str], list[tuple[Hashable, str, _Raw]]] = {}
+    by_function: dict[tuple[str, str], list[tuple[_P, str, _Raw]]] = {}
     for piece, where, raws in groups:
         for raw in raws:
             by_function.setdefault((where, raw.function), []).append((piece, where, raw))
@@ -337,7 +343,7 @@ def _order(groups: Sequence[tuple[Hashable, str, list[_Raw]]]) -> list[_Site]:
     return sites
 
 
-def _sites(tree: ast.Module) -> list[_Site]:
+def _sites(tree: ast.Module) -> list[_Site[None]]:
     return _order([(None, "", _collect(tree))])
 
 
@@ -350,7 +356,7 @@ def generate_mutations(source: str) -> list[Mutation]:
     return [s.mutation for s in _sites(ast.parse(source))]
 
 
-def _mutated(tree: ast.Module, site: _Site) -> ast.Module:
+def _mutated(tree: ast.Module, site: _Site[Any]) -> ast.Module:
     memo: dict[int, Any] = {}
     copied = copy.deepcopy(tree, memo)
     target, parent = memo[id(site.target)], memo[id(site.parent)]

@@ -24,8 +24,9 @@ import threading
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from types import FrameType
-from typing import Any
+from typing import Any, cast
 
 from grader.authoring.mutants.operators import _collect, _mutated, _order, _Site
 from grader.authoring.mutants.report import MutantResult, MutationReport
@@ -198,7 +199,7 @@ class _Session:
                 self.report.training_baselines[self.key(spec.name)] = round(baseline.duration_s, 2)
         return self.trained[spec.name]
 
-    def grade(self, site: _Site, remaining_s: float, mutant_timeout_s: float | None) -> MutantResult:
+    def grade(self, site: _Site[tuple[int, int]], remaining_s: float, mutant_timeout_s: float | None) -> MutantResult:
         """Run the checks that reach the mutated function against the mutant: unit checks, then training."""
         mutation = site.mutation
         piece = self.source.pieces[site.piece[1]]
@@ -310,7 +311,7 @@ def _chosen_sources(assignment: Assignment, sources: Sequence[str] | None) -> li
     return [s for s in SOURCES if s in sources]
 
 
-def _wanted(site: _Site, functions: set[str]) -> bool:
+def _wanted(site: _Site[Any], functions: set[str]) -> bool:
     m = site.mutation
     return m.unit in functions or m.function in functions or m.function.rsplit(".", 1)[-1] in functions
 
@@ -357,8 +358,12 @@ def mutation_report(assignment: Assignment, *, max_mutants: int | None = None, t
     check_sources = {name: _check_source(func) for name, func in checks.functions.items()}
     sessions = []
     for kind in chosen:
-        source = reference_source(assignment.reference_file, assignment.name) if kind == "reference" else \
-            notebook_source(assignment.solution_notebook, assignment.public_dir)
+        # cast: _chosen_sources names "reference" only when there is a reference.py, and "notebook" only when
+        # there is a solution notebook.
+        if kind == "reference":
+            source = reference_source(cast(Path, assignment.reference_file), assignment.name)
+        else:
+            source = notebook_source(cast(Path, assignment.solution_notebook), assignment.public_dir)
         session = _Session(assignment, checks, plan, source, report, max_check_seconds,
                            training_specs if training else [], check_sources=check_sources)
         session.start(unit_specs, started + time_budget_s)

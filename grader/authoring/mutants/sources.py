@@ -144,8 +144,9 @@ class _Instrument(ast.NodeTransformer):
     def visit_FunctionDef(self, node: ast.FunctionDef | ast.AsyncFunctionDef) -> ast.AST:
         self.scope.append(node.name)
         self.generic_visit(node)
-        mark = ast.Expr(ast.Call(ast.Attribute(ast.Name(_COVER, ast.Load()), "add", ast.Load()),
-                                 [ast.Constant((self.filename, ".".join(self.scope)))], []))
+        # typeshed's ast.Constant omits tuple values, which CPython's compiler accepts (the ast docs list them).
+        key = ast.Constant((self.filename, ".".join(self.scope)))  # type: ignore[arg-type]
+        mark = ast.Expr(ast.Call(ast.Attribute(ast.Name(_COVER, ast.Load()), "add", ast.Load()), [key], []))
         self.scope.pop()
         first = node.body[0] if node.body else None
         docstring = isinstance(first, ast.Expr) and isinstance(first.value, ast.Constant) \
@@ -206,7 +207,7 @@ def notebook_source(path: Path, workdir: Path) -> Source:
     from grader.course.notebook import code_cells, read_notebook  # noqa: PLC0415
 
     nb, _ = read_notebook(path)
-    pieces = []
+    pieces: list[Piece] = []
     for cell in code_cells(nb):
         if cell.skip:
             continue

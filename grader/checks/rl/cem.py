@@ -171,9 +171,9 @@ def _env_rollouts(envs: list[Any], policy: np.ndarray, seeds: list[int], rng: np
     width = int(lengths.max()) if n else 0
     states = np.zeros((n, width), dtype=np.int64)
     actions = np.zeros((n, width), dtype=np.int64)
-    for i, row in enumerate(rows):
+    for k, row in enumerate(rows):
         if row:
-            states[i, :len(row)], actions[i, :len(row)] = zip(*row, strict=True)
+            states[k, :len(row)], actions[k, :len(row)] = zip(*row, strict=True)
     return states, actions, returns, lengths
 
 

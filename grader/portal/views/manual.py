@@ -263,8 +263,10 @@ def _back(name: str, part: str) -> Any:
 def add_item(name: str, part: str) -> Any:
     _part(_assignment(name), part)
     try:
-        item = _book().add_item(name, part, request.form.get("description", ""), request.form.get("points", ""),
-                                g.user.id)  # type: ignore[arg-type]
+        # The store parses the form's text into points (its ``_item_fields``), but annotates the argument ``float``.
+        points = request.form.get("points", "")
+        item = _book().add_item(name, part, request.form.get("description", ""), points,  # type: ignore[arg-type]
+                                g.user.id)
     except UsageError as exc:
         flash(f"The item was not added: {exc.message}")
     else:
