@@ -491,9 +491,9 @@ def cmd_manual(args: argparse.Namespace) -> int:
                 table.add_column(col, justify="left" if col == "part" else "right")
             requests = manual.requests(assignment=assignment.name, state="open")
             for part in assignment.manual:
-                rows = manual.answers(assignment.name, part.name)
-                count = {k: sum(r.status == k for r in rows) for k in ("graded", "changed", "ungraded")}
-                table.add_row(part.name, f"{part.points:g}", str(len(rows)), str(count["graded"]),
+                answers = manual.answers(assignment.name, part.name)
+                count = {k: sum(r.status == k for r in answers) for k in ("graded", "changed", "ungraded")}
+                table.add_row(part.name, f"{part.points:g}", str(len(answers)), str(count["graded"]),
                               str(count["changed"]), str(count["changed"] + count["ungraded"]),
                               str(sum(r.target == part.name for r in requests)))
             console.print(table)

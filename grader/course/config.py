@@ -682,10 +682,10 @@ def load_assignment(public_dir: Path, private_dir: Path) -> Assignment:
     names = [c.name for c in checks]
     if _duplicates(names):
         raise ConfigError(f"{where}: duplicate check names: {', '.join(_duplicates(names))}")
-    for c in checks:
-        for dep in c.after:
+    for spec in checks:
+        for dep in spec.after:
             if dep not in names:
-                raise ConfigError(f"{where}: check {c.name} runs after unknown check {dep!r}")
+                raise ConfigError(f"{where}: check {spec.name} runs after unknown check {dep!r}")
 
     files = _table(raw.get("files", {}), f"{where}: [files]")
     _no_unknown(files, FILE_KEYS, f"{where}: [files]")
@@ -731,10 +731,11 @@ def _similarity(raw: dict[str, Any], where: str) -> SimilaritySettings:
     table = _table(raw.get("similarity", {}), w)
     _no_unknown(table, tuple(SIMILARITY_RULES), w)
     for key, (kind, low, high) in SIMILARITY_RULES.items():
-        value = table.get(key)
+        value: Any = table.get(key)
         if value is None:
             continue
-        if isinstance(value, bool) or not isinstance(value, kind) or value < low or (high is not None and value > high):
+        in_range = isinstance(value, int | float) and low <= value <= (math.inf if high is None else high)
+        if isinstance(value, bool) or not isinstance(value, kind) or not in_range:
             bounds = f"between {low} and {high}" if high is not None else f">= {low}"
             raise ConfigError(f"{w} {key} must be {bounds}, got {value!r}")
     return SimilaritySettings(**table)

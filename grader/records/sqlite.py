@@ -147,8 +147,14 @@ class SqliteFile:
     def migrate(self, *schemas: Schema) -> None:
         """Bring ``schemas`` to their versions (one write transaction, taken only when one is behind)."""
         behind = self.read(lambda conn: [s for s in schemas if s.stored_version(conn) != s.version])
-        if behind:
-            self.write(lambda conn: [s.migrate(conn, self.path) for s in behind])
+        if not behind:
+            return  # the usual case: no write lock needed to open the file
+
+        def migrate(conn: sqlite3.Connection) -> None:
+            for schema in behind:
+                schema.migrate(conn, self.path)
+
+        self.write(migrate)
 
     def retrying(self, fn: Callable[[], _T]) -> _T:
         """``fn()``, tried again while the file is locked; any other ``sqlite3`` error as a ``GradebookError``."""

@@ -71,7 +71,7 @@ def run_on_dask(address: str | Any, assignment: Assignment, tasks: list[tuple[An
     from distributed import Client, as_completed  # noqa: PLC0415
 
     own = not isinstance(address, Client)
-    client = Client(address) if own else address
+    client = address if isinstance(address, Client) else Client(address)
     try:
         threads = sum(client.nthreads().values()) or 1
         limit = max_in_flight or 2 * threads

@@ -134,7 +134,8 @@ class WorkerPool:
             self._slots = [self._start() for _ in range(max(1, min(self.workers, count)))]
 
     def _start(self) -> _Slot:
-        ctx = multiprocessing.get_context(start_method())
+        # typeshed's BaseContext lacks Process and Pipe's precise types, which every concrete context has.
+        ctx: Any = multiprocessing.get_context(start_method())
         prepared = self._prepare() if ctx.get_start_method() == "fork" else None
         parent, child = ctx.Pipe()
         proc = ctx.Process(target=_worker_main, args=(child, self.parts, self.require_isolation, os.getpid(),
@@ -160,7 +161,8 @@ class WorkerPool:
         from grader.core.errors import SandboxError  # noqa: PLC0415
 
         queue = deque(t if len(t) == 5 else (*t, 0) for t in tasks)
-        meta = {t[0]: t for t in queue}
+        # (key, path, student, sha256, part) by key.
+        meta: dict[Any, tuple[Any, ...]] = {t[0]: t for t in queue}
         try:
             if tasks:
                 self.start(len(tasks))
@@ -170,8 +172,9 @@ class WorkerPool:
                 conns = [s.conn for s in self._slots]
                 for conn in mpc.wait(conns, timeout=1.0):
                     slot = next(s for s in self._slots if s.conn is conn)
+                    payload: Any
                     try:
-                        kind, payload = conn.recv()
+                        kind, payload = slot.conn.recv()
                     except (EOFError, OSError):
                         kind, payload = "died", None
                     if kind == "ready":

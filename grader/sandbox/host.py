@@ -340,17 +340,17 @@ class SandboxHost:
                     self._closed = True
                     boxes = list(self._sandboxes.values())
                     events = list(self._events.values())
-                for box in boxes:
-                    box._mark_exited(None)
+                for dead in boxes:
+                    dead._mark_exited(None)
                 for ev in events:
                     ev.set()
                 return
-            sid = message.get("id")
+            sid = str(message.get("id"))
             with self._lock:
                 if message.get("op") == "exited":
-                    box = self._sandboxes.pop(sid, None)
-                    if box is not None:
-                        box._mark_exited(message.get("code"))
+                    exited = self._sandboxes.pop(sid, None)
+                    if exited is not None:
+                        exited._mark_exited(message.get("code"))
                 elif sid in self._events:
                     self._pending[sid] = message
                     self._events[sid].set()
