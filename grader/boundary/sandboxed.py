@@ -15,11 +15,10 @@ from typing import Any
 
 from grader.boundary.proxy import CodeRun, PendingCall, RemoteObject, StudentProxy
 from grader.core.budgets import Budget, Expiry
-from grader.core.errors import ProtocolError, SandboxError
+from grader.core.errors import ProtocolError, SandboxError, SandboxTimeout
 from grader.core.outcomes import CheckTimeout, MissingName, StudentCodeError, UnanswerableCall
 from grader.core.results import CellRun
 from grader.course.notebook import CodeCell
-from grader.sandbox.host import SandboxTimeout
 from grader.sandbox.interface import Sandbox
 
 

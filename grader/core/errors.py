@@ -8,6 +8,11 @@ locked. Each carries an exit code and a message that says what to do.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from grader.core.budgets import Expiry
+
 
 class GraderError(Exception):
     """Root of every error the framework raises on purpose.
@@ -48,6 +53,25 @@ class SandboxError(GraderError):
     """The sandbox could not be started or lost contact with the grader."""
 
     exit_code = 5
+
+
+class SandboxTimeout(SandboxError):
+    """A request did not finish within its budget (the sandbox was interrupted or killed).
+
+    ``expiry`` says which budget ran out (``None`` for the grader's own plain waits).
+    """
+
+    def __init__(self, message: str, expiry: Expiry | None = None) -> None:
+        super().__init__(message)
+        self.expiry = expiry
+
+
+class SandboxDied(SandboxError):
+    """The student process ended while the grader was waiting for it."""
+
+    def __init__(self, message: str, code: int | None = None) -> None:
+        super().__init__(message)
+        self.code = code
 
 
 class GradebookError(GraderError):

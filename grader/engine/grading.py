@@ -44,7 +44,7 @@ from typing import Any
 from grader.boundary.sandboxed import WAITING, CellOutcome, SandboxStudent, run_cell
 from grader.checks.context import CheckContext
 from grader.core.budgets import Budget, CpuMeter, Expiry
-from grader.core.errors import ConfigError, NotebookError, ProtocolError, SandboxError
+from grader.core.errors import ConfigError, NotebookError, ProtocolError, SandboxDied, SandboxError, SandboxTimeout
 from grader.core.outcomes import CheckFailed, CheckTimeout, Partial
 from grader.core.results import CellRun, CheckResult, SubmissionResult
 from grader.core.seeding import SeedPlan
@@ -52,7 +52,7 @@ from grader.course.config import Assignment, CheckSpec, Course, find_course
 from grader.course.loading import load_module
 from grader.course.notebook import CodeCell, cell_questions, code_cells, read_notebook_bytes, student_id_from_path
 from grader.engine.lock_cells import restore_locked_cells
-from grader.sandbox.host import SandboxDied, SandboxPolicy, SandboxTimeout
+from grader.sandbox.host import SandboxPolicy
 from grader.sandbox.hosts import open_host
 from grader.sandbox.interface import Host, Sandbox
 

@@ -20,45 +20,22 @@ import subprocess
 import sys
 import tempfile
 import threading
-import time
 import uuid
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from grader.core import wire
-from grader.core.budgets import WAIT_SLICE_S, Budget, CpuMeter, Expiry
-from grader.core.errors import ProtocolError, SandboxError
+from grader.core.errors import ProtocolError, SandboxDied, SandboxError, SandboxTimeout
 from grader.course.config import Limits
+from grader.sandbox.channel import ChannelSandbox
 from grader.sandbox.control import recv_message, send_message
 
 SYSTEM_DIRS = ("/usr", "/bin", "/sbin", "/lib", "/lib32", "/lib64", "/libx32", "/etc", "/sys")
 SANDBOX_UID = 65534  # "nobody": used only when the grader runs as root
-RAW_OUTPUT_KEEP = 64 * 1024
-INTERRUPT_GRACE_S = 3.0
 """CPU seconds (wall-clock seconds with the cap factor) an interrupted request has to answer before a kill."""
 _CLK_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
 SANDBOX_ENV_KEEP = ("LANG", "LC_ALL", "TZ")
-
-
-class SandboxTimeout(SandboxError):
-    """A request did not finish within its budget (the sandbox was interrupted or killed).
-
-    ``expiry`` says which budget ran out (``None`` for the grader's own plain waits).
-    """
-
-    def __init__(self, message: str, expiry: Expiry | None = None) -> None:
-        super().__init__(message)
-        self.expiry = expiry
-
-
-class SandboxDied(SandboxError):
-    """The student process ended while the grader was waiting for it."""
-
-    def __init__(self, message: str, code: int | None = None) -> None:
-        super().__init__(message)
-        self.code = code
 
 
 @dataclass(frozen=True)
@@ -431,37 +408,23 @@ class SandboxHost:
 _UCRED = struct.Struct("3i")
 
 
-class LinuxSandbox:
-    """One student process. Every method may raise :class:`SandboxTimeout` or :class:`SandboxDied`."""
+class LinuxSandbox(ChannelSandbox):
+    """One student process in fresh namespaces, forked by the zygote; measured and ended through ``/proc``."""
 
     def __init__(self, host: SandboxHost, sid: str, channel: socket.socket, out_fd: int, limits: Limits,
                  workdir: str | None, label: str) -> None:
+        super().__init__(channel, out_fd, limits, workdir, label)
         self.host = host
         self.sid = sid
-        self.channel = channel
-        self.limits = limits
-        self.workdir = workdir
-        self.label = label
-        self.pid: int | None = None
+        self.channel: socket.socket = channel
         self.init_pid: int | None = None
-        self.exit_code: int | None = None
-        self.kill_reason: str | None = None
         self.peak_memory = 0
-        self._exited = threading.Event()
-        self._buffer = bytearray()
-        self._seq = 0
-        self._raw_output = bytearray()
-        self._raw_dropped = 0
-        self._out_thread = threading.Thread(target=self._drain_output, args=(out_fd,), daemon=True)
-        self._out_thread.start()
         self._watch_thread: threading.Thread | None = None
         self._cpu_pids: tuple[int, ...] = ()
         self._cpu_fds: dict[int, int] = {}
         self._cpu_lock = threading.Lock()
         self._cpu_last = 0.0
         self._cpu_closed = False
-
-    # ------------------------------------------------------------ lifecycle
 
     def _start(self, files: dict[str, bytes]) -> None:
         hello = self._read_reply(timeout=60, first=True)
@@ -473,14 +436,6 @@ class LinuxSandbox:
         self._watch_thread.start()
         if files:
             self.request({"op": "put_files", "files": files}, timeout=60)
-
-    def _mark_exited(self, code: int | None) -> None:
-        self.exit_code = code
-        self._exited.set()
-
-    @property
-    def alive(self) -> bool:
-        return not self._exited.is_set()
 
     def kill(self, reason: str | None = None) -> None:
         """End the student process and everything it started."""
@@ -506,45 +461,6 @@ class LinuxSandbox:
         self._close_cpu_fds()
         if self.workdir:
             shutil.rmtree(self.workdir, ignore_errors=True)
-
-    def close(self) -> None:
-        """Ask the worker to stop, then make sure it and its children are gone."""
-        if self.alive:
-            try:
-                self.request({"op": "shutdown"}, timeout=5)
-            except SandboxError:
-                pass
-        self.kill()
-
-    def __enter__(self) -> LinuxSandbox:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    # ------------------------------------------------------------ output and memory
-
-    def _drain_output(self, fd: int) -> None:
-        try:
-            while True:
-                chunk = os.read(fd, 65536)
-                if not chunk:
-                    break
-                room = RAW_OUTPUT_KEEP - len(self._raw_output)
-                if room > 0:
-                    self._raw_output += chunk[:room]
-                self._raw_dropped += max(0, len(chunk) - max(room, 0))
-        except OSError:
-            pass
-        finally:
-            os.close(fd)
-
-    def raw_output(self) -> str:
-        """What the student process wrote straight to its file descriptors 1 and 2."""
-        text = self._raw_output.decode("utf-8", errors="replace")
-        if self._raw_dropped:
-            text += f"\n[process output truncated: {self._raw_dropped} more bytes not kept]\n"
-        return text
 
     def _tree_rss(self) -> int:
         """Resident memory of every process of this sandbox (found by PID namespace).
@@ -625,130 +541,18 @@ class LinuxSandbox:
                 self.kill(f"out of memory: the notebook used more than {self.limits.memory_mb} MiB")
                 return
 
-    # ------------------------------------------------------------ requests
-
-    def request(self, message: dict[str, Any], timeout: float | None = None, *,
-                budget: Budget | None = None) -> dict[str, Any]:
-        """Send one request and wait for its reply (plain data), within ``budget`` or ``timeout`` seconds.
-
-        ``budget`` (:mod:`grader.core.budgets`) counts CPU time and has a wall-clock
-        safety cap; a bare ``timeout`` is a wall-clock wait (the grader's own
-        requests). When the budget runs out the student code is interrupted
-        (``KeyboardInterrupt``); if it does not answer within a grace period of
-        :data:`INTERRUPT_GRACE_S` (CPU seconds, with the same cap) the sandbox is
-        killed. The :class:`SandboxTimeout` raised says which budget ran out.
-        """
-        if budget is None:
-            if timeout is None:
-                raise TypeError("request() needs a timeout or a budget")
-            budget = Budget.wall(timeout)
-        return self.receive(self.send(message), budget)
-
-    def send(self, message: dict[str, Any]) -> str:
-        """Send one request without waiting for its reply; return its id, for :meth:`receive`.
-
-        The worker answers requests one after another in the order sent, so a
-        caller may send several and then receive their replies in that order
-        (pipelining: the next request is already waiting when the worker
-        finishes one). A reply that is never received is skipped by the next
-        :meth:`receive` of a later request.
-        """
-        if not self.alive:
-            raise SandboxDied(self._death_message(), self.exit_code)
-        self._seq += 1
-        rid = f"r{self._seq}"
-        try:
-            frame = wire.encode_frame({**message, "id": rid})
-            self.channel.sendall(frame)
-        except (OSError, wire.WireError) as exc:
-            self._wait_briefly_for_exit()
-            raise SandboxDied(self._death_message(f"could not send a request: {exc}"), self.exit_code) from None
-        return rid
-
-    def receive(self, rid: str, budget: Budget) -> dict[str, Any]:
-        """Wait for the reply to request ``rid`` within ``budget`` (see :meth:`request`)."""
-        try:
-            return self._await_within(rid, budget)
-        except SandboxTimeout as exc:
-            # Interrupt the student code (KeyboardInterrupt); if it answers within a
-            # grace period the process stays usable, otherwise it is killed.
-            self._interrupt()
-            try:
-                self._await_within(rid, self._grace(budget))
-            except SandboxError:
-                self.kill("timeout")
-                raise SandboxTimeout(f"no answer within {budget.describe()}; the process was stopped",
-                                     exc.expiry) from None
-            raise SandboxTimeout(f"no answer within {budget.describe()}; the code was interrupted",
-                                 exc.expiry) from None
-
-    def _await_within(self, rid: str, budget: Budget) -> dict[str, Any]:
-        """Wait for reply ``rid`` in short slices, looking at ``budget`` (its CPU time, its cap) between them."""
-        wait = WAIT_SLICE_S  # most replies come at once: the first slice needs no look at the budget
-        while True:
-            try:
-                return self._await(rid, time.monotonic() + wait)
-            except SandboxTimeout:
-                expiry = budget.expired(fresh=True)
-                if expiry is not None:
-                    raise SandboxTimeout("timeout", expiry) from None
-                wait = budget.wait_slice()
-
-    def _grace(self, budget: Budget) -> Budget:
-        # A meter of its own: the grace period's cap is not the student's budget running out.
-        meter = CpuMeter(wall_only=not budget.in_cpu_time)
-        if budget.in_cpu_time:
-            meter.attach(self.cpu_time)
-        return Budget(meter, INTERRUPT_GRACE_S, what="the interrupted request", cap_factor=budget.cap_factor)
-
-    def _await(self, rid: str, deadline: float) -> dict[str, Any]:
-        while True:
-            reply = self._read_reply(timeout=max(deadline - time.monotonic(), 0.0))
-            if reply.get("id") == rid:
-                return reply
-            # A reply to an earlier, abandoned request, or noise from student threads: skip.
-
-    def _interrupt(self) -> None:
-        if self.pid:
-            try:
-                os.kill(self.pid, signal.SIGINT)
-            except (ProcessLookupError, PermissionError):
-                pass
-
-    def _wait_briefly_for_exit(self) -> None:
-        self._exited.wait(2)
-
-    def _death_message(self, detail: str = "") -> str:
-        if self.kill_reason and self.kill_reason != "timeout":
-            return self.kill_reason
-        code = self.exit_code
-        if code is None:
-            what = "the notebook's process stopped"
-        elif code >= 128:
-            sig = code - 128
-            try:
-                name = signal.Signals(sig).name
-            except ValueError:
-                name = f"signal {sig}"
-            what = f"the notebook's process was killed ({name})"
-            if sig == getattr(signal, "SIGXCPU", None):
-                what = f"the notebook used more than its CPU time limit ({self.limits.cpu_time_s} s)"
-        else:
-            what = f"the notebook's process exited with status {code} (sys.exit or os._exit in the code?)"
-        return f"{what}{': ' + detail if detail else ''}"
-
     def _recv_some(self, timeout: float, first: bool) -> bytes:
+        # The first reply carries the worker's credentials: its pid, as the kernel saw it.
+        if not first:
+            return super()._recv_some(timeout, first)
         self.channel.settimeout(max(timeout, 0.001))
         try:
-            if first:
-                data, ancdata, _flags, _addr = self.channel.recvmsg(65536, socket.CMSG_SPACE(_UCRED.size))
-                for level, kind, payload in ancdata:
-                    if level == socket.SOL_SOCKET and kind == socket.SCM_CREDENTIALS:
-                        pid, _uid, _gid = _UCRED.unpack(payload[:_UCRED.size])
-                        self.pid = pid
-                        self.init_pid = _parent_pid(pid)
-            else:
-                data = self.channel.recv(1 << 20)
+            data, ancdata, _flags, _addr = self.channel.recvmsg(65536, socket.CMSG_SPACE(_UCRED.size))
+            for level, kind, payload in ancdata:
+                if level == socket.SOL_SOCKET and kind == socket.SCM_CREDENTIALS:
+                    pid, _uid, _gid = _UCRED.unpack(payload[:_UCRED.size])
+                    self.pid = pid
+                    self.init_pid = _parent_pid(pid)
         except TimeoutError:
             raise SandboxTimeout("timeout") from None
         except OSError as exc:
@@ -758,40 +562,6 @@ class LinuxSandbox:
             self._wait_briefly_for_exit()
             raise SandboxDied(self._death_message(), self.exit_code)
         return data
-
-    def _read_reply(self, timeout: float, first: bool = False) -> dict[str, Any]:
-        deadline = time.monotonic() + timeout
-        header_size = wire.HEADER_STRUCT.size
-        while True:
-            if len(self._buffer) >= header_size:
-                (hlen,) = wire.HEADER_STRUCT.unpack_from(self._buffer)
-                if hlen > wire.MAX_HEADER_BYTES:
-                    self.kill("the notebook wrote garbage into the grader's channel")
-                    raise ProtocolError("oversized frame header from the sandbox")
-                if len(self._buffer) >= header_size + hlen:
-                    header = bytes(self._buffer[header_size:header_size + hlen])
-                    try:
-                        lens = wire.buffer_lengths(header)
-                    except wire.WireError as exc:
-                        self.kill("the notebook wrote garbage into the grader's channel")
-                        raise ProtocolError(str(exc)) from None
-                    end = header_size + hlen + sum(lens)
-                    if len(self._buffer) >= end:
-                        pos = header_size + hlen
-                        buffers = []
-                        for n in lens:
-                            buffers.append(bytes(self._buffer[pos:pos + n]))
-                            pos += n
-                        del self._buffer[:end]
-                        try:
-                            return wire.decode_parts(header, buffers)
-                        except wire.WireError as exc:
-                            self.kill("the notebook wrote garbage into the grader's channel")
-                            raise ProtocolError(str(exc)) from None
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                raise SandboxTimeout("timeout")
-            self._buffer += self._recv_some(remaining, first and self.pid is None)
 
 
 def _process_memory(pid: int, proportional: bool) -> int:

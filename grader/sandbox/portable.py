@@ -31,9 +31,10 @@ import threading
 import uuid
 from typing import Any
 
-from grader.core.errors import SandboxError
+from grader.core.errors import SandboxError, SandboxTimeout
 from grader.course.config import Limits
-from grader.sandbox.host import Isolation, LinuxSandbox, SandboxPolicy, SandboxTimeout, sandbox_env
+from grader.sandbox.channel import ChannelSandbox
+from grader.sandbox.host import Isolation, SandboxPolicy, sandbox_env
 
 WINDOWS = sys.platform == "win32"
 _KEEP_ON_WINDOWS = ("SYSTEMROOT", "WINDIR", "COMSPEC", "PATHEXT", "TEMP", "TMP", "USERPROFILE", "LOCALAPPDATA")
@@ -100,7 +101,7 @@ class _PipeChannel:
             pass
 
 
-class ProcessSandbox(LinuxSandbox):
+class ProcessSandbox(ChannelSandbox):
     """One notebook's plain child process (see the module docstring)."""
 
     def __init__(self, host: ProcessHost, sid: str, proc: subprocess.Popen[bytes], limits: Limits, workdir: str,
@@ -110,8 +111,9 @@ class ProcessSandbox(LinuxSandbox):
         proc.stderr.close()
         stdout_fd = os.dup(proc.stdout.fileno())
         proc.stdout.close()
-        super().__init__(host, sid, _PipeChannel(proc.stdin, stdout_fd), out_fd, limits, workdir,  # type: ignore[arg-type]
-                         label)
+        super().__init__(_PipeChannel(proc.stdin, stdout_fd), out_fd, limits, workdir, label)
+        self.host = host
+        self.sid = sid
         self._proc = proc
         self.pid = proc.pid
         self._waiter = threading.Thread(target=self._wait, daemon=True)
@@ -128,9 +130,6 @@ class ProcessSandbox(LinuxSandbox):
             raise SandboxError("the notebook's Python process did not greet the grader")
         if files:
             self.request({"op": "put_files", "files": files}, timeout=60)
-
-    def _recv_some(self, timeout: float, first: bool) -> bytes:
-        return super()._recv_some(timeout, False)
 
     def _interrupt(self) -> None:
         # Windows has no way to send one process a KeyboardInterrupt: the timeout then stops the process.
@@ -160,8 +159,11 @@ class ProcessSandbox(LinuxSandbox):
         if self.workdir:
             shutil.rmtree(self.workdir, ignore_errors=True)
 
-    def _watch_memory(self) -> None:
-        return  # no portable way to read another process's memory; the child's own rlimits apply
+    def cpu_time(self) -> float:
+        """Not measured: there is no portable way to read another process's CPU time, so this host's budgets
+        are in wall-clock time (:attr:`ProcessHost.measures_cpu` is ``False``). Memory is not watched either:
+        the child's own rlimits apply."""
+        return 0.0
 
 
 class ProcessHost:
