@@ -9,6 +9,7 @@ import subprocess
 import sys
 import tempfile
 import textwrap
+import zipfile
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -161,6 +162,35 @@ def reconfigured(assignment, top: str = "", **tables: dict[str, object]):
         return load_assignment(assignment.public_dir, assignment.private_dir)
     finally:
         path.write_text(original, encoding="utf-8")
+
+
+# --------------------------------------------------------------------- submissions as downloads
+
+
+def nb_bytes(code: str = "x = 1") -> bytes:
+    """A one-cell notebook, as bytes."""
+    nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell(code)])
+    return nbformat.writes(nb).encode()
+
+
+def make_zip(path: Path, entries: dict[str, bytes] | list[tuple[str | zipfile.ZipInfo, bytes]]) -> Path:
+    """A zip of ``entries`` (name -> bytes, or ZipInfo entries) at ``path``."""
+    items = entries.items() if isinstance(entries, dict) else entries
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as zf:
+        for name, data in items:
+            zf.writestr(name, data)
+    return path
+
+
+def submit_zip(path: Path, student: str | None, code: str = "x = 1", notebook: str = "a1_math.ipynb") -> Path:
+    """A zip as `rlgrade submit` writes it: the notebook as saved and its manifest."""
+    import hashlib
+    import json
+
+    data = nb_bytes(code)
+    manifest = {"format": 1, "assignment": "a1_math", "notebook": notebook, "student_id": student,
+                "sha256": hashlib.sha256(data).hexdigest(), "failed_cells": [], "warnings": []}
+    return make_zip(path, {notebook: data, "manifest.json": json.dumps(manifest).encode()})
 
 
 # --------------------------------------------------------------------- running the grader as an unprivileged user

@@ -220,7 +220,7 @@ def test_submission_ids_are_file_names(tmp_path: Path, assignment: Assignment) -
 def test_submit_zips_are_graded_as_their_students_with_the_intakes_notes(tmp_path: Path,
                                                                           assignment: Assignment) -> None:
     """A TA's folder of `rlgrade submit` zips: ids from the manifests; a damaged zip is that student's result."""
-    from test_intake import make_zip, submit_zip
+    from conftest import make_zip, submit_zip
 
     from grader.intake.downloads import collect
 

@@ -9,6 +9,7 @@ from pathlib import Path, PurePosixPath
 
 import nbformat
 import pytest
+from conftest import make_zip, nb_bytes, submit_zip
 
 from grader.core.errors import UsageError
 from grader.intake.downloads import collect, detect_format, parse_yaml_subset, safe_extract
@@ -51,19 +52,6 @@ submission_1002:
       name: Etc/UTC
     time: 2025-03-06 12:00:00.000000000 Z
 """
-
-
-def nb_bytes(code: str = "x = 1") -> bytes:
-    nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell(code)])
-    return nbformat.writes(nb).encode()
-
-
-def make_zip(path: Path, entries: dict[str, bytes] | list[tuple[str | zipfile.ZipInfo, bytes]]) -> Path:
-    items = entries.items() if isinstance(entries, dict) else entries
-    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as zf:
-        for name, data in items:
-            zf.writestr(name, data)
-    return path
 
 
 def info(name: str, when: tuple[int, ...] = (2025, 3, 1, 12, 0, 0), mode: int | None = None) -> zipfile.ZipInfo:
@@ -431,17 +419,6 @@ def test_the_same_export_twice_gives_each_attempt_once(tmp_path):
 
 
 # -- zips written by `rlgrade submit` ------------------------------------------------
-
-
-def submit_zip(path: Path, student: str | None, code: str = "x = 1", notebook: str = "a1_math.ipynb") -> Path:
-    """A zip as `rlgrade submit` writes it: the notebook as saved and its manifest."""
-    import hashlib
-    import json
-
-    data = nb_bytes(code)
-    manifest = {"format": 1, "assignment": "a1_math", "notebook": notebook, "student_id": student,
-                "sha256": hashlib.sha256(data).hexdigest(), "failed_cells": [], "warnings": []}
-    return make_zip(path, {notebook: data, "manifest.json": json.dumps(manifest).encode()})
 
 
 def test_a_folder_of_submit_zips_uses_the_manifests_student_ids(tmp_path):

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import nbformat
 import pytest
-from test_parameters import build_vary_course
+from vary_course import build_vary_course
 
 from grader.cli import main
 from grader.course.config import Course
