@@ -61,7 +61,7 @@ GOAL_RATIO = 0.05
 """Issue 15's goal: a batch at most a twentieth of nbgrader's time on this bench (it was 0.25 before)."""
 
 # --------------------------------------------------------------------- the nbgrader source notebook
-# Inlined from tests/test_nbgrader_compat.py (the bench must not import the tests).
+# Inlined from tests/authoring/test_nbgrader_compat.py (the bench must not import the tests).
 
 
 def nbg(grade_id: str, *, grade: bool = False, solution: bool = False, locked: bool = False,

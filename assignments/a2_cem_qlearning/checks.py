@@ -183,7 +183,7 @@ TAXI_DELIVERY_ACTIONS = (
 )
 """A deterministic Taxi-v4 policy that delivers the passenger from every start: the action of state ``s`` is
 digit ``s``. Stored, not computed here: computing it is value iteration, an answer of assignment 1
-(``tests/test_a2_content.py`` checks that it is still optimal for the installed gymnasium)."""
+(``tests/assignments/test_a2_content.py`` checks that it is still optimal for the installed gymnasium)."""
 
 
 def _delivery_actions() -> np.ndarray:

@@ -14,14 +14,14 @@ environments that behave exactly the same for them, for less:
 * any other environment is stepped unwrapped, its step limit counted here.
 
 The same seeds give the same episodes as :func:`~grader.checks.rl.evaluation.env_pool`'s
-environments (``tests/test_rl.py`` compares them step by step). Only
+environments (``tests/checks/test_rl.py`` compares them step by step). Only
 ``reset(seed=...)`` is allowed: an unseeded reset would continue a stream
 shared by the pool.
 
 :func:`step_all` steps the running episodes of a lockstep loop together: a CartPole
 pool as one numpy computation over all of them, gymnasium's own arithmetic in the
 same order, element by element (the same float64 operations give the same bits:
-``tests/test_rl.py`` checks every step of thousands of episodes), a tenth of the
+``tests/checks/test_rl.py`` checks every step of thousands of episodes), a tenth of the
 time of stepping them one by one.
 """
 

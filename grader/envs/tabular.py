@@ -21,7 +21,7 @@ class TabularModel:
     Built from the ``P`` table of the grader's own environment (:func:`grader.envs.make.make_env`); start
     states come from that environment's seeded ``reset``. Simulating 500 Taxi sessions in lockstep with
     numpy is about 50 times faster than stepping 500 environments one step at a time, and gives the same
-    trajectories (``tests/test_rl.py`` checks this against ``env.step``).
+    trajectories (``tests/checks/test_rl.py`` checks this against ``env.step``).
     """
 
     env_id: str

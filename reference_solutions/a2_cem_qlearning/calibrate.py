@@ -154,7 +154,7 @@ def _variant_rows(course: V.Course, data: dict[str, Any]) -> list[str]:
 
 
 def _unit_rows(data: dict[str, Any]) -> list[str]:
-    rows = ["| variant | fails these unit checks | must fail (tests/test_a2_variants.py) | seed-dependent |",
+    rows = ["| variant | fails these unit checks | must fail (tests/assignments/test_a2_variants.py) | seed-dependent |",
             "|---|---|---|---|"]
     for vname, failed in data["unit"].items():
         variant = V.VARIANTS[vname]
@@ -182,7 +182,7 @@ protocol is the cheapest one that still separates right from wrong with a margin
 
 * *Tabular CEM on Taxi* samples its 500 sessions per iteration from the student's policy table with
   numpy, in lockstep, on the transition table of the grader's Taxi (start states from the grader's
-  seeded `reset`; the table replays `env.step` exactly, as `tests/test_a2_content.py` checks). Greedy
+  seeded `reset`; the table replays `env.step` exactly, as `tests/assignments/test_a2_content.py` checks). Greedy
   play of a CEM table is brittle (a start state whose row never learned loops until the 200-step limit,
   costing about 2 points of mean return), hence a top threshold of -5 rather than 7.
 * *Approximate CEM* stops at the first batch averaging 300 and grades that network greedily; the greedy

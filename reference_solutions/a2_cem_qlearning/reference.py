@@ -11,7 +11,7 @@ The names and signatures are the ones the notebook asks for (and the ones public
   ``cem_update`` (CEM over the weights of a policy).
 * Part 3, tabular Q-learning: ``QLearningAgent`` and ``EVSarsaAgent``.
 
-``calibrate.py`` and ``tests/test_a2_variants.py`` build a student namespace from this module's
+``calibrate.py`` and ``tests/assignments/test_a2_variants.py`` build a student namespace from this module's
 globals and swap one definition to make a known-wrong variant, so every definition here reads only
 module globals that a notebook also defines (``np``, ``torch``, ``random``, ``N_STATES``, ...).
 """

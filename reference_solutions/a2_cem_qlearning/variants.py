@@ -8,7 +8,7 @@ functions, seeds derived by :class:`grader.core.seeding.SeedPlan` for a named st
 format, so the checks see the plain data they would see from a real submission.
 
 Used by ``calibrate.py`` (which writes ``docs/calibration/a2_cem_qlearning.md``) and by
-``tests/test_a2_variants.py`` (which asserts that each variant fails exactly the checks listed in
+``tests/assignments/test_a2_variants.py`` (which asserts that each variant fails exactly the checks listed in
 ``fails`` and passes the others).
 """
 
@@ -342,7 +342,7 @@ CHECKS_USING: dict[str, set[str]] = {
                        "qlearning_taxi"},
     "EVSarsaAgent": {"ev_sarsa_value", "ev_sarsa_random", "ev_sarsa_cliffwalking"},
 }
-"""For each name a variant may swap, the checks that use it (``tests/test_a2_variants.py`` records the names
+"""For each name a variant may swap, the checks that use it (``tests/assignments/test_a2_variants.py`` records the names
 every check actually looks up and compares them with this table)."""
 
 

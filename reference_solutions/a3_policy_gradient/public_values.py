@@ -1,7 +1,7 @@
 """Compute the numbers pinned in the public checks (``checks.PINNED``) from the reference.
 
 The public checks must not contain the method, only its results on their fixed cases, and the
-results of a few usual mistakes (to name them in the feedback). ``tests/test_a3_content.py`` asserts
+results of a few usual mistakes (to name them in the feedback). ``tests/assignments/test_a3_content.py`` asserts
 that ``checks.PINNED`` equals :func:`pinned_values`; after changing a fixed case, run
 
     .venv/bin/python reference_solutions/a3_policy_gradient/public_values.py --write

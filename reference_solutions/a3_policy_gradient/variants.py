@@ -2,7 +2,7 @@
 
 A variant replaces the solution region of some answer cells of the solution notebook (the cells
 that define a name, as a student would edit them). The calibration script
-(``calibrate.py``), the tests (``tests/test_a3_variants.py``) and the example submissions
+(``calibrate.py``), the tests (``tests/assignments/test_a3_variants.py``) and the example submissions
 (``examples/make_examples.py``) all build their notebooks with :func:`fill` and run them with
 :func:`local_student`: the notebook's graded cells executed in-process, behind
 :class:`grader.boundary.local.LocalStudent`, so that the real check functions see exactly the plain data they

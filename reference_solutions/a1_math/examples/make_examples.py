@@ -8,7 +8,7 @@ Each example is the solution notebook with some answers replaced, as a student w
 * ``wrong_answers.ipynb``: a plausible mistake in every question.
 * ``broken.ipynb``: right answers, but one cell with a syntax error and one that raises.
 
-The scores they should get are in ``EXPECTED.md`` and asserted by ``tests/test_a1_content.py``.
+The scores they should get are in ``EXPECTED.md`` and asserted by ``tests/assignments/test_a1_content.py``.
 
     .venv/bin/python reference_solutions/a1_math/examples/make_examples.py
 """

@@ -11,7 +11,7 @@ some cells replaced:
   cell raises ``NameError`` (a typo in the base class), and the ``skip-grading`` Q-learning training
   cell would loop forever (the grader does not run it).
 
-The scores they should get are in ``EXPECTED.md`` and asserted by ``tests/test_a2_content.py``.
+The scores they should get are in ``EXPECTED.md`` and asserted by ``tests/assignments/test_a2_content.py``.
 
     .venv/bin/python reference_solutions/a2_cem_qlearning/examples/make_examples.py
 """

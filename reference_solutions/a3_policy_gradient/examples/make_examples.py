@@ -11,7 +11,7 @@ Each example is the solution notebook with some answers replaced, as a student w
 * ``broken.ipynb``: right answers, but the ``sample_actions`` cell has a syntax error (so the grader
   cannot play, and both learning checks fail) and the ``unbiased_baselines`` cell raises.
 
-The scores they should get are in ``EXPECTED.md`` and asserted by ``tests/test_a3_content.py``.
+The scores they should get are in ``EXPECTED.md`` and asserted by ``tests/assignments/test_a3_content.py``.
 
     .venv/bin/python reference_solutions/a3_policy_gradient/examples/make_examples.py
 """

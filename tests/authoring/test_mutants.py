@@ -12,7 +12,7 @@ from grader.authoring.mutants import _mutated, _sites, generate_mutations, mutat
 from grader.core.errors import UsageError
 from grader.course.config import Course
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 
 
 # --------------------------------------------------------------------- the mutation operators

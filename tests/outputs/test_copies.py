@@ -20,7 +20,7 @@ from grader.course.config import Course
 from grader.course.parameters import ParameterSource
 from grader.outputs.copies import ClassParameters, class_parameters
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")

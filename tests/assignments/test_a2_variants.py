@@ -24,7 +24,7 @@ import torch
 
 from grader.boundary.local import LocalStudent
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 PRIVATE = ROOT / "reference_solutions" / "a2_cem_qlearning"
 
 

@@ -611,7 +611,7 @@ def test_a_missing_name_points_at_the_cell_that_should_define_it(tmp_path):
     from grader.course.config import Course
     from grader.student.check import check_notebook
 
-    repo = Path(__file__).resolve().parent.parent
+    repo = Path(__file__).resolve().parents[2]
     course = Course(repo)
     template = course.load("a1_math").template_notebook
     result = check_notebook(template, course, assignment="a1_math")

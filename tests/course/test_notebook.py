@@ -31,7 +31,7 @@ from grader.course.notebook import (
     unique_ids,
 )
 
-FILES = Path(__file__).parent / "files" / "notebooks"
+FILES = Path(__file__).parents[1] / "files" / "notebooks"
 FIXTURES = sorted(FILES.glob("*.ipynb"))
 ID_RE = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from grader.release.wheel import build_wheel, package_digest
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 
 
 def test_the_wheel_holds_the_package_and_is_reproducible(tmp_path):

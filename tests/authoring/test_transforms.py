@@ -16,7 +16,7 @@ from grader.authoring.strip_solutions import make_template, template_is_current,
 from grader.core.errors import ConfigError
 from grader.course.notebook import read_notebook
 
-FILES = Path(__file__).parent / "files" / "notebooks"
+FILES = Path(__file__).parents[1] / "files" / "notebooks"
 SOLUTION = FILES / "solution.ipynb"
 TEMPLATE = FILES / "template.ipynb"
 

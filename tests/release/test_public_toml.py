@@ -10,7 +10,7 @@ import pytest
 from grader.core.errors import ConfigError
 from grader.release.public_toml import public_toml, strip_comments
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 
 
 def test_comments_go_and_strings_stay():

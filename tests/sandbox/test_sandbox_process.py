@@ -23,7 +23,7 @@ from grader.engine.grading import AssignmentGrader
 from grader.sandbox import host as host_module
 from grader.sandbox.portable import ProcessHost
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 PLATFORMS = REPO / "tests" / "files" / "platforms"
 
 

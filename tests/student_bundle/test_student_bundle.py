@@ -33,7 +33,7 @@ import pytest
 from grader.course.config import Course
 from grader.release.bundle import release_assignment
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 HIDE = REPO / "tests" / "files" / "platforms" / "rlgrade_hide_linux.py"
 pytestmark = pytest.mark.slow
 

@@ -27,7 +27,7 @@ from grader.core.seeding import SeedPlan
 from grader.course.config import load_assignment
 from grader.engine.grading import load_checks, run_check
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 PUBLIC = ROOT / "assignments" / "a3_policy_gradient"
 PRIVATE = ROOT / "reference_solutions" / "a3_policy_gradient"
 LEARNING = ("q6_reinforce_learns", "q9_baseline_learns")

@@ -15,7 +15,7 @@ from grader.course.parameters import ParameterSource
 from grader.release.bundle import MARKER_FILE, ReleaseLeakError, release_assignment
 from grader.release.student_notebooks import student_notebook
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 
 
 def roster(tmp_path: Path, text: str = "student_id,name,email\nalice,Alice,a@x.edu\nBob Smith,Bob,b@x.edu\n") -> Path:

@@ -1,8 +1,8 @@
 """The framework's training protocols (grader/checks/rl), on small environments, in-process.
 
 The student is a namespace behind :class:`grader.boundary.local.LocalStudent` (every value still crosses the
-wire format); the sandboxed runs are the course's (tests/test_a2_content.py, tests/test_a3_content.py)
-and the scaffolds' (tests/test_scaffold.py).
+wire format); the sandboxed runs are the course's (tests/assignments/test_a2_content.py,
+tests/assignments/test_a3_content.py) and the scaffolds' (tests/authoring/test_scaffold.py).
 """
 
 from __future__ import annotations

@@ -24,7 +24,7 @@ from grader.checks import CheckContext, CheckFailed, MissingName, Partial, Stude
 from grader.core.wire import decode_frame_bytes, encode_frame
 from grader.course.config import Assignment, CheckSpec, load_assignment
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 PUBLIC = ROOT / "assignments" / "a1_math"
 PRIVATE = ROOT / "reference_solutions" / "a1_math"
 EXAMPLES = PRIVATE / "examples"

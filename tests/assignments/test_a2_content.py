@@ -2,7 +2,7 @@
 
 Checks run in-process through ``grader.boundary.local.LocalStudent`` (every value still crosses the wire format),
 as the calibration does; one slow test grades an example in the real sandbox and compares. The known-wrong
-variants are in ``tests/test_a2_variants.py``.
+variants are in ``tests/assignments/test_a2_variants.py``.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ import torch
 from grader.checks.rl import TabularModel, linear_actions
 from grader.envs.make import make_env
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 PUBLIC = ROOT / "assignments" / "a2_cem_qlearning"
 PRIVATE = ROOT / "reference_solutions" / "a2_cem_qlearning"
 EXAMPLES = PRIVATE / "examples"

@@ -11,7 +11,7 @@ from grader.core.results import CheckResult, SubmissionResult
 from grader.records.gradebook import Gradebook
 from grader.runners.finish import finish, infrastructure_failure
 
-GRADER = Path(__file__).resolve().parents[1] / "grader"
+GRADER = Path(__file__).resolve().parents[2] / "grader"
 
 
 def _result(student: str = "ana") -> SubmissionResult:

@@ -3,7 +3,7 @@ learning protocol grades the snapshot it says it grades, and the example submiss
 
 The checks run in-process, exactly as the grader runs them (``grader.engine.grading.load_checks`` and
 ``run_check``), against notebooks executed behind ``grader.boundary.local.LocalStudent``. The known-wrong
-variants of the issue are in ``tests/test_a3_variants.py``.
+variants of the issue are in ``tests/assignments/test_a3_variants.py``.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from grader.core.seeding import SeedPlan, derive_seed
 from grader.course.config import Assignment, load_assignment
 from grader.engine.grading import LoadedChecks, load_checks, run_check
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 PUBLIC = ROOT / "assignments" / "a3_policy_gradient"
 PRIVATE = ROOT / "reference_solutions" / "a3_policy_gradient"
 EXAMPLES = PRIVATE / "examples"

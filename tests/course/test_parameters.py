@@ -318,5 +318,5 @@ def test_validate_variants_on_a1_with_its_written_part() -> None:
     """a1's written answer 4b waits for a TA: full marks are its automatic points, for every student's numbers."""
     from grader.authoring.validate import parameter_sweep
 
-    summary, deterministic = parameter_sweep(Course(Path(__file__).resolve().parent.parent).load("a1_math"), 2)
+    summary, deterministic = parameter_sweep(Course(Path(__file__).resolve().parents[2]).load("a1_math"), 2)
     assert summary.ok and deterministic.ok, summary.details

@@ -18,7 +18,7 @@ from grader.course.config import Course
 from grader.release.bundle import MARKER_FILE, ReleaseLeakError, release_assignment
 from grader.student.check import check_notebook
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 
 
 def course_copy(tmp_path: Path, name: str) -> Course:
