@@ -25,12 +25,10 @@ __version__ = "0.1.0"
 
 def __getattr__(name: str) -> Any:
     if name in ("AssignmentGrader", "grade_submission"):
-        from grader.engine import grading  # noqa: PLC0415
-
+        from grader.engine import grading
         return getattr(grading, name)
     if name == "load_assignment":
-        from grader.course.config import load_assignment  # noqa: PLC0415
-
+        from grader.course.config import load_assignment
         return load_assignment
     raise AttributeError(name)
 
@@ -42,10 +40,8 @@ def check(question: str | None = None, notebook: str | None = None) -> Any:
     itself). Elsewhere it saves nothing and changes nothing: it grades the
     notebook file as saved on disk.
     """
-    import os  # noqa: PLC0415
-
+    import os
     if os.environ.get("RLGRADE_SANDBOX") == "1":
         return None
-    from grader.student.check import check_in_notebook  # noqa: PLC0415
-
+    from grader.student.check import check_in_notebook
     return check_in_notebook(question, notebook)

@@ -66,10 +66,9 @@ def _score_table(rows: list[tuple[str, float, float, str]], title: str) -> Table
 
 
 def cmd_grade(args: argparse.Namespace) -> int:
-    from grader.intake.submissions import collect_submissions  # noqa: PLC0415
-    from grader.runners.batch import BatchGrader  # noqa: PLC0415
-    from grader.runners.progress import Progress  # noqa: PLC0415
-
+    from grader.intake.submissions import collect_submissions
+    from grader.runners.batch import BatchGrader
+    from grader.runners.progress import Progress
     course = _course(args)
     assignment = course.load(args.assignment)
     out = Path(args.out)
@@ -77,8 +76,7 @@ def cmd_grade(args: argparse.Namespace) -> int:
     if args.student:
         subs = collect_submissions([Path(p) for p in args.paths], args.student)
     else:
-        from grader.intake.downloads import collect  # noqa: PLC0415
-
+        from grader.intake.downloads import collect
         subs = collect([Path(p) for p in args.paths], out / "intake", lms=args.lms,
                        notebook_name=assignment.template_notebook.name)
     batch = BatchGrader(assignment, out, Path(args.db) if args.db else None, workers=args.workers,
@@ -107,12 +105,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
     All the assignments' examples go to one worker pool (grader.runners.batch.grade_batches), so that a worker
     done with one assignment's examples starts on the next one's while the others still train.
     """
-    import dataclasses  # noqa: PLC0415
+    import dataclasses
 
-    from grader.intake.submissions import collect_submissions  # noqa: PLC0415
-    from grader.runners.batch import BatchGrader, grade_batches  # noqa: PLC0415
-    from grader.runners.progress import Progress  # noqa: PLC0415
-
+    from grader.intake.submissions import collect_submissions
+    from grader.runners.batch import BatchGrader, grade_batches
+    from grader.runners.progress import Progress
     course = _course(args)
     out = Path(args.out)
     _check_workers(args.workers)
@@ -150,8 +147,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _rows_from_gradebook(batch: object) -> list[tuple[str, float, float, str]]:
-    from grader.records.gradebook import Gradebook  # noqa: PLC0415
-
+    from grader.records.gradebook import Gradebook
     with Gradebook(batch.db_path) as book:  # type: ignore[attr-defined]
         return [(r["student"], r["score"], r["max_score"], r["status"])
                 for r in book.effective_scores(batch.assignment.name)]  # type: ignore[attr-defined]
@@ -163,25 +159,21 @@ def _check_workers(workers: int | None) -> None:
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
-    from grader.authoring.validate import validate_assignment  # noqa: PLC0415
-
+    from grader.authoring.validate import validate_assignment
     course = _course(args)
     assignment = course.load(args.assignment)
     report = validate_assignment(assignment, require_isolation=not args.allow_weak_sandbox)
     if args.seeds:
-        from grader.authoring.validate import seed_sweep  # noqa: PLC0415
-
+        from grader.authoring.validate import seed_sweep
         sweep = seed_sweep(assignment, args.seeds, console=console)
         report.items.extend(sweep)
         _print_sweep([item.figures for item in sweep if item.figures], args.seeds)
     if args.variants:
-        from grader.authoring.validate import parameter_sweep  # noqa: PLC0415
-
+        from grader.authoring.validate import parameter_sweep
         report.items.extend(parameter_sweep(assignment, args.variants, require_isolation=not args.allow_weak_sandbox,
                                             console=console))
     if args.mutants:
-        from grader.authoring.mutants import mutation_report  # noqa: PLC0415
-
+        from grader.authoring.mutants import mutation_report
         sources = {"auto": None, "both": ("reference", "notebook")}.get(args.mutate, (args.mutate,))
         mutants = mutation_report(assignment, max_mutants=args.max_mutants, time_budget_s=args.mutants_budget,
                                   max_check_seconds=args.max_check_seconds, functions=args.mutants_function,
@@ -221,16 +213,14 @@ def _print_sweep(rows: list[dict[str, Any]], n_seeds: int) -> None:
 
 def _authoring_root(args: argparse.Namespace) -> Path:
     """Course root for commands that may create it (new, import-nbgrader)."""
-    import os  # noqa: PLC0415
+    import os
 
-    from grader.course.config import COURSE_ENV_VAR  # noqa: PLC0415
-
+    from grader.course.config import COURSE_ENV_VAR
     return Path(getattr(args, "course", None) or os.environ.get(COURSE_ENV_VAR) or Path.cwd())
 
 
 def cmd_new(args: argparse.Namespace) -> int:
-    from grader.authoring.scaffold import KINDS, new_assignment  # noqa: PLC0415
-
+    from grader.authoring.scaffold import KINDS, new_assignment
     root = _authoring_root(args)
     path = new_assignment(root, args.name, args.kind)
     console.print(escape(f"Created {path} and {root / 'reference_solutions' / args.name} ({args.kind}). Next: edit "
@@ -240,20 +230,17 @@ def cmd_new(args: argparse.Namespace) -> int:
 
 
 def _kind_names() -> list[str]:
-    from grader.authoring.scaffold import KINDS  # noqa: PLC0415
-
+    from grader.authoring.scaffold import KINDS
     return list(KINDS)
 
 
 def _kinds_help() -> str:
-    from grader.authoring.scaffold import KINDS  # noqa: PLC0415
-
+    from grader.authoring.scaffold import KINDS
     return "kinds:\n" + "\n".join(f"  {k.name:16} {k.summary}" for k in KINDS.values())
 
 
 def cmd_import_nbgrader(args: argparse.Namespace) -> int:
-    from grader.authoring.nbgrader_import import import_nbgrader  # noqa: PLC0415
-
+    from grader.authoring.nbgrader_import import import_nbgrader
     root = _authoring_root(args)
     imported = import_nbgrader(Path(args.source), args.name, root, overwrite=args.force)
     console.print(f"Imported {args.source} as {args.name}: {len(imported.checks)} checks in {imported.public_dir}")
@@ -263,14 +250,12 @@ def cmd_import_nbgrader(args: argparse.Namespace) -> int:
 
 
 def cmd_release(args: argparse.Namespace) -> int:
-    from grader.release.bundle import release_assignment  # noqa: PLC0415
-
+    from grader.release.bundle import release_assignment
     assignment = _course(args).load(args.assignment)
     out = Path(args.out) if args.out else Path("release") / assignment.name
     students = None
     if args.roster:  # per-student notebooks (grader.release.student_notebooks)
-        from grader.release.student_notebooks import roster_ids  # noqa: PLC0415
-
+        from grader.release.student_notebooks import roster_ids
         students = roster_ids(Path(args.roster))
     elif assignment.parameters is not None:
         console.print(f"  note: {assignment.name} has per-student parameters, but without --roster every student "
@@ -284,9 +269,8 @@ def cmd_release(args: argparse.Namespace) -> int:
 
 
 def cmd_submit(args: argparse.Namespace) -> int:
-    from grader.course.config import find_course_of_notebook  # noqa: PLC0415
-    from grader.student.submit import submit_notebook  # noqa: PLC0415
-
+    from grader.course.config import find_course_of_notebook
+    from grader.student.submit import submit_notebook
     path = Path(args.notebook)
     out = Path(args.out) if args.out else path.resolve().parent
     course = find_course_of_notebook(path, getattr(args, "course", None))
@@ -311,9 +295,8 @@ def cmd_submit(args: argparse.Namespace) -> int:
 
 
 def cmd_check(args: argparse.Namespace) -> int:
-    from grader.course.config import find_course_of_notebook  # noqa: PLC0415
-    from grader.student.check import HIDDEN_CHECKS_NOTE, check_notebook, infer_assignment  # noqa: PLC0415
-
+    from grader.course.config import find_course_of_notebook
+    from grader.student.check import HIDDEN_CHECKS_NOTE, check_notebook, infer_assignment
     path = Path(args.notebook)
     course = find_course_of_notebook(path, getattr(args, "course", None))
     marks = {"passed": "[green]PASS[/]", "failed": "[red]FAIL[/]", "error": "[magenta]ERROR[/]",
@@ -366,9 +349,8 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from grader.outputs.exports import export_all  # noqa: PLC0415
-    from grader.records.gradebook import Gradebook  # noqa: PLC0415
-
+    from grader.outputs.exports import export_all
+    from grader.records.gradebook import Gradebook
     course = _course(args)
     assignment = course.load(args.assignment)
     out = Path(args.out)
@@ -397,11 +379,10 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def cmd_override(args: argparse.Namespace) -> int:
-    import getpass  # noqa: PLC0415
+    import getpass
 
-    from grader.outputs.exports import write_grades_csv  # noqa: PLC0415
-    from grader.records.gradebook import Gradebook  # noqa: PLC0415
-
+    from grader.outputs.exports import write_grades_csv
+    from grader.records.gradebook import Gradebook
     course = _course(args)
     assignment = course.load(args.assignment)
     if args.check not in {m.name for m in assignment.manual}:
@@ -420,16 +401,14 @@ def cmd_override(args: argparse.Namespace) -> int:
 
 
 def cmd_backup(args: argparse.Namespace) -> int:
-    from grader.records.backup import backup  # noqa: PLC0415
-
+    from grader.records.backup import backup
     info = backup(Path(args.db), args.out)  # a str: a trailing / (a folder) must survive
     console.print(f"Backed up {escape(args.db)} to {escape(info.summary())}.")
     return 0
 
 
 def cmd_restore(args: argparse.Namespace) -> int:
-    from grader.records.backup import restore  # noqa: PLC0415
-
+    from grader.records.backup import restore
     info, kept = restore(Path(args.backup), Path(args.db))
     console.print(f"Restored {escape(args.db)} from {escape(info.summary())}.")
     if kept is not None:
@@ -442,12 +421,11 @@ def cmd_restore(args: argparse.Namespace) -> int:
 
 def cmd_manual(args: argparse.Namespace) -> int:
     """`rlgrade manual status|export|import|rubric`: manual parts graded by TAs, offline."""
-    import getpass  # noqa: PLC0415
+    import getpass
 
-    from grader.manual.offline import export_csv, import_csv  # noqa: PLC0415
-    from grader.records.gradebook import Gradebook  # noqa: PLC0415
-    from grader.records.manual_store import ManualBook  # noqa: PLC0415
-
+    from grader.manual.offline import export_csv, import_csv
+    from grader.records.gradebook import Gradebook
+    from grader.records.manual_store import ManualBook
     assignment = _course(args).load(args.assignment)
     if not assignment.manual:
         raise UsageError(f"{assignment.name} has no manual parts: add [[manual]] tables to its assignment.toml "
@@ -471,8 +449,7 @@ def cmd_manual(args: argparse.Namespace) -> int:
             for line in report.skipped:
                 console.print(f"  skipped: {escape(line)}")
             if args.out:
-                from grader.outputs.exports import write_grades_csv  # noqa: PLC0415
-
+                from grader.outputs.exports import write_grades_csv
                 write_grades_csv(book, assignment, Path(args.out) / "grades.csv")
         elif args.manual_command == "rubric":
             for part in assignment.manual:
@@ -653,8 +630,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("db", metavar="DB", help="the gradebook file to replace (its old content is kept beside it)")
     p.set_defaults(func=cmd_restore)
 
-    from grader.portal.cli import add_parsers  # noqa: PLC0415
-
+    from grader.portal.cli import add_parsers
     add_parsers(sub)  # `serve` and `roster import|add-staff|reset|list`
 
     p = sub.add_parser("check", help="run the public checks on your notebook")

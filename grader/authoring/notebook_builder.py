@@ -78,7 +78,7 @@ def markdown(text: str, *, id: str | None = None, tags: Iterable[str] = (), manu
             ``metadata.rlgrade.parameterised_source``, to be rendered for each student.
         strip: Drop the line breaks that start and end ``text`` (a triple-quoted string has them).
     """
-    from nbformat.v4 import new_markdown_cell  # noqa: PLC0415
+    from nbformat.v4 import new_markdown_cell  # noqa: PLC0415 - `rlgrade --help` stays free of nbformat
 
     source = text.strip("\n") if strip else text
     metadata = _metadata(source, tags, manual=manual, parameterised=parameterised)
@@ -99,7 +99,7 @@ def code(text: str, *, id: str | None = None, tags: Iterable[str] = (), locked: 
             ``metadata.rlgrade.parameterised_source``, to be rendered for each student.
         strip: Drop the line breaks that start and end ``text`` (a triple-quoted string has them).
     """
-    from nbformat.v4 import new_code_cell  # noqa: PLC0415
+    from nbformat.v4 import new_code_cell  # noqa: PLC0415 - as above
 
     source = text.strip("\n") if strip else text
     metadata = _metadata(source, [*tags, *([SKIP_GRADING_TAG] if skip else [])], locked=locked,
@@ -126,8 +126,8 @@ def notebook(cells: Sequence[nbformat.NotebookNode], assignment: str, *, id_pref
         ValueError: If two cells have the same id.
         nbformat.ValidationError: If the notebook is not valid nbformat 4.
     """
-    import nbformat  # noqa: PLC0415
-    from nbformat.v4 import new_notebook  # noqa: PLC0415
+    import nbformat  # noqa: PLC0415 - as above
+    from nbformat.v4 import new_notebook  # noqa: PLC0415 - as above
 
     metadata: dict[str, object] = {"kernelspec": dict(KERNELSPEC)}
     if language_info:
@@ -147,7 +147,7 @@ def notebook(cells: Sequence[nbformat.NotebookNode], assignment: str, *, id_pref
 
 def write_notebook(nb: nbformat.NotebookNode, path: Path | str) -> Path:
     """Write ``nb`` to ``path`` (UTF-8, ``\\n`` line ends) and return the path."""
-    import nbformat  # noqa: PLC0415
+    import nbformat  # noqa: PLC0415 - as above
 
     path = Path(path)
     with path.open("w", encoding="utf-8", newline="\n") as out:

@@ -7,14 +7,22 @@ results, and the committed template must match the solution it comes from.
 
 from __future__ import annotations
 
+import statistics
+import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
 from grader.authoring.strip_solutions import template_is_current
+from grader.boundary.local import LocalStudent, namespace_of_notebook
+from grader.checks.context import CheckContext
 from grader.core.results import SubmissionResult
+from grader.core.seeding import SeedPlan
 from grader.course.config import Assignment
-from grader.engine.grading import AssignmentGrader
+from grader.course.notebook import read_notebook
+from grader.course.parameters import ParameterSource, default_parameters
+from grader.course.per_student import render_parameters
+from grader.engine.grading import AssignmentGrader, load_checks, run_check
 
 
 class _Console(Protocol):
@@ -167,17 +175,10 @@ def seed_sweep(assignment: Assignment, n_seeds: int, *, console: _Console | None
     pass rate and the spread of the numbers the check recorded (mean returns,
     thresholds), which is what a calibration needs.
     """
-    import statistics  # noqa: PLC0415
-    import time  # noqa: PLC0415
 
-    from grader.boundary.local import LocalStudent, namespace_of_notebook  # noqa: PLC0415
-    from grader.checks.context import CheckContext  # noqa: PLC0415
-    from grader.core.seeding import SeedPlan  # noqa: PLC0415
-    from grader.engine.grading import load_checks, run_check  # noqa: PLC0415
 
     if assignment.solution_notebook is None:
         return [ValidationItem("seed sweep", False, "no solution notebook")]
-    from grader.course.parameters import default_parameters  # noqa: PLC0415
 
     checks = load_checks(assignment)
     specs = [c for c in assignment.checks if c.kind == "performance"] or list(assignment.checks)
@@ -211,7 +212,6 @@ def _attempt_value(attempt: dict[str, Any]) -> tuple[float | None, float | None]
         return None, None
     sem = evaluation.get("standard_error")
     if sem is None and evaluation.get("returns"):
-        import statistics  # noqa: PLC0415
 
         returns = evaluation["returns"]
         sem = statistics.stdev(returns) / len(returns) ** 0.5 if len(returns) > 1 else 0.0
@@ -265,13 +265,9 @@ def parameter_sweep(assignment: Assignment, n_students: int, *, require_isolatio
     how many distinct parameter sets were drawn, and whether drawing is
     deterministic.
     """
-    import time  # noqa: PLC0415
 
-    import nbformat  # noqa: PLC0415
+    import nbformat  # noqa: PLC0415 - nbformat's validator: 0.1 s, only for notebooks
 
-    from grader.course.notebook import read_notebook  # noqa: PLC0415
-    from grader.course.parameters import ParameterSource  # noqa: PLC0415
-    from grader.course.per_student import render_parameters  # noqa: PLC0415
 
     if assignment.parameters is None:
         return [ValidationItem("per-student parameters", False, f"{assignment.name} declares no [parameters] "

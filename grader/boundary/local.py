@@ -8,14 +8,19 @@ check sees exactly the plain data it would see across the real boundary.
 
 from __future__ import annotations
 
+import ast
+import contextlib
+import io
 import random
 import sys
 import traceback
+from pathlib import Path
 from typing import Any
 
 from grader.boundary.proxy import CodeRun, RemoteObject, StudentProxy
 from grader.core import targets, wire
 from grader.core.outcomes import MissingName, StudentCodeError, UnanswerableCall
+from grader.course.notebook import code_cells, read_notebook
 
 
 def _roundtrip(value: Any) -> Any:
@@ -82,9 +87,6 @@ class LocalStudent(StudentProxy):
         self.handles.pop(handle, None)
 
     def run_code(self, source: str, label: str = "test") -> CodeRun:
-        import ast  # noqa: PLC0415
-        import contextlib  # noqa: PLC0415
-        import io  # noqa: PLC0415
 
         buf = io.StringIO()
         outputs: list[dict[str, Any]] = []
@@ -124,9 +126,7 @@ def namespace_of_notebook(path: Any, *, skip_tags: tuple[str, ...] = ("skip-grad
 
     Only for trusted notebooks: the reference solution, in calibration scripts and tests.
     """
-    from pathlib import Path  # noqa: PLC0415
 
-    from grader.course.notebook import code_cells, read_notebook  # noqa: PLC0415
 
     nb, _ = read_notebook(Path(path))
     ns: dict[str, Any] = {"__name__": "__notebook__"}

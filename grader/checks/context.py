@@ -14,6 +14,7 @@ outcome by returning (full marks), returning a fraction in ``[0, 1]`` or a
 
 from __future__ import annotations
 
+import base64
 import math
 import time
 from collections.abc import Mapping
@@ -28,11 +29,12 @@ from grader.checks import numeric
 from grader.checks.equivalence import expect_equivalent
 from grader.core.budgets import Budget
 from grader.core.outcomes import CheckTimeout
+from grader.core.results import Artifact
 from grader.course.config import CheckSpec
+from grader.course.parameters import Parameters
 
 
 def _no_parameters() -> Mapping[str, Any]:
-    from grader.course.parameters import Parameters  # noqa: PLC0415
 
     return Parameters({})
 
@@ -106,9 +108,7 @@ class CheckContext:
         ``mime`` is ``image/png``, ``image/jpeg``, ``image/gif`` or ``image/svg+xml``; the page shows only
         data that is what its type says (an SVG only if it holds nothing but shapes and text).
         """
-        import base64  # noqa: PLC0415
 
-        from grader.core.results import Artifact  # noqa: PLC0415
 
         self.artifacts.append(Artifact(name, mime, base64.b64encode(data).decode(), caption))
 

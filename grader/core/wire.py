@@ -67,7 +67,7 @@ def _numpy() -> Any:
     """numpy, imported now if needed: a numpy value arrived."""
     global _np  # noqa: PLW0603
     if _np is None:
-        import numpy  # noqa: PLC0415
+        import numpy  # noqa: PLC0415 - only when a numpy value arrives
 
         _np = numpy
     return _np

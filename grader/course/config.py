@@ -8,6 +8,8 @@ knows about any particular assignment.
 
 from __future__ import annotations
 
+import difflib
+import json
 import math
 import os
 import re
@@ -374,7 +376,6 @@ class Course:
 
 
 def _did_you_mean(name: str, options: list[str]) -> str:
-    import difflib  # noqa: PLC0415
 
     # Case-insensitive: "Q2" and "A1_Math" are the usual slips.
     folded = {o.casefold(): o for o in options}
@@ -437,7 +438,6 @@ def find_course_of_notebook(notebook: str | os.PathLike[str], explicit: str | os
 
 
 def _holds_notebook(course: Course, notebook: Path) -> bool:
-    import json  # noqa: PLC0415
 
     names = course.assignment_names()
     try:

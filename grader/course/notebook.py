@@ -831,7 +831,7 @@ def imported_modules(source: str) -> set[str]:
     IPython's magics and shell escapes are turned into Python first, so a cell holding ``%matplotlib
     inline`` still reveals its imports; source that does not parse reveals none.
     """
-    from IPython.core.inputtransformer2 import TransformerManager  # noqa: PLC0415
+    from IPython.core.inputtransformer2 import TransformerManager  # noqa: PLC0415 - IPython: 0.2 s, only for magics
 
     try:
         tree = ast.parse(TransformerManager().transform_cell(source))

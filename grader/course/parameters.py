@@ -33,6 +33,7 @@ it to restore a student's data cells before their notebook runs).
 
 from __future__ import annotations
 
+import copy
 import functools
 import math
 import traceback
@@ -48,7 +49,7 @@ from grader.core.outcomes import CheckFailed, CheckTimeout
 from grader.core.seeding import parameters_seed
 from grader.course.config import Assignment, ParameterRange
 from grader.course.loading import load_module
-from grader.course.notebook import sanitize_student_id
+from grader.course.notebook import read_notebook, sanitize_student_id
 from grader.course.per_student import (
     data_fingerprint,
     parameterised_cells,
@@ -103,7 +104,6 @@ class Parameters(Mapping[str, Any]):
 
     def as_dict(self) -> dict[str, Any]:
         """A copy of the values (plain data)."""
-        import copy  # noqa: PLC0415
 
         return copy.deepcopy(self._values)
 
@@ -283,7 +283,6 @@ def released_to(nb: Any) -> str | None:
 
 def default_parameters(assignment: Assignment) -> Parameters:
     """The parameters the common template shows (empty when the assignment declares none or has no template)."""
-    from grader.course.notebook import read_notebook  # noqa: PLC0415
 
     if assignment.parameters is None or not assignment.template_notebook.is_file():
         return Parameters({})
@@ -368,7 +367,6 @@ def prepare_submission(source: ParameterSource, nb: Any, template: Any, student:
 
 def _with_cells_of(nb: Any, rendered: Any, template: Any) -> Any:
     """``nb`` with its data cells' sources taken from ``rendered`` (cells matched by id)."""
-    import copy  # noqa: PLC0415
 
     sources = {c.get("id"): c.get("source") for _, c, _ in parameterised_cells(rendered)
                if c.get("cell_type") == "code"}

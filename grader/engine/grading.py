@@ -25,6 +25,7 @@ says so; in that second grading a cap that runs out is the student's timeout.
 
 from __future__ import annotations
 
+import ast
 import copy
 import datetime as dt
 import hashlib
@@ -50,8 +51,19 @@ from grader.core.results import CellRun, CheckResult, SubmissionResult
 from grader.core.seeding import SeedPlan
 from grader.course.config import Assignment, CheckSpec, Course, find_course
 from grader.course.loading import load_module
-from grader.course.notebook import CodeCell, cell_questions, code_cells, read_notebook_bytes, student_id_from_path
+from grader.course.notebook import (
+    MAX_NOTEBOOK_BYTES,
+    CodeCell,
+    cell_questions,
+    code_cells,
+    file_sha256,
+    read_notebook,
+    read_notebook_bytes,
+    student_id_from_path,
+)
+from grader.course.parameters import GraderParameters
 from grader.engine.lock_cells import restore_locked_cells
+from grader.manual.answers import answer_cell_ids, extract_answer, failed_result, pending_result
 from grader.sandbox.host import SandboxPolicy
 from grader.sandbox.hosts import open_host
 from grader.sandbox.interface import Host, Sandbox
@@ -74,7 +86,6 @@ def defined_names(source: str) -> set[str]:
     >>> sorted(defined_names("import numpy as np\\nV_pi = f(1)\\ndef g(): pass\\nx, (y, z) = 1, (2, 3)"))
     ['V_pi', 'g', 'np', 'x', 'y', 'z']
     """
-    import ast  # noqa: PLC0415
 
     code = "\n".join(line for line in source.splitlines() if not line.lstrip().startswith(("%", "!")))
     try:
@@ -126,7 +137,10 @@ def load_checks(assignment: Assignment, *, hidden: bool = True) -> LoadedChecks:
         if spec.hidden and not hidden:
             continue
         if spec.training is not None:
-            from grader.checks.rl.declare import declared_check  # noqa: PLC0415
+
+            # Only assignments with declared trainings load the RL protocols (and gymnasium): 0.15 s of start-up
+            # the others (a1, nbgrader imports) do not pay.
+            from grader.checks.rl.declare import declared_check  # noqa: PLC0415 - see the comment above
 
             functions[spec.name] = declared_check(spec.training)
             continue
@@ -316,7 +330,6 @@ class AssignmentGrader:
         self.files = {rel: (assignment.public_dir / rel).read_bytes() for rel in assignment.data_files}
         self.environment = environment_info()
         self.template = _load_template(assignment)
-        from grader.course.parameters import GraderParameters  # noqa: PLC0415
 
         self.per_student = GraderParameters(assignment, self.template, trusted=hidden)
         """Per-student parameters: drawn from the student id here, read from the notebook for public checks."""
@@ -443,13 +456,11 @@ class AssignmentGrader:
 
     def _manual_results(self, executed: dict[str, Any]) -> list[CheckResult]:
         """The manual parts, ``pending``, each with the student's answer copied out of the executed notebook."""
-        from grader.manual.answers import answer_cell_ids, extract_answer, pending_result  # noqa: PLC0415
 
         stubs = answer_cell_ids(self.template)
         return [pending_result(part, extract_answer(executed, part, stubs)) for part in self._manual_parts()]
 
     def _failed(self, student: str, path: str, sha: str, message: str, started: float) -> SubmissionResult:
-        from grader.manual.answers import failed_result  # noqa: PLC0415
 
         tests = [CheckResult(s.name, s.question, 0.0, s.points, "skipped", "not run: the submission could not be read",
                              s.visibility, s.description) for s in self.assignment.checks
@@ -614,7 +625,6 @@ def _infrastructure_timeout_note(run: _Run) -> str:
 
 def _load_template(assignment: Assignment) -> Any:
     """The published template, the source of locked cells (``None`` if there is none yet)."""
-    from grader.course.notebook import read_notebook  # noqa: PLC0415
 
     if not assignment.template_notebook.is_file():
         return None
@@ -626,7 +636,6 @@ def _load_template(assignment: Assignment) -> Any:
 
 def _hash_or_empty(path: Path) -> str:
     """The file's sha256 read in chunks (it may be too large to grade), or that of b"" if unreadable."""
-    from grader.course.notebook import file_sha256  # noqa: PLC0415
 
     try:
         return file_sha256(path)
@@ -635,7 +644,6 @@ def _hash_or_empty(path: Path) -> str:
 
 
 def _read_capped(path: Path) -> bytes:
-    from grader.course.notebook import MAX_NOTEBOOK_BYTES  # noqa: PLC0415
 
     try:
         size = path.stat().st_size

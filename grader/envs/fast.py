@@ -105,9 +105,9 @@ class FastEnv:
 def _start_state_cdf(raw: Any) -> np.ndarray | None:
     """The cumulative start-state distribution of a toy-text environment whose seeded reset only draws the
     start state from it (Taxi without a fickle passenger, CliffWalking, FrozenLake); ``None`` otherwise."""
-    from gymnasium.envs.toy_text.cliffwalking import CliffWalkingEnv  # noqa: PLC0415
-    from gymnasium.envs.toy_text.frozen_lake import FrozenLakeEnv  # noqa: PLC0415
-    from gymnasium.envs.toy_text.taxi import TaxiEnv  # noqa: PLC0415
+    from gymnasium.envs.toy_text.cliffwalking import CliffWalkingEnv  # noqa: PLC0415 - gymnasium's env modules load when a pool is made
+    from gymnasium.envs.toy_text.frozen_lake import FrozenLakeEnv  # noqa: PLC0415 - as above
+    from gymnasium.envs.toy_text.taxi import TaxiEnv  # noqa: PLC0415 - as above
 
     if type(raw) not in (TaxiEnv, CliffWalkingEnv, FrozenLakeEnv) or getattr(raw, "fickle_passenger", False):
         return None
@@ -139,7 +139,7 @@ def step_all(envs: list[Any], active: Sequence[int] | np.ndarray, actions: Seque
 
 def _steps_together(raw: Any) -> bool:
     """Whether :func:`step_all` may step this environment with the others, as one CartPole computation."""
-    from gymnasium.envs.classic_control.cartpole import CartPoleEnv  # noqa: PLC0415
+    from gymnasium.envs.classic_control.cartpole import CartPoleEnv  # noqa: PLC0415 - as above
 
     return (type(raw) is CartPoleEnv and raw.kinematics_integrator == "euler" and not raw._sutton_barto_reward
             and raw.render_mode is None)

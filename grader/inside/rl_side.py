@@ -42,7 +42,7 @@ class _Raised(Exception):
 
 def _report(function: str, exc: BaseException) -> dict[str, Any]:
     try:
-        from grader.inside.shell import format_student_traceback  # noqa: PLC0415 - the sandbox's own formatter
+        from grader.inside.shell import format_student_traceback  # the sandbox's own formatter
 
         lines = format_student_traceback(exc)
     except Exception:
@@ -96,8 +96,7 @@ def _training_step(fn: Any) -> dict[str, Any]:
 
 def _as_sent(value: Any) -> Any:
     """``value`` as the other side of the wire would receive it (the arrays, types and copies a request makes)."""
-    from grader.core import wire  # noqa: PLC0415
-
+    from grader.core import wire
     return wire.decode_frame_bytes(wire.encode_frame({"v": value}))["v"]
 
 
@@ -113,8 +112,7 @@ def play_start(env_id: str, env_kwargs: dict[str, Any], n_sessions: int, actions
     grader plays step by step instead).
     """
     try:
-        from grader.envs.fast import new_env_pool  # noqa: PLC0415
-
+        from grader.envs.fast import new_env_pool
         envs = new_env_pool(env_id, n_sessions, env_kwargs)
     except Exception as exc:  # e.g. an environment registered only in the grader's process
         return {"value": {"unavailable": f"{type(exc).__name__}: {exc}"}}
@@ -132,9 +130,8 @@ def _play_sessions(seeds: Any, ask: Any, accept: Any) -> dict[str, Any]:
     step and carries the report as ``raised``, and when an answer is not plain data, the reason as
     ``unsendable``.
     """
-    from grader.core.outcomes import CheckFailed  # noqa: PLC0415
-    from grader.envs.lockstep import lockstep_sessions  # noqa: PLC0415
-
+    from grader.core.outcomes import CheckFailed
+    from grader.envs.lockstep import lockstep_sessions
     envs = _RUN["play_envs"]
     observations: list[np.ndarray] = []
     answers: list[Any] = []
@@ -145,8 +142,7 @@ def _play_sessions(seeds: Any, ask: Any, accept: Any) -> dict[str, Any]:
         try:
             answer = _as_sent(raw)
         except ValueError as exc:  # the wire's WireError: the round trip's reply could not be sent either
-            from grader.core import wire  # noqa: PLC0415
-
+            from grader.core import wire
             transcript["unsendable"] = f"{wire.NOT_PLAIN_DATA}: {exc}"
             raise _Invalid from None
         observations.append(batch.copy())
@@ -279,8 +275,7 @@ def td_play_start(n_episodes: int, seed: int, max_env_steps: int, epsilon: float
     environments, :func:`td_play` a chunk at a time; the grader replays every step in its own and compares.
     Chooses the first actions.
     """
-    from grader.envs.streams import EpisodeStreams  # noqa: PLC0415
-
+    from grader.envs.streams import EpisodeStreams
     def start() -> None:
         streams = EpisodeStreams(_RUN["play_envs"], n_episodes, seed)
         space = streams.envs[0].action_space
@@ -407,8 +402,7 @@ def probs_of(agent: Any, method: str, states: Any) -> dict[str, Any]:
 def cem_play(agent: Any, method: str, n_actions: int, seeds: Any) -> dict[str, Any]:
     """One approximate-CEM iteration's sessions: the agent's ``method`` (``predict_probs``) at every step, the
     actions sampled with this side's copy of the grader's generator."""
-    from grader.envs.lockstep import checked_probabilities, sample_actions  # noqa: PLC0415
-
+    from grader.envs.lockstep import checked_probabilities, sample_actions
     fn, rng = getattr(agent, method), _RUN["play_rng"]
     return _play_sessions(seeds, lambda states: _student(method, fn, states),
                           lambda probs, states: sample_actions(
@@ -430,7 +424,7 @@ def pg_start(model: Any, model_name: str, factory: Any, factory_name: str, seed:
     With ``value_lr`` a value network is made too, by the notebook's value factory. Returns a problem message
     when the network is not the instructor's.
     """
-    import torch  # noqa: PLC0415 - only the policy-gradient protocol needs it
+    import torch  # only the policy-gradient protocol needs it
 
     def start() -> dict[str, Any]:
         if not isinstance(model, torch.nn.Module):
@@ -470,8 +464,7 @@ def pg_act(predict_probs: Any, sample_actions: Any, names: list[str], states: An
 
 def pg_play(predict_probs: Any, sample_actions: Any, names: list[str], seeds: Any) -> dict[str, Any]:
     """One batch of sessions, :func:`pg_act` choosing every step's actions (see :func:`_play_sessions`)."""
-    from grader.envs.make import validate_actions  # noqa: PLC0415
-
+    from grader.envs.make import validate_actions
     space = _RUN["play_envs"][0].action_space
 
     def ask(states: np.ndarray) -> np.ndarray:
@@ -482,8 +475,7 @@ def pg_play(predict_probs: Any, sample_actions: Any, names: list[str], seeds: An
 
 
 def _scalar(loss: Any, what: str) -> Any:
-    import torch  # noqa: PLC0415
-
+    import torch
     if not isinstance(loss, torch.Tensor) or loss.numel() != 1 or not loss.requires_grad:
         kind = type(loss).__name__ if not isinstance(loss, torch.Tensor) else \
             f"a tensor of shape {tuple(loss.shape)}" + ("" if loss.requires_grad else " that does not require grad")
@@ -512,8 +504,7 @@ def pg_train(loss_fn: Any, loss_name: str, sessions: list[Any], gamma: float, en
 
     With ``snapshot_first`` the weights that generated this batch are copied first (the graded snapshot).
     """
-    import torch  # noqa: PLC0415
-
+    import torch
     def train() -> float:
         if snapshot_first:
             _take_snapshot()
@@ -551,8 +542,7 @@ def pg_snapshot() -> dict[str, Any]:
 
 def pg_snapshot_probs(states: Any) -> dict[str, Any]:
     """Action probabilities of the snapshot for a batch of states (the student's weights, this helper's code)."""
-    import torch  # noqa: PLC0415
-
+    import torch
     def probs() -> np.ndarray:
         with torch.no_grad():
             logits = _RUN["snapshot"](torch.as_tensor(np.asarray(states, dtype=np.float32)))

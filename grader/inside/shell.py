@@ -124,8 +124,7 @@ class _OutputSink:
 
 def _plain_data(data: dict[str, Any]) -> dict[str, Any]:
     """Keep only string (or JSON) mime bundles; bytes become base64 text as Jupyter does."""
-    import base64  # noqa: PLC0415
-
+    import base64
     out: dict[str, Any] = {}
     for mime, value in data.items():
         if isinstance(value, bytes):
@@ -390,8 +389,7 @@ class _SeedOnImport:
         seeder = cls.SEEDERS.get(name)
         if seeder is None:
             return None
-        import importlib.machinery  # noqa: PLC0415
-
+        import importlib.machinery
         spec = importlib.machinery.PathFinder.find_spec(name, path, target)
         if spec is not None and spec.loader is not None:
             # typeshed types ModuleSpec.loader as the importlib.abc.Loader ABC; the import system needs only
@@ -408,11 +406,10 @@ def _refuse(message: str) -> Any:
 
 def _make_shell(sink: _OutputSink) -> Any:
     """Create the IPython shell with output capture and refusals installed."""
-    from IPython.core.compilerop import CachingCompiler  # noqa: PLC0415
-    from IPython.core.displayhook import DisplayHook  # noqa: PLC0415
-    from IPython.core.displaypub import DisplayPublisher  # noqa: PLC0415
-    from IPython.core.interactiveshell import InteractiveShell  # noqa: PLC0415
-
+    from IPython.core.compilerop import CachingCompiler
+    from IPython.core.displayhook import DisplayHook
+    from IPython.core.displaypub import DisplayPublisher
+    from IPython.core.interactiveshell import InteractiveShell
     worker_ref: dict[str, Any] = {}
 
     class CellCompiler(CachingCompiler):
@@ -488,8 +485,7 @@ def _make_shell(sink: _OutputSink) -> Any:
         def enable_gui(self, gui: Any = None) -> None:
             pass
 
-    from traitlets.config import Config  # noqa: PLC0415
-
+    from traitlets.config import Config
     config = Config()
     # No history database, and so no history-saving thread: the zygote forks with its main thread only.
     config.HistoryManager.enabled = False
@@ -516,7 +512,7 @@ per submission."""
 def warm_up() -> None:
     """Import IPython's shell machinery and make the shell before forking (cost paid once per zygote)."""
     global _PREPARED  # noqa: PLW0603 - one per zygote, see _PREPARED
-    import IPython.core.interactiveshell  # noqa: F401, PLC0415
+    import IPython.core.interactiveshell  # noqa: F401
 
     sink = _OutputSink(64 * 1024)
     shell = _make_shell(sink)
@@ -531,8 +527,7 @@ def warm_up() -> None:
 
 def run_worker(channel_fd: int, max_output_bytes: int) -> None:
     """Entry point in the Linux sandbox (forked by the zygote): serve on the socket at ``channel_fd``."""
-    import socket  # noqa: PLC0415
-
+    import socket
     sock = socket.socket(fileno=channel_fd)
     serve_channel(sock.makefile("rwb"), max_output_bytes)
 
@@ -560,7 +555,7 @@ class _Duplex:
 def _portable_limits(limits: dict[str, Any]) -> None:
     """The limits this system can set on its own process (none on Windows, which has no ``resource``)."""
     try:
-        import resource  # noqa: PLC0415 - POSIX only
+        import resource  # POSIX only
     except ImportError:
         return
     cpu = int(limits.get("cpu_time_s", 0))

@@ -56,6 +56,7 @@ student's submissions, and their number), ``superseded``, and where known
 from __future__ import annotations
 
 import datetime as dt
+import difflib
 import json
 import os
 import re
@@ -69,6 +70,7 @@ from typing import Any
 
 from grader.core.errors import NotebookError, UsageError
 from grader.course.notebook import file_sha256, sanitize_student_id, unique_ids
+from grader.intake.submission_zip import MANIFEST_NAME, read_submission_zip
 from grader.intake.submissions import Submission
 
 __all__ = [
@@ -144,7 +146,6 @@ def collect(paths: Sequence[Path], work_dir: Path, *, lms: str = "auto", noteboo
             zip, files that do not follow the named layout, or no submission at all.
     """
     if lms not in LMS_FORMATS:
-        import difflib  # noqa: PLC0415
 
         close = difflib.get_close_matches(str(lms), LMS_FORMATS, n=1)
         hint = f"; did you mean {close[0]!r}?" if close else ""
@@ -192,7 +193,6 @@ def collect(paths: Sequence[Path], work_dir: Path, *, lms: str = "auto", noteboo
 
 def _is_submit_zip(path: Path) -> bool:
     """A zip holding a ``manifest.json`` of ``rlgrade submit`` (checked without extracting anything)."""
-    from grader.intake.submission_zip import MANIFEST_NAME  # noqa: PLC0415
 
     try:
         with zipfile.ZipFile(path) as zf:
@@ -209,7 +209,6 @@ def _is_submit_zip(path: Path) -> bool:
 
 def _extract_submit_zip(path: Path, work_dir: Path, used: set[str]) -> tuple[Path, dict[str, Any]]:
     """The notebook of a submit zip, written into a new folder of ``work_dir``, and the zip's manifest."""
-    from grader.intake.submission_zip import read_submission_zip  # noqa: PLC0415
 
     try:
         name, data, manifest = read_submission_zip(path)

@@ -30,19 +30,15 @@ __all__ = ["GradingConflict", "ManualBook", "export_csv", "extract_answer", "imp
 
 def __getattr__(name: str) -> Any:
     if name in ("ManualBook", "GradingConflict"):
-        from grader.records import manual_store as store  # noqa: PLC0415
-
+        from grader.records import manual_store as store
         return getattr(store, name)
     if name == "extract_answer":
-        from grader.manual.answers import extract_answer  # noqa: PLC0415
-
+        from grader.manual.answers import extract_answer
         return extract_answer
     if name == "render_answer":
-        from grader.manual.render import render_answer  # noqa: PLC0415
-
+        from grader.manual.render import render_answer
         return render_answer
     if name in ("export_csv", "import_csv"):
-        from grader.manual import offline  # noqa: PLC0415
-
+        from grader.manual import offline
         return getattr(offline, name)
     raise AttributeError(name)

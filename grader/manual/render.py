@@ -95,7 +95,7 @@ def math_to_mathml(latex: str, *, display: bool = False) -> str:
     if not source or len(source) > 5000:
         return fallback
     try:
-        from latex2mathml.converter import convert  # noqa: PLC0415
+        from latex2mathml.converter import convert  # noqa: PLC0415 - the optional [portal] extra
     except ImportError:
         return fallback
     try:
@@ -112,7 +112,7 @@ def _markdown() -> MarkdownIt:
     md = MarkdownIt("commonmark", {"html": False, "linkify": False, "typographer": False}).enable(
         ["table", "strikethrough"])
     try:
-        from mdit_py_plugins.dollarmath import dollarmath_plugin  # noqa: PLC0415
+        from mdit_py_plugins.dollarmath import dollarmath_plugin  # noqa: PLC0415 - the optional [portal] extra
     except ImportError:
         return md
     dollarmath_plugin(md, allow_labels=False, allow_space=True, allow_digits=False, double_inline=True,

@@ -38,6 +38,8 @@ import numpy as np
 from grader.core.errors import ConfigError, NotebookError
 from grader.core.results import SubmissionResult
 from grader.course.config import Assignment
+from grader.course.notebook import read_notebook
+from grader.course.parameters import ParameterSource
 from grader.course.per_student import data_fingerprint, rendered_fingerprint
 
 __all__ = ["ClassParameters", "ParameterMatch", "class_parameters"]
@@ -188,8 +190,6 @@ def class_parameters(assignment: Assignment, students: Iterable[str] = ()) -> Cl
     """
     if assignment.parameters is None:
         return None
-    from grader.course.notebook import read_notebook  # noqa: PLC0415
-    from grader.course.parameters import ParameterSource  # noqa: PLC0415
 
     template = None
     if assignment.template_notebook.is_file():

@@ -64,6 +64,7 @@ from grader.core.results import CheckResult, SubmissionResult, write_bytes_atomi
 from grader.course.config import GRADESCOPE_VISIBILITIES, Assignment
 from grader.course.notebook import sanitize_student_id
 from grader.records.gradebook import Gradebook
+from grader.records.manual_store import ManualBook
 
 __all__ = [
     "CANVAS_COLUMNS",
@@ -182,7 +183,6 @@ def export_gradescope(book: Gradebook, assignment: Assignment, out_dir: Path, *,
     if visibility not in GRADESCOPE_VISIBILITIES:
         raise ConfigError(f"{assignment.name}: hidden_visibility {visibility!r} is not a Gradescope visibility "
                           f"({', '.join(GRADESCOPE_VISIBILITIES)})")
-    from grader.records.manual_store import ManualBook  # noqa: PLC0415
 
     written = []
     manual = ManualBook(book).feedback_all(assignment.name) if assignment.manual else {}

@@ -31,6 +31,7 @@ import binascii
 import html
 import json
 import re
+import xml.etree.ElementTree as ET
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -357,7 +358,6 @@ def _figure(mime: str, data_b64: str, caption: str, *, artifact: bool = False) -
 def _inert_svg(raw: bytes) -> bool:
     """Whether ``raw`` is an SVG document of shapes and text only: no DTD or entities, scripts, links,
     styles, foreign content, event handlers or references to anything outside it."""
-    import xml.etree.ElementTree as ET  # noqa: PLC0415 (only pages with a learning curve need it)
 
     if b"<!" in raw or b"<?xml-stylesheet" in raw:  # DOCTYPE, ENTITY, CDATA: nothing a drawn chart needs
         return False

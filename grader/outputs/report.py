@@ -34,9 +34,11 @@ import numpy as np
 from grader.core import svgcharts
 from grader.core.results import CheckResult, SubmissionResult, write_bytes_atomic
 from grader.course.config import Assignment
+from grader.outputs.copies import class_parameters
 from grader.outputs.exports import final_score
 from grader.outputs.similarity import Pair, find_similar, template_code
 from grader.records.gradebook import Gradebook
+from grader.records.manual_store import ManualBook
 from grader.records.scoring import format_duration
 
 if TYPE_CHECKING:
@@ -171,7 +173,6 @@ def write_class_report(book: Gradebook, assignment: Assignment, out_dir: Path,
         pairs = find_similar(code, given, **similarity_settings(assignment))
     matches = None
     if assignment.parameters is not None:
-        from grader.outputs.copies import class_parameters  # noqa: PLC0415
 
         known = class_parameters(assignment, sorted({*grades, *students}))
         matches = [m for r in rows for m in known.matches(r.student, r.parameters)] if known is not None else []
@@ -185,7 +186,6 @@ def write_class_report(book: Gradebook, assignment: Assignment, out_dir: Path,
 
 def manual_summary(book: Gradebook, assignment: Assignment) -> tuple[list[dict[str, Any]], dict[str, dict[str, int]]]:
     """The manual parts' grading progress and rubric use, and the regrade requests per check or part."""
-    from grader.records.manual_store import ManualBook  # noqa: PLC0415
 
     manual = ManualBook(book)
     regrades: dict[str, dict[str, int]] = {}

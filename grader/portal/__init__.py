@@ -34,22 +34,17 @@ __all__ = ["DEFAULT_BASE_URL", "PortalStore", "create_app", "roster_add_staff", 
 
 def __getattr__(name: str) -> Any:
     if name == "serve":
-        from grader.portal.server import serve  # noqa: PLC0415
-
+        from grader.portal.server import serve
         return serve
     if name == "create_app":
-        from grader.core.extras import require  # noqa: PLC0415
-
+        from grader.core.extras import require
         require("flask", "the submission portal")
-        from grader.portal.app import create_app  # noqa: PLC0415
-
+        from grader.portal.app import create_app
         return create_app
     if name == "PortalStore":
-        from grader.records.portal_store import PortalStore  # noqa: PLC0415
-
+        from grader.records.portal_store import PortalStore
         return PortalStore
     if name in ("roster_import", "roster_add_staff", "roster_reset", "roster_list"):
-        from grader.portal import roster  # noqa: PLC0415
-
+        from grader.portal import roster
         return getattr(roster, name)
     raise AttributeError(name)

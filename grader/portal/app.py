@@ -39,6 +39,7 @@ from grader.portal.views import staff as staff_views
 from grader.portal.views import student as student_views
 from grader.records.gradebook import Gradebook
 from grader.records.portal_store import PortalStore, now_utc, parse_iso
+from grader.records.scoring import format_duration
 
 __all__ = ["PortalSettings", "create_app"]
 
@@ -73,7 +74,7 @@ def create_app(settings: PortalSettings, store: PortalStore, book: Gradebook, se
     )
     app.extensions["rlgrade_portal"] = Portal(settings, store, book, service)
     if settings.behind_proxy:
-        from werkzeug.middleware.proxy_fix import ProxyFix  # noqa: PLC0415
+        from werkzeug.middleware.proxy_fix import ProxyFix  # noqa: PLC0415 - only behind a proxy
 
         app.wsgi_app = ProxyFix(app.wsgi_app, x_for=1, x_proto=1, x_host=1, x_prefix=1)  # type: ignore[method-assign]
 
@@ -146,7 +147,6 @@ def _ago(value: str | dt.datetime | None) -> str:
     """``in 3 days`` / ``2 h ago``."""
     if value is None or value == "":
         return ""
-    from grader.records.scoring import format_duration  # noqa: PLC0415
 
     moment = parse_iso(value) if isinstance(value, str) else value
     seconds = (moment - now_utc()).total_seconds()

@@ -104,6 +104,6 @@ class Portal:
 
 def portal() -> Portal:
     """The portal of the current request's app."""
-    from flask import current_app  # noqa: PLC0415
+    from flask import current_app  # noqa: PLC0415 - the optional [portal] extra
 
     return current_app.extensions["rlgrade_portal"]

@@ -43,10 +43,15 @@ from datetime import timedelta
 from pathlib import Path
 from typing import Any
 
-from grader.core.errors import GraderError
+from grader.core.errors import GraderError, SandboxError
 from grader.course.config import Assignment, Course, Limits
+from grader.course.notebook import sanitize_student_id
+from grader.engine.grading import AssignmentGrader
+from grader.portal.pages import visible_points, write_pages
+from grader.records.gradebook import Gradebook
 from grader.records.portal_store import Job, PortalStore, iso, now_utc, parse_iso
 from grader.runners.finish import finish
+from grader.sandbox.host import linux_sandbox_missing, probe_isolation
 
 __all__ = ["GradingService", "WorkerSettings", "choose_workers", "feedback_folder", "grade_job"]
 
@@ -149,7 +154,6 @@ class _Graders:
                           *settings.forbidden)
 
     def get(self, assignment: Assignment) -> Any:
-        from grader.engine.grading import AssignmentGrader  # noqa: PLC0415
 
         held = self._warm.get(assignment.name)
         if held is not None and held[0] == assignment:
@@ -180,8 +184,6 @@ class _Graders:
         Raises:
             SandboxError: namespaces are unavailable and the portal requires them.
         """
-        from grader.core.errors import SandboxError  # noqa: PLC0415
-        from grader.sandbox.host import linux_sandbox_missing, probe_isolation  # noqa: PLC0415
 
         if not self.settings.require_isolation:
             return
@@ -206,7 +208,6 @@ class _Graders:
 
 def grade_job(job: Job, *, worker: str, store: PortalStore, book: Any, graders: _Graders, files_dir: Path) -> None:
     """Grade one claimed submission and record the outcome (never raises for the submission's content)."""
-    from grader.portal.pages import visible_points, write_pages  # noqa: PLC0415
 
     sub = job.submission
     try:
@@ -254,7 +255,6 @@ def _log_grading(store: PortalStore, job: Job, seconds: float) -> None:
 
 
 def _safe_name(filename: str) -> str:
-    from grader.course.notebook import sanitize_student_id  # noqa: PLC0415
 
     return sanitize_student_id(Path(filename).stem) + ".ipynb"
 
@@ -262,7 +262,7 @@ def _safe_name(filename: str) -> str:
 def _die_with_parent(parent_pid: int) -> None:
     """Make the kernel kill this process when the server dies, so that no grading outlives it."""
     try:
-        from grader.sandbox.linux import PR_SET_PDEATHSIG, prctl  # noqa: PLC0415
+        from grader.sandbox.linux import PR_SET_PDEATHSIG, prctl  # noqa: PLC0415 - Linux only
 
         prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
     except (ImportError, OSError, AttributeError):
@@ -279,7 +279,6 @@ def worker_main(settings: WorkerSettings, worker: str, *, parent_pid: int, conn:
     if settings.nice:
         with contextlib.suppress(OSError):
             os.nice(settings.nice)
-    from grader.records.gradebook import Gradebook  # noqa: PLC0415
 
     try:
         store = PortalStore(settings.db_path)

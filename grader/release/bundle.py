@@ -655,7 +655,7 @@ def release_assignment(assignment: Assignment, out_dir: Path, *, force: bool = F
     try:
         _build(assignment, stage, report)
         if students is not None:  # per-student notebooks (grader.release.student_notebooks), leak-checked below
-            from grader.release.student_notebooks import add_student_notebooks  # noqa: PLC0415
+            from grader.release.student_notebooks import add_student_notebooks  # noqa: PLC0415 - only per-student releases
 
             add_student_notebooks(assignment, stage, students, report)
         leaks, notes = find_leaks(assignment, stage)

@@ -27,6 +27,8 @@ import nbformat
 from grader.core.errors import ConfigError, NotebookError, UsageError
 from grader.course.config import Assignment
 from grader.course.notebook import read_notebook
+from grader.course.parameters import ParameterSource
+from grader.course.per_student import render_parameters
 from grader.course.roster import read_roster
 
 __all__ = ["NOTEBOOKS_DIR", "add_student_notebooks", "notebook_name", "roster_ids", "student_notebook"]
@@ -66,8 +68,6 @@ def student_notebook(assignment: Assignment, student: str, *, source: Any = None
         source: the assignment's :class:`~grader.course.parameters.ParameterSource` (loaded when ``None``).
         template: the template notebook (read when ``None``).
     """
-    from grader.course.parameters import ParameterSource  # noqa: PLC0415
-    from grader.course.per_student import render_parameters  # noqa: PLC0415
 
     template = template if template is not None else _template(assignment)
     if assignment.parameters is None:
@@ -90,7 +90,6 @@ def add_student_notebooks(assignment: Assignment, stage: Path, students: Sequenc
         students: the student ids (:func:`roster_ids`).
         report: the release's :class:`~grader.release.bundle.ReleaseReport` (files and notes are added).
     """
-    from grader.course.parameters import ParameterSource  # noqa: PLC0415
 
     if not students:
         raise UsageError("the roster has no students")

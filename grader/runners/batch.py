@@ -26,9 +26,16 @@ from grader.core.results import SubmissionResult, write_json_atomic
 from grader.course.config import Assignment
 from grader.intake.submissions import Submission
 from grader.outputs.copies import class_parameters
+from grader.outputs.exports import write_grades_csv
 from grader.outputs.feedback import write_feedback
+from grader.outputs.report import write_class_report
+from grader.outputs.similarity import collect_solution_code
 from grader.records.gradebook import Gradebook
+from grader.records.scoring import late_policy
+from grader.runners.distributed import require_dask, run_on_dask
 from grader.runners.finish import finish
+from grader.runners.pool import WorkerPool, start_method
+from grader.sandbox.host import start_probe
 
 # --------------------------------------------------------------------- parent side
 
@@ -72,7 +79,6 @@ class BatchGrader:
         self.dask = dask
         """A Dask scheduler address or ``distributed.Client``: grade on that cluster instead."""
         if dask is not None:
-            from grader.runners.distributed import require_dask  # noqa: PLC0415
 
             require_dask()  # before any grading: a missing extra is a message, not a traceback mid-batch
 
@@ -84,7 +90,6 @@ class BatchGrader:
     def _open(self, stack: ExitStack, submissions: list[Submission],
               on_event: Callable[..., None] | None) -> _OpenBatch:
         """Open the gradebook and sort out what is already graded."""
-        from grader.records.scoring import late_policy  # noqa: PLC0415
 
         job = _OpenBatch(self, submissions, time.monotonic(), late_policy(self.assignment))
         self.out_dir.mkdir(parents=True, exist_ok=True)
@@ -120,9 +125,6 @@ class BatchGrader:
 
     def write_outputs(self, book: Gradebook) -> Path:
         """grades.csv and the class report, from the gradebook (so every run exports the whole class)."""
-        from grader.outputs.exports import write_grades_csv  # noqa: PLC0415
-        from grader.outputs.report import write_class_report  # noqa: PLC0415
-        from grader.outputs.similarity import collect_solution_code  # noqa: PLC0415
 
         write_grades_csv(book, self.assignment, self.out_dir / "grades.csv")
         current = {r.student: Path(r.path) for r in book.current(self.assignment.name) if Path(r.path).is_file()}
@@ -188,8 +190,6 @@ def grade_batches(jobs: list[tuple[BatchGrader, list[Submission]]],
     local = [(b, subs) for b, subs in jobs if b.dask is None]
     summaries: dict[int, BatchSummary] = {}
     if local:
-        from grader.runners.pool import start_method  # noqa: PLC0415
-        from grader.sandbox.host import start_probe  # noqa: PLC0415
 
         if start_method() == "fork":
             start_probe()  # the sandbox's isolation test runs while the gradebooks open; forked workers inherit it
@@ -223,7 +223,6 @@ def grade_batches(jobs: list[tuple[BatchGrader, list[Submission]]],
 
 def _start_pool(opened: list[_OpenBatch], count: int) -> Any:
     """One worker pool over the batches' assignments, its workers already starting."""
-    from grader.runners.pool import WorkerPool  # noqa: PLC0415
 
     first = opened[0].batch
     pool = WorkerPool(first.assignment, min(first.workers, count), opened[0].forbidden, first.require_isolation,
@@ -235,7 +234,6 @@ def _start_pool(opened: list[_OpenBatch], count: int) -> Any:
 
 def _grade_on_dask(batch: BatchGrader, submissions: list[Submission],
                    on_event: Callable[..., None] | None) -> BatchSummary:
-    from grader.runners.distributed import run_on_dask  # noqa: PLC0415
 
     with ExitStack() as stack:
         job = batch._open(stack, submissions, on_event)

@@ -21,8 +21,10 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from grader.core.extras import require
 from grader.core.results import SubmissionResult
 from grader.course.config import Assignment
+from grader.engine.grading import AssignmentGrader
 from grader.runners.finish import infrastructure_failure
 
 _local = threading.local()
@@ -30,7 +32,6 @@ _local = threading.local()
 
 def _grader_for(assignment: Assignment, require_isolation: bool) -> Any:
     """One warm grader per worker thread and assignment version (kept between tasks)."""
-    from grader.engine.grading import AssignmentGrader  # noqa: PLC0415
 
     key = (str(assignment.public_dir), assignment.version, require_isolation)
     cache = getattr(_local, "graders", None)
@@ -47,7 +48,6 @@ def require_dask() -> None:
     Raises:
         MissingDependency: ``distributed`` is not installed.
     """
-    from grader.core.extras import require  # noqa: PLC0415
 
     require("distributed", "grading on a Dask cluster (--dask)")
 
@@ -68,7 +68,7 @@ def run_on_dask(address: str | Any, assignment: Assignment, tasks: list[tuple[An
     the cluster's threads) are in flight, so the client's memory stays flat.
     """
     require_dask()
-    from distributed import Client, as_completed  # noqa: PLC0415
+    from distributed import Client, as_completed  # noqa: PLC0415 - the optional [dask] extra
 
     own = not isinstance(address, Client)
     client = address if isinstance(address, Client) else Client(address)

@@ -23,6 +23,7 @@ from __future__ import annotations
 import multiprocessing
 import multiprocessing.connection as mpc
 import os
+import signal
 import sys
 import threading
 import time
@@ -33,9 +34,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from grader.core.errors import SandboxError
 from grader.core.results import SubmissionResult
 from grader.course.config import Assignment
+from grader.engine.grading import AssignmentGrader
 from grader.runners.finish import infrastructure_failure
+from grader.sandbox.host import linux_sandbox_missing, probe_isolation
+from grader.sandbox.linux import set_parent_death_signal
 
 WATCHDOG_MARGIN_S = 60.0
 START_TIMEOUT_S = 180.0
@@ -43,10 +48,7 @@ START_TIMEOUT_S = 180.0
 
 def _worker_main(conn: mpc.Connection, parts: list[tuple[Assignment, tuple[Path, ...]]], require_isolation: bool,
                  parent_pid: int, prepared: list[Any] | None = None) -> None:
-    import signal  # noqa: PLC0415
 
-    from grader.engine.grading import AssignmentGrader  # noqa: PLC0415
-    from grader.sandbox.linux import set_parent_death_signal  # noqa: PLC0415
 
     # If the batch process dies (even by SIGKILL), this worker and its sandboxes die too.
     set_parent_death_signal(signal.SIGKILL)
@@ -158,7 +160,6 @@ class WorkerPool:
 
         ``part`` is the index of the task's assignment (0, this pool's ``assignment``, when left out).
         """
-        from grader.core.errors import SandboxError  # noqa: PLC0415
 
         queue = deque(t if len(t) == 5 else (*t, 0) for t in tasks)
         # (key, path, student, sha256, part) by key.
@@ -222,8 +223,6 @@ class WorkerPool:
         """For forked workers: the graders set up once here (checks loaded, template read and validated,
         isolation probed) that every fork inherits. Each worker starts their sandbox hosts, fresh interpreters."""
         if self._prepared is None:
-            from grader.engine.grading import AssignmentGrader  # noqa: PLC0415
-            from grader.sandbox.host import linux_sandbox_missing, probe_isolation  # noqa: PLC0415
 
             self._prepared = []
             for assignment, forbidden in self.parts:

@@ -14,6 +14,7 @@ import json
 import os
 import shutil
 import signal
+import site
 import socket
 import struct
 import subprocess
@@ -157,8 +158,6 @@ def python_bind_paths(forbidden: Iterable[Path]) -> list[str]:
     """
     forbidden = [Path(os.path.realpath(p)) for p in forbidden]
     grader_pkg = Path(__file__).resolve().parent.parent
-    import site  # noqa: PLC0415
-
     candidates = {sys.base_prefix, sys.prefix, sys.exec_prefix, str(grader_pkg), *site.getsitepackages()}
     user_site = site.getusersitepackages()
     if site.ENABLE_USER_SITE and os.path.isdir(user_site):

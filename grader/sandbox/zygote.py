@@ -182,8 +182,7 @@ def _set_limits(limits: dict[str, Any]) -> None:
 
 
 def _report_crash(fd: int) -> None:
-    import traceback  # noqa: PLC0415
-
+    import traceback
     try:
         os.write(fd, ("sandbox setup failed:\n" + traceback.format_exc()).encode())
     except OSError:
@@ -220,8 +219,7 @@ def _worker_main(cfg: dict[str, Any], spawn: dict[str, Any], chan_fd: int, out_f
     linux.set_no_new_privs()
     sys.stdout = open(1, "w", closefd=False)
     sys.stderr = open(2, "w", closefd=False)
-    from grader.inside.shell import run_worker  # noqa: PLC0415
-
+    from grader.inside.shell import run_worker
     run_worker(chan_fd, int(spawn["limits"]["max_output_bytes"]))
 
 
@@ -288,7 +286,7 @@ def _preload(modules: list[str]) -> dict[str, str]:
             loaded[name] = f"failed: {type(exc).__name__}: {exc}"
     if "numpy" in sys.modules:
         # numpy imports numpy.random on first use (16 ms), and every sandbox seeds it before any cell runs.
-        import numpy.random  # noqa: F401, PLC0415
+        import numpy.random  # noqa: F401
     torch = sys.modules.get("torch")
     if torch is not None:
         torch.set_num_threads(1)
@@ -312,12 +310,11 @@ def _preload(modules: list[str]) -> dict[str, str]:
         # (grader.checks.rl.replay): their modules, 0.1 s of imports, once here, not in every sandbox.
         try:
             # What grader.inside.rl_side (sent as text, run as a harness) imports when a protocol starts.
-            import grader.envs.lockstep  # noqa: PLC0415 - needs gymnasium
-            import grader.envs.streams  # noqa: F401, PLC0415
+            import grader.envs.lockstep  # needs gymnasium
+            import grader.envs.streams  # noqa: F401
         except Exception as exc:  # report, do not die
             loaded["training helpers"] = f"failed: {type(exc).__name__}: {exc}"
-    from grader.inside.shell import warm_up  # noqa: PLC0415
-
+    from grader.inside.shell import warm_up
     warm_up()
     return loaded
 

@@ -2,14 +2,22 @@
 
 from __future__ import annotations
 
+import html
 import json
+import os
+import time
 from pathlib import Path
 from typing import Any
 
+from grader.boundary.local import LocalStudent
+from grader.checks.context import CheckContext
 from grader.core.errors import GraderError, UsageError
 from grader.core.results import SubmissionResult
-from grader.course.config import Assignment, Course
-from grader.engine.grading import AssignmentGrader
+from grader.core.seeding import SeedPlan
+from grader.course.config import Assignment, Course, find_course, load_assignment
+from grader.course.notebook import read_notebook
+from grader.course.parameters import Parameters, UnknownParameters, notebook_parameters
+from grader.engine.grading import AssignmentGrader, load_checks, run_check
 
 
 def infer_assignment(path: Path, course: Course) -> str:
@@ -95,7 +103,6 @@ class CheckReport:
         return "\n".join(lines)
 
     def _repr_html_(self) -> str:
-        import html  # noqa: PLC0415
 
         colours = {"passed": "#1a7f37", "failed": "#cf222e", "error": "#8250df", "timeout": "#9a6700"}
         rows = "".join(
@@ -112,7 +119,6 @@ class CheckReport:
 
 def _assignment_for_kernel(course: Course | None, assignment: str | None, question: str | None) -> Assignment:
     """Find the assignment from an explicit name, a bundle folder, or the question's name."""
-    from grader.course.config import find_course, load_assignment  # noqa: PLC0415
 
     here = Path.cwd()
     if assignment is None and (here / "assignment.toml").is_file():
@@ -139,19 +145,14 @@ def check_in_notebook(question: str | None = None, notebook: str | None = None, 
     ``notebook`` (a saved file) grades that file instead, in a sandbox where
     available.
     """
-    import time  # noqa: PLC0415
 
-    from grader.boundary.local import LocalStudent  # noqa: PLC0415
-    from grader.checks.context import CheckContext  # noqa: PLC0415
-    from grader.core.seeding import SeedPlan  # noqa: PLC0415
-    from grader.engine.grading import load_checks, run_check  # noqa: PLC0415
 
     if notebook is not None:
         result = check_notebook(Path(notebook), course or _course_default(), assignment=assignment,
                                 question=question)
         return CheckReport(result.assignment, [t for t in result.tests if not t.manual])
     try:
-        from IPython import get_ipython  # noqa: PLC0415
+        from IPython import get_ipython  # noqa: PLC0415 - only inside a kernel
 
         shell = get_ipython()
     except ImportError:
@@ -183,10 +184,7 @@ def _kernel_parameters(spec: Any, user_ns: dict[str, Any]) -> Any:
     ipykernel in ``__session__``, VS Code in ``__vsc_ipynb_file__``); otherwise the notebooks of the
     working folder that belong to the assignment are read, and used if they all hold the same parameters.
     """
-    import os  # noqa: PLC0415
 
-    from grader.course.notebook import read_notebook  # noqa: PLC0415
-    from grader.course.parameters import Parameters, UnknownParameters, notebook_parameters  # noqa: PLC0415
 
     if spec.parameters is None:
         return Parameters({})
@@ -212,6 +210,5 @@ def _kernel_parameters(spec: Any, user_ns: dict[str, Any]) -> Any:
 
 
 def _course_default() -> Course:
-    from grader.course.config import find_course  # noqa: PLC0415
 
     return find_course()

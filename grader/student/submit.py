@@ -27,6 +27,7 @@ import datetime as dt
 import hashlib
 import json
 import os
+import re
 import sys
 import tempfile
 import time
@@ -47,6 +48,7 @@ from grader.course.config import Course
 from grader.course.notebook import SKIP_TAG, cell_questions, code_cells, read_notebook, sanitize_student_id
 from grader.course.parameters import notebook_parameters
 from grader.course.per_student import render_parameters
+from grader.engine.grading import environment_info
 from grader.engine.lock_cells import restore_locked_cells
 from grader.intake.submission_zip import MANIFEST_FORMAT, MANIFEST_NAME, read_submission_zip
 from grader.student.check import infer_assignment
@@ -226,13 +228,11 @@ def _where(index: int | None, labels: dict[int, str]) -> str:
 
 
 def _strip_ansi(text: str) -> str:
-    import re  # noqa: PLC0415
 
     return re.sub(r"\x1b\[[0-9;]*[A-Za-z]", "", text)
 
 
 def _environment() -> dict[str, str]:
-    from grader.engine.grading import environment_info  # noqa: PLC0415 - the versions every result records
 
     return environment_info()
 

@@ -37,6 +37,7 @@ from grader.core.errors import UsageError
 from grader.core.results import CheckResult
 from grader.core.seeding import SeedPlan
 from grader.course.config import Assignment, CheckSpec
+from grader.course.parameters import default_parameters
 from grader.engine.grading import LoadedChecks, load_checks, run_check
 
 __all__ = ["SOURCES", "mutation_report"]
@@ -120,7 +121,6 @@ class _Session:
 
     def __post_init__(self) -> None:
         if self.variant is None:
-            from grader.course.parameters import default_parameters  # noqa: PLC0415
 
             self.variant = default_parameters(self.assignment)
 

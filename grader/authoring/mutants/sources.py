@@ -24,6 +24,7 @@ from types import ModuleType
 from typing import Any
 
 from grader.core.errors import ConfigError
+from grader.course.notebook import code_cells, read_notebook
 
 __all__ = ["Piece", "Source", "notebook_source", "reference_source"]
 
@@ -204,7 +205,6 @@ def reference_source(path: Path, assignment: str) -> Source:
 
 def notebook_source(path: Path, workdir: Path) -> Source:
     """The code cells the grader runs of a solution notebook; their solution regions are mutable."""
-    from grader.course.notebook import code_cells, read_notebook  # noqa: PLC0415
 
     nb, _ = read_notebook(path)
     pieces: list[Piece] = []

@@ -26,6 +26,7 @@ from grader.authoring.scaffold.basic import BASIC
 from grader.authoring.scaffold.kind import Kind, fill
 from grader.authoring.scaffold.policy_gradient import POLICY_GRADIENT
 from grader.authoring.scaffold.tabular_rl import TABULAR_RL
+from grader.authoring.strip_solutions import SOLUTION_ONLY_TAG, write_template
 from grader.core.errors import UsageError
 from grader.course.config import NAME_RE, load_assignment
 
@@ -66,7 +67,6 @@ _AUTHOR_NOTES = """\
 
 
 def _solution_notebook(kind: Kind, name: str) -> nbformat.NotebookNode:
-    from grader.authoring.strip_solutions import SOLUTION_ONLY_TAG  # noqa: PLC0415
 
     notes = _AUTHOR_NOTES + (f"{kind.notes.strip(chr(10))}\n" if kind.notes else "")
     author_notes = markdown(fill(notes, name=name), id="author-notes", tags=[SOLUTION_ONLY_TAG], strip=False)
@@ -92,7 +92,6 @@ def new_assignment(course_root: Path, name: str, kind: str = "basic") -> Path:
     Raises:
         UsageError: If the name or the kind is not valid, or the assignment already exists.
     """
-    from grader.authoring.strip_solutions import write_template  # noqa: PLC0415
 
     course_root = Path(course_root)
     if not NAME_RE.match(name):

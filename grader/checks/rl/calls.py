@@ -14,6 +14,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from grader.core.errors import ConfigError
 from grader.core.outcomes import CheckFailed, StudentCodeError, UnanswerableCall
 
 __all__ = ["SOURCE", "StudentSide", "student_error", "unsendable_error"]
@@ -60,7 +61,6 @@ class StudentSide:
         """Install the helpers (and ``assignment_module``, a public file of the assignment, if given)."""
         self.ctx = ctx
         if assignment_module:
-            from grader.core.errors import ConfigError  # noqa: PLC0415
 
             path = Path(ctx.data_dir or ".") / assignment_module
             try:

@@ -13,6 +13,8 @@ from typing import Any
 
 import numpy as np
 
+from grader.core.svgcharts import Series, line_chart
+
 __all__ = ["add_curve", "learning_curve_png", "learning_curve_svg"]
 
 
@@ -20,10 +22,10 @@ def learning_curve_png(values: Sequence[float], *, title: str, xlabel: str = "it
                        threshold: float | Sequence[float] | None = None, smooth: int = 0,
                        marker: int | None = None) -> bytes:
     """A small PNG of a learning curve with its threshold line(s)."""
-    import matplotlib  # noqa: PLC0415
+    import matplotlib  # noqa: PLC0415 - only the PNG fallback needs matplotlib (0.8 s to import)
 
     matplotlib.use("Agg", force=True)
-    import matplotlib.pyplot as plt  # noqa: PLC0415
+    import matplotlib.pyplot as plt  # noqa: PLC0415 - as above
 
     fig, ax = plt.subplots(figsize=(6, 3.2), dpi=90)
     x = np.arange(1, len(values) + 1)
@@ -60,7 +62,6 @@ def learning_curve_svg(values: Sequence[float], *, title: str, xlabel: str = "it
                        threshold: float | Sequence[float] | None = None, smooth: int = 0,
                        marker: int | None = None) -> bytes:
     """The curve of :func:`learning_curve_png` as an SVG document (UTF-8)."""
-    from grader.core.svgcharts import Series, line_chart  # noqa: PLC0415
 
     y = [float(v) for v in values]
     x = list(range(1, len(y) + 1))

@@ -19,6 +19,9 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from grader.checks.numeric import as_array
+from grader.core.outcomes import CheckFailed
+from grader.envs.fast import CartPoleBatch, fast_env_pool, step_all
 from grader.envs.make import env_pool, episode_seeds, validate_actions
 
 __all__ = ["EvalResult", "PolicyQuery", "env_pool", "evaluate_policy", "greedy_from_probs", "greedy_from_table"]
@@ -78,7 +81,6 @@ def evaluate_policy(act: PolicyQuery, env_id: str, seed: int, n_episodes: int = 
         who: how to name the policy in error messages.
         max_steps: extra cap on steps per episode (on top of the env's own limit).
     """
-    from grader.envs.fast import CartPoleBatch, fast_env_pool, step_all  # noqa: PLC0415 - builds on this
 
     started = time.monotonic()
     seeds = episode_seeds(seed, n_episodes)
@@ -115,12 +117,10 @@ def evaluate_policy(act: PolicyQuery, env_id: str, seed: int, n_episodes: int = 
 
 def greedy_from_probs(probs_fn: Callable[[np.ndarray], Any], *, who: str = "predict_probs") -> PolicyQuery:
     """A policy query that picks the most probable action of a probability-returning function."""
-    from grader.checks.numeric import as_array  # noqa: PLC0415
 
     def act(observations: np.ndarray) -> np.ndarray:
         probs = as_array(probs_fn(observations), what=f"{who}(states)")
         if probs.ndim != 2 or probs.shape[0] != len(observations):
-            from grader.core.outcomes import CheckFailed  # noqa: PLC0415
 
             raise CheckFailed(f"{who}(states) should return one row of action probabilities per state: "
                               f"shape ({len(observations)}, n_actions), got {probs.shape}")

@@ -43,6 +43,7 @@ from grader.core.step_budget import StepBudget
 from grader.core.wire import Ref
 from grader.course.training import TabularTDDeclaration
 from grader.envs.fast import fast_env_pool
+from grader.envs.make import validate_actions
 from grader.envs.streams import EpisodeStreams
 
 __all__ = ["PLAY_AHEAD_ENV_STEPS", "TabularTD"]
@@ -132,7 +133,6 @@ class TabularTD(TabularTDDeclaration):
 
     def _train_lockstep(self, side: StudentSide, streams: EpisodeStreams, budget: StepBudget) -> None:
         """One round trip per lockstep step: every stream's transition fed to ``update``, every next action chosen."""
-        from grader.envs.make import validate_actions  # noqa: PLC0415
 
         where, space = self._where(streams), streams.envs[0].action_space
         active = streams.active()
@@ -187,7 +187,6 @@ class TabularTD(TabularTDDeclaration):
 
     def _replay(self, transcript: dict[str, Any], streams: EpisodeStreams, budget: StepBudget) -> None:
         """Play a chunk's actions in the grader's environments; :class:`Diverged` where the transcript disagrees."""
-        from grader.envs.make import validate_actions  # noqa: PLC0415
 
         malformed = Diverged("the student side's copy of the training sent a malformed transcript")
         try:

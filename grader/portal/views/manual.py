@@ -30,11 +30,13 @@ from markupsafe import Markup
 
 from grader.core.errors import GraderError, NotebookError, UsageError
 from grader.course.config import Assignment, ManualPart
+from grader.course.notebook import read_notebook
 from grader.manual.answers import marked_cells
 from grader.manual.render import render_answer, render_cell
 from grader.outputs.feedback import render_feedback
 from grader.portal.auth import staff_only
 from grader.portal.context import portal
+from grader.portal.pages import read_executed
 from grader.records.manual_store import AnswerRow, GradingConflict, ManualBook
 
 bp = Blueprint("manual", __name__, url_prefix="/staff/assignments/<name>/manual")
@@ -311,7 +313,6 @@ def _reference(assignment: Assignment, part: str) -> Markup | None:
     except OSError:
         return None
     if key not in _REFERENCE_CACHE:
-        from grader.course.notebook import read_notebook  # noqa: PLC0415
 
         try:
             nb, _ = read_notebook(path)
@@ -340,7 +341,6 @@ def live_feedback(sub: Any, assignment: Assignment, *, staff: bool, released: bo
     applies to this submission, or it is the public (unreleased) view. Gradings and overrides are shown only
     on the submission that counts (the student's latest), and to students only once grades are released.
     """
-    from grader.portal.pages import read_executed  # noqa: PLC0415
 
     if not (staff or released):
         return None

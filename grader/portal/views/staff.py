@@ -5,6 +5,7 @@ Every route here is :func:`~grader.portal.app.staff_only`: students get 403.
 
 from __future__ import annotations
 
+import importlib.util
 import io
 import tempfile
 from pathlib import Path
@@ -14,7 +15,10 @@ from flask import Blueprint, Response, abort, flash, g, redirect, render_templat
 
 from grader.core.errors import GraderError, NotebookError
 from grader.course.config import Assignment
+from grader.course.notebook import read_notebook, read_notebook_bytes
+from grader.outputs.exports import write_grades_csv
 from grader.outputs.feedback import render_feedback
+from grader.outputs.similarity import solution_code
 from grader.portal.auth import staff_only
 from grader.portal.context import FEEDBACK_CSP, portal
 from grader.portal.pages import read_page, with_bar
@@ -159,7 +163,6 @@ def grades_csv(name: str) -> Any:
     p = portal()
     assignment = _assignment_or_404(name)
     with tempfile.TemporaryDirectory(prefix="rlgrade-csv-") as tmp:
-        from grader.outputs.exports import write_grades_csv  # noqa: PLC0415
 
         path = write_grades_csv(p.book, assignment, Path(tmp) / "grades.csv")
         data = path.read_bytes()
@@ -171,7 +174,7 @@ def grades_csv(name: str) -> Any:
 
 def _report_module() -> Any:
     try:
-        from grader.outputs import report  # noqa: PLC0415
+        from grader.outputs import report  # noqa: PLC0415 - optional: a course may ship without it
     except ImportError:
         return None
     return report if hasattr(report, "write_class_report") else None
@@ -179,7 +182,6 @@ def _report_module() -> Any:
 
 def _report_available() -> bool:
     # find_spec, not import: the report pulls in matplotlib, which a page that only shows a button does not need.
-    import importlib.util  # noqa: PLC0415
 
     return importlib.util.find_spec("grader.outputs.report") is not None
 
@@ -220,8 +222,6 @@ def view_report(name: str) -> Any:
 
 def _solution_code(assignment: Assignment) -> dict[str, str]:
     """Student id to the code they wrote in their current attempt (for the report's similarity section)."""
-    from grader.course.notebook import read_notebook, read_notebook_bytes  # noqa: PLC0415
-    from grader.outputs.similarity import solution_code  # noqa: PLC0415
 
     p = portal()
     template = None

@@ -22,6 +22,7 @@ from grader.portal.pages import public_result, read_page, with_bar
 from grader.portal.queue_worker import feedback_folder
 from grader.portal.views.manual import live_feedback
 from grader.records.portal_store import PortalSubmission, RateLimited, now_utc
+from grader.release.student_notebooks import notebook_name, student_notebook
 
 bp = Blueprint("student", __name__)
 
@@ -67,7 +68,6 @@ def _assignment_page(assignment: Assignment, *, error: str | None = None, status
             final = round(max(float(grade["score"]) - float(grade["penalty"] or 0.0), 0.0), 6)
     left, freed = p.store.uploads_left(g.user.id, p.settings.max_per_hour)
     public_max = sum(c.points for c in assignment.checks if not c.hidden)
-    from grader.release.student_notebooks import notebook_name  # noqa: PLC0415
 
     return render_template(
         "assignment.html", assignment=assignment, schedule=sched, open=sched.is_open(now), late=sched.is_late(now),
@@ -90,9 +90,8 @@ def assignment(name: str) -> Any:
 @signed_in
 def own_notebook(name: str) -> Any:
     """The signed-in student's own notebook: the template with their per-student parameters (staff: the common one)."""
-    import nbformat  # noqa: PLC0415
+    import nbformat  # noqa: PLC0415 - only this download needs it
 
-    from grader.release.student_notebooks import notebook_name, student_notebook  # noqa: PLC0415
 
     assignment = _assignment_or_404(name)
     if g.user.is_staff:
