@@ -212,7 +212,6 @@ def _attempt_value(attempt: dict[str, Any]) -> tuple[float | None, float | None]
         return None, None
     sem = evaluation.get("standard_error")
     if sem is None and evaluation.get("returns"):
-
         returns = evaluation["returns"]
         sem = statistics.stdev(returns) / len(returns) ** 0.5 if len(returns) > 1 else 0.0
     return float(mean), (float(sem) if sem is not None else None)

@@ -87,7 +87,6 @@ class LocalStudent(StudentProxy):
         self.handles.pop(handle, None)
 
     def run_code(self, source: str, label: str = "test") -> CodeRun:
-
         buf = io.StringIO()
         outputs: list[dict[str, Any]] = []
         try:

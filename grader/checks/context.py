@@ -35,7 +35,6 @@ from grader.course.parameters import Parameters
 
 
 def _no_parameters() -> Mapping[str, Any]:
-
     return Parameters({})
 
 

@@ -438,7 +438,6 @@ def find_course_of_notebook(notebook: str | os.PathLike[str], explicit: str | os
 
 
 def _holds_notebook(course: Course, notebook: Path) -> bool:
-
     names = course.assignment_names()
     try:
         meta = json.loads(notebook.read_text(encoding="utf-8")).get("metadata", {})

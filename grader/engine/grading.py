@@ -461,7 +461,6 @@ class AssignmentGrader:
         return [pending_result(part, extract_answer(executed, part, stubs)) for part in self._manual_parts()]
 
     def _failed(self, student: str, path: str, sha: str, message: str, started: float) -> SubmissionResult:
-
         tests = [CheckResult(s.name, s.question, 0.0, s.points, "skipped", "not run: the submission could not be read",
                              s.visibility, s.description) for s in self.assignment.checks
                  if s.name in self.checks.functions]
@@ -644,7 +643,6 @@ def _hash_or_empty(path: Path) -> str:
 
 
 def _read_capped(path: Path) -> bytes:
-
     try:
         size = path.stat().st_size
         if size > MAX_NOTEBOOK_BYTES:

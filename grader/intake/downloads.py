@@ -146,7 +146,6 @@ def collect(paths: Sequence[Path], work_dir: Path, *, lms: str = "auto", noteboo
             zip, files that do not follow the named layout, or no submission at all.
     """
     if lms not in LMS_FORMATS:
-
         close = difflib.get_close_matches(str(lms), LMS_FORMATS, n=1)
         hint = f"; did you mean {close[0]!r}?" if close else ""
         raise UsageError(f"unknown LMS format {lms!r}{hint} (choose from {', '.join(LMS_FORMATS)})")

@@ -173,7 +173,6 @@ def write_class_report(book: Gradebook, assignment: Assignment, out_dir: Path,
         pairs = find_similar(code, given, **similarity_settings(assignment))
     matches = None
     if assignment.parameters is not None:
-
         known = class_parameters(assignment, sorted({*grades, *students}))
         matches = [m for r in rows for m in known.matches(r.student, r.parameters)] if known is not None else []
     summary, regrades = manual_summary(book, assignment)

@@ -10,16 +10,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from grader.portal import roster
-from grader.portal.context import DEFAULT_BASE_URL
-from grader.portal.server import serve
-
 __all__ = ["add_parsers", "cmd_roster", "cmd_serve"]
 
 _URL_HELP = "the portal's public address, for the sign-in links (default http://127.0.0.1:8000)"
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
+    from grader.portal.server import serve  # noqa: PLC0415 - Flask and the server load only for `rlgrade serve`
 
     return serve(getattr(args, "course", None), Path(args.db), host=args.host, port=args.port, files_dir=args.files,
                  max_per_hour=args.max_per_hour, max_upload_mb=args.max_upload_mb, workers=args.workers,
@@ -27,6 +24,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 
 def cmd_roster(args: argparse.Namespace) -> int:
+    from grader.portal import roster  # noqa: PLC0415 - as above: every other command starts without them
 
     db = Path(args.db)
     if args.roster_command == "import":
@@ -40,6 +38,7 @@ def cmd_roster(args: argparse.Namespace) -> int:
 
 def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``serve`` and ``roster`` to the ``rlgrade`` command's subparsers."""
+    from grader.portal.context import DEFAULT_BASE_URL  # noqa: PLC0415 - the student's bundle has no portal
 
     p = sub.add_parser("serve", help="run the submission portal: web pages for students and TAs, and grading workers")
     # SUPPRESS: `rlgrade --course DIR serve` and `rlgrade serve --course DIR` both work. The main

@@ -154,7 +154,6 @@ class _Graders:
                           *settings.forbidden)
 
     def get(self, assignment: Assignment) -> Any:
-
         held = self._warm.get(assignment.name)
         if held is not None and held[0] == assignment:
             self._warm.move_to_end(assignment.name)
@@ -255,7 +254,6 @@ def _log_grading(store: PortalStore, job: Job, seconds: float) -> None:
 
 
 def _safe_name(filename: str) -> str:
-
     return sanitize_student_id(Path(filename).stem) + ".ipynb"
 
 

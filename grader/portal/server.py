@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import resource
 import signal
 import sys
 from collections.abc import Callable
@@ -21,13 +20,8 @@ from types import FrameType
 from typing import Any, TextIO
 
 from grader.core.errors import UsageError
-from grader.core.extras import require
 from grader.course.config import Course, find_course
-from grader.portal.app import PortalSettings, create_app
-from grader.portal.queue_worker import GradingService, WorkerSettings, choose_workers
-from grader.records.gradebook import Gradebook
 from grader.records.locks import server_lock
-from grader.records.portal_store import PortalStore
 
 __all__ = ["CONNECTION_LIMIT", "default_files_dir", "serve"]
 
@@ -71,11 +65,16 @@ def serve(course: Course | str | os.PathLike[str] | None, db_path: str | os.Path
         UsageError: another server holds the gradebook, or a bad setting.
         GradebookError: the database cannot be opened.
     """
+    from grader.core.extras import require  # noqa: PLC0415 - the modules below need the [portal] extra:
 
     require("flask", "rlgrade serve")
     require("waitress", "rlgrade serve")
-    from waitress import create_server  # noqa: PLC0415 - the optional [portal] extra
+    from waitress import create_server  # noqa: PLC0415 - checked first, for a clear message
 
+    from grader.portal.app import PortalSettings, create_app  # noqa: PLC0415 - as above
+    from grader.portal.queue_worker import GradingService, WorkerSettings, choose_workers  # noqa: PLC0415 - as above
+    from grader.records.gradebook import Gradebook  # noqa: PLC0415 - as above
+    from grader.records.portal_store import PortalStore  # noqa: PLC0415 - as above
 
     stream = stream or sys.stdout
     course = course if isinstance(course, Course) else find_course(course)
@@ -142,6 +141,7 @@ def serve(course: Course | str | os.PathLike[str] | None, db_path: str | os.Path
 
 def _raise_open_files_limit(wanted: int) -> int:
     """Raise this process's soft limit of open files towards ``wanted`` (up to the hard limit); return it."""
+    import resource  # noqa: PLC0415 - POSIX only; the server also runs where it is missing
 
     soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
     target = wanted if hard == resource.RLIM_INFINITY else min(wanted, hard)

@@ -32,9 +32,10 @@ from grader.outputs.report import write_class_report
 from grader.outputs.similarity import collect_solution_code
 from grader.records.gradebook import Gradebook
 from grader.records.scoring import late_policy
+from grader.runners import pool as worker_pool
 from grader.runners.distributed import require_dask, run_on_dask
 from grader.runners.finish import finish
-from grader.runners.pool import WorkerPool, start_method
+from grader.runners.pool import WorkerPool
 from grader.sandbox.host import start_probe
 
 # --------------------------------------------------------------------- parent side
@@ -79,7 +80,6 @@ class BatchGrader:
         self.dask = dask
         """A Dask scheduler address or ``distributed.Client``: grade on that cluster instead."""
         if dask is not None:
-
             require_dask()  # before any grading: a missing extra is a message, not a traceback mid-batch
 
     def run(self, submissions: list[Submission],
@@ -190,8 +190,7 @@ def grade_batches(jobs: list[tuple[BatchGrader, list[Submission]]],
     local = [(b, subs) for b, subs in jobs if b.dask is None]
     summaries: dict[int, BatchSummary] = {}
     if local:
-
-        if start_method() == "fork":
+        if worker_pool.start_method() == "fork":  # through the module: a test records the choice
             start_probe()  # the sandbox's isolation test runs while the gradebooks open; forked workers inherit it
     with ExitStack() as stack:
         opened = [batch._open(stack, subs, on_event) for batch, subs in local]
@@ -234,7 +233,6 @@ def _start_pool(opened: list[_OpenBatch], count: int) -> Any:
 
 def _grade_on_dask(batch: BatchGrader, submissions: list[Submission],
                    on_event: Callable[..., None] | None) -> BatchSummary:
-
     with ExitStack() as stack:
         job = batch._open(stack, submissions, on_event)
         job.draw_parameters()

@@ -223,7 +223,6 @@ class WorkerPool:
         """For forked workers: the graders set up once here (checks loaded, template read and validated,
         isolation probed) that every fork inherits. Each worker starts their sandbox hosts, fresh interpreters."""
         if self._prepared is None:
-
             self._prepared = []
             for assignment, forbidden in self.parts:
                 try:

@@ -103,7 +103,6 @@ class CheckReport:
         return "\n".join(lines)
 
     def _repr_html_(self) -> str:
-
         colours = {"passed": "#1a7f37", "failed": "#cf222e", "error": "#8250df", "timeout": "#9a6700"}
         rows = "".join(
             f"<tr><td><code>{html.escape(r.name)}</code></td>"
@@ -210,5 +209,4 @@ def _kernel_parameters(spec: Any, user_ns: dict[str, Any]) -> Any:
 
 
 def _course_default() -> Course:
-
     return find_course()

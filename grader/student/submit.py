@@ -228,12 +228,10 @@ def _where(index: int | None, labels: dict[int, str]) -> str:
 
 
 def _strip_ansi(text: str) -> str:
-
     return re.sub(r"\x1b\[[0-9;]*[A-Za-z]", "", text)
 
 
 def _environment() -> dict[str, str]:
-
     return environment_info()
 
 

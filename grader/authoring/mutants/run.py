@@ -121,7 +121,6 @@ class _Session:
 
     def __post_init__(self) -> None:
         if self.variant is None:
-
             self.variant = default_parameters(self.assignment)
 
     def key(self, check: str) -> str:

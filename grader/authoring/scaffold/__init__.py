@@ -67,7 +67,6 @@ _AUTHOR_NOTES = """\
 
 
 def _solution_notebook(kind: Kind, name: str) -> nbformat.NotebookNode:
-
     notes = _AUTHOR_NOTES + (f"{kind.notes.strip(chr(10))}\n" if kind.notes else "")
     author_notes = markdown(fill(notes, name=name), id="author-notes", tags=[SOLUTION_ONLY_TAG], strip=False)
     return notebook([author_notes, *kind.cells(name)], name, language_info=False)

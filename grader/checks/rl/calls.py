@@ -61,7 +61,6 @@ class StudentSide:
         """Install the helpers (and ``assignment_module``, a public file of the assignment, if given)."""
         self.ctx = ctx
         if assignment_module:
-
             path = Path(ctx.data_dir or ".") / assignment_module
             try:
                 ctx.student.harness(path.read_text(encoding="utf-8"))

@@ -88,7 +88,6 @@ def evaluate_policy(act: PolicyQuery, env_id: str, seed: int, n_episodes: int = 
     obs = [env.reset(seed=s)[0] for env, s in zip(envs, seeds, strict=True)]
     space = envs[0].action_space
     if CartPoleBatch.fits(envs):
-
         def choose(batch: np.ndarray) -> np.ndarray:
             if ctx is not None:
                 ctx.check_time()
@@ -121,7 +120,6 @@ def greedy_from_probs(probs_fn: Callable[[np.ndarray], Any], *, who: str = "pred
     def act(observations: np.ndarray) -> np.ndarray:
         probs = as_array(probs_fn(observations), what=f"{who}(states)")
         if probs.ndim != 2 or probs.shape[0] != len(observations):
-
             raise CheckFailed(f"{who}(states) should return one row of action probabilities per state: "
                               f"shape ({len(observations)}, n_actions), got {probs.shape}")
         return np.argmax(probs, axis=1)

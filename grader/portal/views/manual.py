@@ -313,7 +313,6 @@ def _reference(assignment: Assignment, part: str) -> Markup | None:
     except OSError:
         return None
     if key not in _REFERENCE_CACHE:
-
         try:
             nb, _ = read_notebook(path)
         except NotebookError:

@@ -163,7 +163,6 @@ def grades_csv(name: str) -> Any:
     p = portal()
     assignment = _assignment_or_404(name)
     with tempfile.TemporaryDirectory(prefix="rlgrade-csv-") as tmp:
-
         path = write_grades_csv(p.book, assignment, Path(tmp) / "grades.csv")
         data = path.read_bytes()
     return send_file(io.BytesIO(data), mimetype="text/csv", as_attachment=True, download_name=f"{name}-grades.csv")
