@@ -17,6 +17,13 @@ one round trip per step for all of them), :func:`env_pool`, :class:`TabularModel
 :func:`score_thresholds`, :func:`best_of_attempts`, :class:`StepBudget`,
 :func:`learning_curve_png`, and :class:`StudentSide` for a custom protocol's
 calls to the student's side. See ``docs/authoring.md`` (RL checks).
+
+This ``__init__`` is the facade course authors import; code inside ``grader`` imports the defining modules.
+A protocol's declaration (the fields ``assignment.toml`` may set) is :mod:`grader.course.training`; what the
+student side runs when it plays a training ahead is :mod:`grader.inside.rl_side`.
+
+May import: :mod:`grader.core`, :mod:`grader.envs`, :mod:`grader.course`, :mod:`grader.boundary` and the rest
+of :mod:`grader.checks`.
 """
 
 from grader.checks.rl.attempts import Attempt, best_of_attempts, score_thresholds
