@@ -11,9 +11,12 @@ from __future__ import annotations
 import importlib
 import importlib.abc
 import importlib.machinery
+import importlib.util
 import sys
 import warnings
+from collections.abc import Callable
 from types import ModuleType
+from typing import Any
 
 REMOVED_IN = "0.3"
 
@@ -108,6 +111,25 @@ class _MovedFinder(importlib.abc.MetaPathFinder):
         if new is None:
             return None
         return importlib.machinery.ModuleSpec(fullname, _MovedLoader(new))
+
+
+def forward_attributes(package: str, module: str) -> Callable[[str], Any]:
+    """A module ``__getattr__`` for a package that took the name of a 0.1 module (``grader.release`` was the
+    module that is now ``grader.release.bundle``): the old module's names still resolve from the package, with a
+    :class:`DeprecationWarning` naming their new home."""
+
+    def __getattr__(name: str) -> Any:
+        if name.startswith("__") or importlib.util.find_spec(f"{package}.{name}") is not None:
+            raise AttributeError(name)  # a submodule of the package: the import system loads it
+        try:
+            value = getattr(importlib.import_module(module), name)
+        except AttributeError:
+            raise AttributeError(f"module {package!r} has no attribute {name!r}") from None
+        warnings.warn(f"`{package}.{name}` moved to `{module}.{name}`; the old path goes away in rlgrade "
+                      f"{REMOVED_IN}", DeprecationWarning, stacklevel=2)
+        return value
+
+    return __getattr__
 
 
 def install() -> None:

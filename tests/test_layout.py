@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import ast
 import sys
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -191,6 +192,18 @@ def test_old_paths_still_work_with_a_warning() -> None:
     with pytest.warns(DeprecationWarning, match="grader.authoring.strip_solutions"):
         from grader.transforms import write_template  # type: ignore[import-not-found]
     assert callable(write_template)
+    # A package that took an old module's name forwards that module's names, and still loads its submodules.
+    import grader.release.bundle
+
+    with pytest.warns(DeprecationWarning, match="grader.release.bundle.release_assignment"):
+        from grader.release import release_assignment  # type: ignore[attr-defined]
+    assert release_assignment is grader.release.bundle.release_assignment
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        from grader.release import wheel
+    assert wheel.__name__ == "grader.release.wheel"
+    with pytest.raises(ImportError):
+        from grader.student import no_such_name  # type: ignore[attr-defined]  # noqa: F401
 
 
 def _strongly_connected(graph: dict[str, set[str]]) -> list[list[str]]:

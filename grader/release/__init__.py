@@ -7,3 +7,8 @@ of public code against private code (:mod:`~grader.release.code_likeness`), per-
 
 May import: everything below it, up to :mod:`grader.authoring`.
 """
+
+from grader._moved import forward_attributes
+
+# 0.1's module ``grader.release`` is now ``grader.release.bundle``: its names still resolve here, with a warning.
+__getattr__ = forward_attributes("grader.release", "grader.release.bundle")
