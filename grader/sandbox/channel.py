@@ -258,10 +258,14 @@ class ChannelSandbox(ABC):
                 raise SandboxTimeout("timeout")
             self._buffer += self._recv_some(remaining, first and self.pid is None)
 
+    def _recv_first(self) -> bytes:
+        """The first bytes the worker sends (its greeting); a host that learns something from them overrides this."""
+        return self.channel.recv(1 << 20)
+
     def _recv_some(self, timeout: float, first: bool) -> bytes:
         self.channel.settimeout(max(timeout, 0.001))
         try:
-            data = self.channel.recv(1 << 20)
+            data = self._recv_first() if first else self.channel.recv(1 << 20)
         except TimeoutError:
             raise SandboxTimeout("timeout") from None
         except OSError as exc:

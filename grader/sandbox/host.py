@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from grader.core.errors import ProtocolError, SandboxDied, SandboxError, SandboxTimeout
+from grader.core.errors import ProtocolError, SandboxError
 from grader.course.config import Limits
 from grader.sandbox.channel import ChannelSandbox
 from grader.sandbox.control import recv_message, send_message
@@ -540,26 +540,14 @@ class LinuxSandbox(ChannelSandbox):
                 self.kill(f"out of memory: the notebook used more than {self.limits.memory_mb} MiB")
                 return
 
-    def _recv_some(self, timeout: float, first: bool) -> bytes:
+    def _recv_first(self) -> bytes:
         # The first reply carries the worker's credentials: its pid, as the kernel saw it.
-        if not first:
-            return super()._recv_some(timeout, first)
-        self.channel.settimeout(max(timeout, 0.001))
-        try:
-            data, ancdata, _flags, _addr = self.channel.recvmsg(65536, socket.CMSG_SPACE(_UCRED.size))
-            for level, kind, payload in ancdata:
-                if level == socket.SOL_SOCKET and kind == socket.SCM_CREDENTIALS:
-                    pid, _uid, _gid = _UCRED.unpack(payload[:_UCRED.size])
-                    self.pid = pid
-                    self.init_pid = _parent_pid(pid)
-        except TimeoutError:
-            raise SandboxTimeout("timeout") from None
-        except OSError as exc:
-            self._wait_briefly_for_exit()
-            raise SandboxDied(self._death_message(str(exc)), self.exit_code) from None
-        if not data:
-            self._wait_briefly_for_exit()
-            raise SandboxDied(self._death_message(), self.exit_code)
+        data, ancdata, _flags, _addr = self.channel.recvmsg(65536, socket.CMSG_SPACE(_UCRED.size))
+        for level, kind, payload in ancdata:
+            if level == socket.SOL_SOCKET and kind == socket.SCM_CREDENTIALS:
+                pid, _uid, _gid = _UCRED.unpack(payload[:_UCRED.size])
+                self.pid = pid
+                self.init_pid = _parent_pid(pid)
         return data
 
 
