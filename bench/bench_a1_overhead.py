@@ -26,7 +26,9 @@ from grader.boundary.local import LocalStudent, namespace_of_notebook
 from grader.checks.context import CheckContext
 from grader.core.seeding import SeedPlan
 from grader.course.config import find_course
-from grader.engine.grading import AssignmentGrader, load_checks, run_check
+from grader.engine.check_modules import load_checks
+from grader.engine.check_run import run_check
+from grader.engine.grading import AssignmentGrader
 
 
 def grade_in_process(assignment, checks, notebook: Path) -> float:

@@ -44,7 +44,8 @@ def in_process() -> Callable[[], tuple[float, str]]:
     from grader.checks.context import CheckContext
     from grader.core.seeding import SeedPlan
     from grader.course.config import Course
-    from grader.engine.grading import load_checks, run_check
+    from grader.engine.check_modules import load_checks
+    from grader.engine.check_run import run_check
 
     course = Course(ROOT)
     a2 = course.load("a2_cem_qlearning")

@@ -22,7 +22,9 @@ from grader.course.config import Assignment
 from grader.course.notebook import read_notebook
 from grader.course.parameters import ParameterSource, default_parameters
 from grader.course.per_student import render_parameters
-from grader.engine.grading import AssignmentGrader, load_checks, run_check
+from grader.engine.check_modules import load_checks
+from grader.engine.check_run import run_check
+from grader.engine.grading import AssignmentGrader
 
 
 class _Console(Protocol):

@@ -31,26 +31,21 @@ import datetime as dt
 import hashlib
 import importlib.metadata
 import importlib.util
-import math
 import platform
 import re
 import time
-import traceback
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
-from types import ModuleType
 from typing import Any
 
-from grader.boundary.sandboxed import WAITING, CellOutcome, SandboxStudent, run_cell
+from grader.boundary.sandboxed import CellOutcome, SandboxStudent, run_cell
 from grader.checks.context import CheckContext
-from grader.core.budgets import Budget, CpuMeter, Expiry
+from grader.core.budgets import Budget, CpuMeter
 from grader.core.errors import ConfigError, NotebookError, ProtocolError, SandboxDied, SandboxError, SandboxTimeout
-from grader.core.outcomes import CheckFailed, CheckTimeout, Partial
+from grader.core.outcomes import CheckTimeout
 from grader.core.results import CellRun, CheckResult, SubmissionResult
 from grader.core.seeding import SeedPlan
 from grader.course.config import Assignment, CheckSpec, Course, find_course
-from grader.course.loading import load_module
 from grader.course.notebook import (
     MAX_NOTEBOOK_BYTES,
     CodeCell,
@@ -62,6 +57,8 @@ from grader.course.notebook import (
     student_id_from_path,
 )
 from grader.course.parameters import GraderParameters
+from grader.engine.check_modules import LoadedChecks, load_checks
+from grader.engine.check_run import check_result, out_of_time, run_check
 from grader.engine.lock_cells import restore_locked_cells
 from grader.manual.answers import answer_cell_ids, extract_answer, failed_result, pending_result
 from grader.sandbox.host import SandboxPolicy
@@ -110,53 +107,6 @@ def defined_names(source: str) -> set[str]:
                 if target is not None:
                     names.update(n.id for n in ast.walk(target) if isinstance(n, ast.Name))
     return names
-
-
-# --------------------------------------------------------------------- check modules
-
-
-@dataclass(frozen=True)
-class LoadedChecks:
-    """The check functions of an assignment, resolved from its modules."""
-
-    functions: dict[str, Any]
-    reference: ModuleType | None
-
-
-def load_checks(assignment: Assignment, *, hidden: bool = True) -> LoadedChecks:
-    """Import the public (and, with ``hidden``, the hidden) check modules and the reference."""
-    prefix = f"rlgrade_course.{assignment.name}"
-    public = load_module(assignment.public_checks_file, f"{prefix}.checks")
-    hidden_mod = reference = None
-    if hidden and assignment.reference_file:
-        reference = load_module(assignment.reference_file, f"{prefix}.reference")
-    if hidden and assignment.hidden_checks_file:
-        hidden_mod = load_module(assignment.hidden_checks_file, f"{prefix}.hidden_checks")
-    functions = {}
-    for spec in assignment.checks:
-        if spec.hidden and not hidden:
-            continue
-        if spec.training is not None:
-
-            # Only assignments with declared trainings load the RL protocols (and gymnasium): 0.15 s of start-up
-            # the others (a1, nbgrader imports) do not pay.
-            from grader.checks.rl.declare import declared_check  # noqa: PLC0415 - see the comment above
-
-            functions[spec.name] = declared_check(spec.training)
-            continue
-        module = hidden_mod if spec.hidden else public
-        where = assignment.hidden_checks_file if spec.hidden else assignment.public_checks_file
-        if module is None:
-            missing = assignment.private_dir / assignment.hidden_checks_name
-            raise ConfigError(f"check {spec.name} is hidden, but the hidden checks module {missing} is missing")
-        func = getattr(module, spec.function, None)
-        if not callable(func):
-            raise ConfigError(f"check {spec.name}: function {spec.function!r} not found in {where}")
-        functions[spec.name] = func
-    return LoadedChecks(functions, reference)
-
-
-# --------------------------------------------------------------------- environment
 
 
 def environment_info() -> dict[str, str]:
@@ -259,7 +209,7 @@ class _Run:
             if expiry is not None:
                 if record:
                     self.outcomes[cell.index] = CellOutcome(CellRun(
-                        cell.index, "not-run", 0.0, f"Not run: {_out_of_time(expiry).rstrip('.')}."))
+                        cell.index, "not-run", 0.0, f"Not run: {out_of_time(expiry).rstrip('.')}."))
                 continue
             if self.box is None:
                 return
@@ -476,12 +426,12 @@ class AssignmentGrader:
         seed = run.plan.check(spec.name)
         expiry = run.budget.expired()
         if expiry is not None:
-            return _check_result(spec, seed, "timeout", 0.0, f"not run: {_out_of_time(expiry)}", None,
+            return check_result(spec, seed, "timeout", 0.0, f"not run: {out_of_time(expiry)}", None,
                                  time.monotonic())
         proxy = run.student()
         if proxy is None:
             why = run.death_notes[-1] if run.death_notes else "the notebook's process could not be started"
-            return _check_result(spec, seed, "error", 0.0, f"not run: {why}", None, time.monotonic())
+            return check_result(spec, seed, "error", 0.0, f"not run: {why}", None, time.monotonic())
         budget = run.budget_for(spec.timeout_s or limits.check_timeout_s, "the check")
         proxy.budget = budget
         ctx = CheckContext(spec=spec, student=proxy, seed=seed, assignment=self.assignment.name,
@@ -522,91 +472,6 @@ class AssignmentGrader:
             return None  # the name is defined in a cell that ran: the failure is elsewhere
         cell = failed[0]
         return f"A likely cause: cell [{cell.label}] did not run to the end ({why(cell)})."
-
-
-def _check_result(spec: CheckSpec, seed: int, status: str, fraction: float, output: str,
-                  ctx: CheckContext | None, started: float, internal: str | None = None) -> CheckResult:
-    lines = [*(ctx.messages if ctx else []), output]
-    if not math.isfinite(fraction):
-        fraction = 0.0  # a NaN from a check must never read as full marks
-    return CheckResult(
-        name=spec.name, question=spec.question, score=round(spec.points * max(0.0, min(1.0, fraction)), 6),
-        max_score=spec.points, status=status, output="\n".join(x for x in lines if x),
-        visibility=spec.visibility, description=spec.description, duration_s=time.monotonic() - started,
-        seed=seed, details=ctx.details if ctx else {}, artifacts=ctx.artifacts if ctx else [],
-        internal_error=internal)
-
-
-def run_check(spec: CheckSpec, func: Any, ctx: CheckContext) -> CheckResult:
-    """Run one check function and turn whatever happens into a :class:`CheckResult`.
-
-    Works with any :class:`~grader.checks.StudentProxy` (the sandbox, or an in-process one
-    for calibration). Never raises for anything the student's code or the check does.
-    """
-    started = time.monotonic()
-    budget = spec.timeout_s or max(ctx.deadline - started, 0.0)
-
-    def result(status: str, fraction: float, output: str, internal: str | None = None) -> CheckResult:
-        return _check_result(spec, ctx.seed, status, fraction, output, ctx, started, internal)
-
-    try:
-        ctx.student.seed(ctx.seed)
-        outcome = func(ctx)
-    except CheckTimeout as exc:
-        return result("timeout", 0.0, _check_timeout_message(ctx, exc, budget))
-    except CheckFailed as exc:
-        return result("failed", exc.fraction, exc.message)
-    except ProtocolError:
-        return result("error", 0.0, "The notebook interfered with the grader's channel (it wrote into "
-                                    "the grader's connection), so this check could not run.")
-    except SandboxDied as exc:
-        return result("error", 0.0, f"The notebook's process died during this check: {exc}.")
-    except SandboxError as exc:
-        return result("error", 0.0, f"The sandbox failed during this check: {exc}.")
-    except (Exception, SystemExit):
-        return result("error", 0.0, "Internal error in this check (not your fault); the instructor "
-                                    "can see the details.", internal=traceback.format_exc())
-    if outcome is None:
-        return result("passed", 1.0, "")
-    if isinstance(outcome, Partial):
-        fraction, message = outcome.fraction, outcome.message
-    elif isinstance(outcome, (int, float)) and not isinstance(outcome, bool):
-        fraction, message = float(outcome), ""
-    else:
-        return result("error", 0.0, "Internal error in this check (not your fault).",
-                      internal=f"check returned {outcome!r}; expected None, a fraction or Partial")
-    if not math.isfinite(fraction):
-        return result("error", 0.0, "Internal error in this check (not your fault).",
-                      internal=f"check returned the fraction {fraction!r}")
-    fraction = max(0.0, min(1.0, fraction))
-    return result("passed" if fraction >= 1.0 else "failed", fraction, message)
-
-
-def _check_timeout_message(ctx: CheckContext, exc: CheckTimeout, seconds: float) -> str:
-    """What a student reads about a check that timed out: configured budgets only, never measured times."""
-    hint = "Look for an endless loop or a very slow computation."
-    if ctx.budget is None:
-        return f"The check did not finish within its time budget of {seconds:.0f} s: {exc}. {hint}"
-    expiry = ctx.budget.expired(fresh=True)
-    if expiry is None:  # a budget of work (environment steps, episodes), not of time
-        return f"The check did not finish within its budget: {exc}. {hint}"
-    budget = expiry.budget
-    if expiry.cap:
-        return (f"The check was stopped by {budget.what}'s wall-clock safety cap ({budget.cap_s:g} s) before "
-                f"{budget.what} had used its {budget.describe()}: {exc}. The cause: {WAITING}")
-    if budget is ctx.budget:
-        kind = "CPU-time budget" if budget.in_cpu_time else "time budget"
-        return f"The check did not finish within its {kind} of {budget.seconds:g} s: {exc}. {hint}"
-    return f"The check was stopped: {_out_of_time(expiry)}: {exc}. {hint}"
-
-
-def _out_of_time(expiry: Expiry) -> str:
-    """``the submission used up its ...``: the submission's budget, as configured."""
-    budget = expiry.budget
-    if expiry.cap:
-        return (f"{budget.what} ran past its wall-clock safety cap ({budget.cap_s:g} s) before it had used its "
-                f"{budget.describe()}; the cause: {WAITING}")
-    return f"{budget.what} used up its total budget of {budget.describe()} (all cells and checks together)"
 
 
 def _infrastructure_timeout_note(run: _Run) -> str:

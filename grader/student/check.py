@@ -17,7 +17,9 @@ from grader.core.seeding import SeedPlan
 from grader.course.config import Assignment, Course, find_course, load_assignment
 from grader.course.notebook import read_notebook
 from grader.course.parameters import Parameters, UnknownParameters, notebook_parameters
-from grader.engine.grading import AssignmentGrader, load_checks, run_check
+from grader.engine.check_modules import load_checks
+from grader.engine.check_run import run_check
+from grader.engine.grading import AssignmentGrader
 
 
 def infer_assignment(path: Path, course: Course) -> str:

@@ -68,7 +68,8 @@ def main(argv: list[str] | None = None) -> int:
     sys.path.insert(0, str(ROOT))
     from grader.checks.context import CheckContext  # noqa: PLC0415
     from grader.course.config import Course  # noqa: PLC0415
-    from grader.engine.grading import load_checks, run_check  # noqa: PLC0415
+    from grader.engine.check_modules import load_checks  # noqa: PLC0415
+    from grader.engine.check_run import run_check  # noqa: PLC0415
     from grader.boundary.local import LocalStudent  # noqa: PLC0415
     from grader.course.parameters import ParameterSource  # noqa: PLC0415
     from grader.core.seeding import SeedPlan  # noqa: PLC0415

@@ -25,7 +25,7 @@ from typing import Any
 from grader.checks.context import CheckContext
 from grader.checks.rl import declared_check
 from grader.course.config import Assignment, CheckSpec, load_assignment
-from grader.engine.grading import run_check
+from grader.engine.check_run import run_check
 from grader.boundary.local import LocalStudent
 from grader.core.results import CheckResult
 from grader.core.seeding import SeedPlan

@@ -40,7 +40,8 @@ import torch  # noqa: E402
 
 from grader.checks.context import CheckContext  # noqa: E402
 from grader.course.config import Assignment, find_course  # noqa: E402
-from grader.engine.grading import LoadedChecks, load_checks, run_check  # noqa: E402
+from grader.engine.check_modules import LoadedChecks, load_checks  # noqa: E402
+from grader.engine.check_run import run_check  # noqa: E402
 from grader.boundary.local import LocalStudent  # noqa: E402
 from grader.core.results import CheckResult  # noqa: E402
 from grader.core.seeding import SeedPlan  # noqa: E402

@@ -2,7 +2,7 @@
 
 The variants live in ``reference_solutions/a2_cem_qlearning/variants.py`` (the calibration script uses the
 same ones): the reference with one definition swapped. Every check runs as the grader runs it
-(``grader.engine.grading.run_check``, the real check functions, the seeds the grader derives for a student),
+(``grader.engine.check_run.run_check``, the real check functions, the seeds the grader derives for a student),
 in-process through ``grader.boundary.local.LocalStudent``.
 
 A check can only change when it uses a swapped name. The reference run records which notebook names

@@ -1,7 +1,7 @@
 """Assignment 3 (a3_policy_gradient): the reference is right, the checks tell right from wrong, the
 learning protocol grades the snapshot it says it grades, and the example submissions get their scores.
 
-The checks run in-process, exactly as the grader runs them (``grader.engine.grading.load_checks`` and
+The checks run in-process, exactly as the grader runs them (``grader.engine.check_modules.load_checks`` and
 ``run_check``), against notebooks executed behind ``grader.boundary.local.LocalStudent``. The known-wrong
 variants of the issue are in ``tests/assignments/test_a3_variants.py``.
 """
@@ -27,7 +27,8 @@ from grader.checks.context import CheckContext
 from grader.core.results import CheckResult
 from grader.core.seeding import SeedPlan, derive_seed
 from grader.course.config import Assignment, load_assignment
-from grader.engine.grading import LoadedChecks, load_checks, run_check
+from grader.engine.check_modules import LoadedChecks, load_checks
+from grader.engine.check_run import run_check
 
 ROOT = Path(__file__).resolve().parents[2]
 PUBLIC = ROOT / "assignments" / "a3_policy_gradient"

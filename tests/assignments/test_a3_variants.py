@@ -2,7 +2,7 @@
 
 Each variant (``reference_solutions/a3_policy_gradient/variants.py``) is the solution notebook with a
 few answer cells replaced, executed in-process behind ``grader.boundary.local.LocalStudent`` and graded by
-the real check functions through ``grader.engine.grading.run_check``. A variant must fail every check in its
+the real check functions through ``grader.engine.check_run.run_check``. A variant must fail every check in its
 ``fails`` set and pass every other unit check: each check catches its mistake, and only its mistake.
 The learning checks are slow; the variants that stop the policy from learning must fail them (the
 others still learn CartPole: see ``docs/calibration/a3_policy_gradient.md``).
@@ -25,7 +25,8 @@ from grader.checks.context import CheckContext
 from grader.core.results import CheckResult
 from grader.core.seeding import SeedPlan
 from grader.course.config import load_assignment
-from grader.engine.grading import load_checks, run_check
+from grader.engine.check_modules import load_checks
+from grader.engine.check_run import run_check
 
 ROOT = Path(__file__).resolve().parents[2]
 PUBLIC = ROOT / "assignments" / "a3_policy_gradient"

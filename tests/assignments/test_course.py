@@ -8,7 +8,7 @@ from conftest import REPO
 from grader.authoring.strip_solutions import template_is_current
 from grader.authoring.validate import validate_assignment
 from grader.course.config import Course
-from grader.engine.grading import load_checks
+from grader.engine.check_modules import load_checks
 
 COURSE = Course(REPO)
 NAMES = COURSE.assignment_names()

@@ -30,7 +30,7 @@ from grader.checks.rl import td as td_module
 from grader.core.errors import ConfigError
 from grader.core.results import CheckResult
 from grader.course.config import CheckSpec, load_assignment
-from grader.engine.grading import run_check
+from grader.engine.check_run import run_check
 
 Q_AGENT = '''
 import random

@@ -56,7 +56,7 @@ def test_serve_without_the_extra(monkeypatch: pytest.MonkeyPatch, course_dir: Pa
 def test_a_check_module_that_needs_torch_says_which_extra(monkeypatch: pytest.MonkeyPatch, course_dir: Path) -> None:
     from grader.core.errors import ConfigError
     from grader.course.config import Course
-    from grader.engine.grading import load_checks
+    from grader.engine.check_modules import load_checks
 
     _hide(monkeypatch, "torch")
     checks = course_dir / "assignments" / "demo" / "checks.py"

@@ -38,7 +38,8 @@ from grader.core.results import CheckResult
 from grader.core.seeding import SeedPlan
 from grader.course.config import Assignment, CheckSpec
 from grader.course.parameters import default_parameters
-from grader.engine.grading import LoadedChecks, load_checks, run_check
+from grader.engine.check_modules import LoadedChecks, load_checks
+from grader.engine.check_run import run_check
 
 __all__ = ["SOURCES", "mutation_report"]
 
