@@ -1,7 +1,7 @@
 """Turn what a TA downloads into submissions: notebooks, folders, zips and LMS exports.
 
 :func:`collect` accepts any mix of notebooks, folders and ``.zip`` files. A
-zip is extracted safely into ``work_dir`` (see :func:`safe_extract`); a
+zip is extracted safely into ``work_dir`` (see :func:`grader.intake.archives.safe_extract`); a
 folder is read where it is. Each zip or folder is then read as one of these
 layouts, detected automatically (``lms="auto"``) or named:
 
@@ -60,8 +60,6 @@ import difflib
 import json
 import os
 import re
-import shutil
-import stat
 import zipfile
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
@@ -70,29 +68,25 @@ from typing import Any
 
 from grader.core.errors import NotebookError, UsageError
 from grader.course.notebook import file_sha256, sanitize_student_id, unique_ids
+from grader.intake.archives import (
+    EXTRACTED_FROM,
+    MAX_FILES,
+    MAX_TOTAL_BYTES,
+    extraction_dir,
+    safe_extract,
+    scan,
+    skipped,
+)
 from grader.intake.submission_zip import MANIFEST_NAME, read_submission_zip
 from grader.intake.submissions import Submission
+from grader.intake.yaml_subset import parse_yaml_subset
 
-__all__ = [
-    "LMS_FORMATS",
-    "MAX_FILES",
-    "MAX_TOTAL_BYTES",
-    "collect",
-    "detect_format",
-    "parse_yaml_subset",
-    "safe_extract",
-]
+__all__ = ["LMS_FORMATS", "collect", "detect_format"]
 
 LMS_FORMATS = ("auto", "canvas", "moodle", "gradescope", "plain")
-MAX_TOTAL_BYTES = 2 * 1024**3
 """Default cap on the bytes one zip may expand to (zip bombs)."""
-MAX_FILES = 10_000
 """Default cap on the files one zip may hold."""
 
-_SKIP_DIRS = frozenset({"__MACOSX", ".ipynb_checkpoints", "__pycache__"})
-_SKIP_FILES = frozenset({".DS_Store", "Thumbs.db", "desktop.ini"})
-_MARKER = ".rlgrade-intake"
-_CHUNK = 1024 * 1024
 _METADATA = "submission_metadata.yml"
 
 # lastname_firstname[_LATE]_<user id>_<attachment id>_<file>; the name is matched lazily, so the
@@ -158,11 +152,11 @@ def collect(paths: Sequence[Path], work_dir: Path, *, lms: str = "auto", noteboo
             units.append(_submit_zip_unit(path, Path(work_dir), used_dirs, str(path)))
             continue
         if path.is_file() and path.suffix.lower() == ".zip":
-            root = _extraction_dir(Path(work_dir), path, used_dirs)
+            root = extraction_dir(Path(work_dir), path, used_dirs)
             rels = safe_extract(path, root, max_total_bytes=max_total_bytes, max_files=max_files)
         elif path.is_dir():
             root = path
-            rels = _scan(path)
+            rels = scan(path)
         elif path.is_file():
             if lms in ("auto", "plain"):
                 plain.append((path, str(path)))
@@ -213,9 +207,9 @@ def _extract_submit_zip(path: Path, work_dir: Path, used: set[str]) -> tuple[Pat
         name, data, manifest = read_submission_zip(path)
     except NotebookError as exc:
         raise UsageError(exc.message) from None
-    folder = _extraction_dir(work_dir, path, used)
+    folder = extraction_dir(work_dir, path, used)
     folder.mkdir(parents=True)
-    (folder / _MARKER).write_text(str(path), encoding="utf-8")
+    (folder / EXTRACTED_FROM).write_text(str(path), encoding="utf-8")
     target = folder / (sanitize_student_id(PurePosixPath(name).stem) + ".ipynb")
     target.write_bytes(data)
     os.utime(target, (path.stat().st_mtime,) * 2)  # attempts are ordered by the zip's time, not the extraction's
@@ -270,7 +264,7 @@ def detect_format(rels: Iterable[PurePosixPath]) -> str:
     >>> detect_format([PurePosixPath("Jane Smith_17_assignsubmission_file_/hw1.ipynb")])
     'moodle'
     """
-    files = [r for r in rels if not _skipped(r)]
+    files = [r for r in rels if not skipped(r)]
     if any(r.name == _METADATA for r in files):
         return "gradescope"
     # Judge by the notebooks when there are some: a stray README or the zip itself decides nothing.
@@ -293,159 +287,6 @@ def _unwrap(root: Path, rels: list[PurePosixPath]) -> tuple[Path, list[PurePosix
         root = root / top
         rels = [PurePosixPath(*r.parts[1:]) for r in rels]
     return root, rels
-
-
-# --------------------------------------------------------------------- safe extraction
-
-
-def safe_extract(archive: Path, dest: Path, *, max_total_bytes: int = MAX_TOTAL_BYTES,
-                 max_files: int = MAX_FILES) -> list[PurePosixPath]:
-    """Extract a zip into the new folder ``dest``, refusing anything that could escape it.
-
-    Refused (``UsageError``, and nothing is left in ``dest``): member names
-    that are absolute or climb out with ``..`` (also written with
-    backslashes), symbolic links, password-protected members, one name twice,
-    more than ``max_files`` files, or more than ``max_total_bytes`` bytes once
-    expanded (counted while writing, not trusted from the zip's headers).
-    ``__MACOSX/``, ``.ipynb_checkpoints/``, ``.DS_Store`` and ``._*`` files are
-    skipped. Each file keeps the modification time the zip records.
-
-    Returns:
-        The extracted files, relative to ``dest``, sorted.
-    """
-    archive, dest = Path(archive), Path(dest)
-    try:
-        zf = zipfile.ZipFile(archive)
-    except zipfile.BadZipFile as exc:
-        raise UsageError(f"{archive} is not a readable zip archive ({exc}); download it again") from None
-    except OSError as exc:
-        raise UsageError(f"cannot read {archive}: {exc.strerror or exc}") from None
-    with zf:
-        members = _plan(zf, archive, max_total_bytes, max_files)
-        if dest.exists():
-            raise UsageError(f"cannot extract {archive}: {dest} already exists")
-        dest.mkdir(parents=True)
-        (dest / _MARKER).write_text(f"extracted by rlgrade from {archive}\n")
-        try:
-            written = 0
-            for info, rel in members:
-                written = _extract_member(zf, info, dest, rel, written, max_total_bytes, archive)
-        except BaseException:
-            shutil.rmtree(dest, ignore_errors=True)
-            raise
-    return sorted(rel for _, rel in members)
-
-
-def _plan(zf: zipfile.ZipFile, archive: Path, max_total_bytes: int,
-          max_files: int) -> list[tuple[zipfile.ZipInfo, PurePosixPath]]:
-    members: list[tuple[zipfile.ZipInfo, PurePosixPath]] = []
-    seen: set[PurePosixPath] = set()
-    declared = 0
-    for info in zf.infolist():
-        name = info.filename
-        rel = _member_path(name, archive)
-        mode = info.external_attr >> 16
-        if stat.S_ISLNK(mode):
-            raise UsageError(f"{archive} contains a symbolic link ({name!r}); links could point outside the "
-                             "extraction folder, so this zip is refused. Re-create it without links.")
-        if info.is_dir() or rel is None or _skipped(rel):
-            continue
-        if info.flag_bits & 0x1:
-            raise UsageError(f"{archive}: {name!r} is password-protected; export the submissions again without "
-                             "a password")
-        if rel in seen:
-            raise UsageError(f"{archive} contains {rel} twice; it is damaged or was built to overwrite files")
-        seen.add(rel)
-        members.append((info, rel))
-        declared += info.file_size
-        if len(members) > max_files:
-            raise UsageError(f"{archive} holds more than {max_files:,} files; if that is really a class export, "
-                             "raise the limit (max_files)")
-        if declared > max_total_bytes:
-            raise UsageError(f"{archive} expands to more than {_mb(max_total_bytes)}, the limit (a zip bomb, or "
-                             "an export with huge files: raise max_total_bytes if you trust it)")
-    return members
-
-
-def _member_path(name: str, archive: Path) -> PurePosixPath | None:
-    if "\0" in name:
-        raise UsageError(f"{archive} has a member name containing a NUL byte; the zip is refused")
-    text = name.replace("\\", "/")
-    if text.startswith("/") or re.match(r"^[A-Za-z]:", text):
-        raise UsageError(f"{archive} contains an absolute path {name!r}; the zip is refused (it could write "
-                         "anywhere on this computer)")
-    parts = [p for p in text.split("/") if p not in ("", ".")]
-    if ".." in parts:
-        raise UsageError(f"{archive} contains the path {name!r}, which climbs out of the extraction folder "
-                         "with '..'; the zip is refused")
-    return PurePosixPath(*parts) if parts else None
-
-
-def _extract_member(zf: zipfile.ZipFile, info: zipfile.ZipInfo, dest: Path, rel: PurePosixPath, written: int,
-                    max_total_bytes: int, archive: Path) -> int:
-    target = dest.joinpath(*rel.parts)
-    try:
-        target.parent.mkdir(parents=True, exist_ok=True)
-        # O_EXCL | O_NOFOLLOW: never write through anything that was already there.
-        fd = os.open(target, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0), 0o600)
-    except OSError as exc:
-        raise UsageError(f"cannot extract {rel} from {archive}: {exc.strerror or exc}") from None
-    try:
-        with os.fdopen(fd, "wb") as out, zf.open(info) as src:
-            while chunk := src.read(_CHUNK):
-                written += len(chunk)
-                if written > max_total_bytes:
-                    raise UsageError(f"{archive} expands to more than {_mb(max_total_bytes)}, the limit "
-                                     "(a zip bomb, or raise max_total_bytes if you trust it)")
-                out.write(chunk)
-    except (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError, RuntimeError, ValueError) as exc:
-        raise UsageError(f"{archive}: {rel} cannot be extracted ({exc}); download the zip again") from None
-    except OSError as exc:
-        raise UsageError(f"cannot extract {rel} from {archive}: {exc.strerror or exc}") from None
-    try:
-        moment = dt.datetime(*info.date_time).timestamp()
-        os.utime(target, (moment, moment))
-    except (OverflowError, ValueError, OSError):
-        pass  # a bad date in the zip only costs the fallback ordering
-    return written
-
-
-def _extraction_dir(work_dir: Path, archive: Path, used: set[str]) -> Path:
-    base = sanitize_student_id(archive.stem)
-    name, number = base, 2
-    while True:
-        candidate = work_dir / name
-        if name.casefold() not in used:
-            if not candidate.exists() and not candidate.is_symlink():
-                break
-            # Only ever delete a folder this module made (it holds the marker file).
-            if candidate.is_dir() and not candidate.is_symlink() and (candidate / _MARKER).is_file():
-                shutil.rmtree(candidate)
-                break
-        name, number = f"{base}-{number}", number + 1
-    used.add(name.casefold())
-    return candidate
-
-
-def _scan(root: Path) -> list[PurePosixPath]:
-    rels = []
-    for dirpath, dirnames, filenames in os.walk(root, followlinks=False):
-        dirnames[:] = sorted(d for d in dirnames if d not in _SKIP_DIRS)
-        base = Path(dirpath)
-        for name in sorted(filenames):
-            full = base / name
-            if full.is_symlink() or not full.is_file():
-                continue
-            rel = PurePosixPath(*full.relative_to(root).parts)
-            if not _skipped(rel):
-                rels.append(rel)
-    return rels
-
-
-def _skipped(rel: PurePosixPath) -> bool:
-    if any(part in _SKIP_DIRS for part in rel.parts):
-        return True
-    return rel.name in _SKIP_FILES or rel.name == _MARKER or rel.name.startswith("._")
 
 
 # --------------------------------------------------------------------- layouts
@@ -505,7 +346,7 @@ def _gradescope(root: Path, rels: list[PurePosixPath], source: str) -> list[_Uni
         raise UsageError(f"{source}/{meta_rel} does not map submission folders to their submitters")
     folders: dict[str, list[Path]] = {}
     for rel in rels:
-        if rel == meta_rel or _skipped(rel):
+        if rel == meta_rel or skipped(rel):
             continue
         try:
             inner = rel.relative_to(base)
@@ -699,240 +540,3 @@ def _iso_time(value: Any) -> str | None:
     return moment.astimezone(dt.UTC).isoformat()
 
 
-def _mb(n: int) -> str:
-    return f"{n / 2**20:,.0f} MB"
-
-
-# --------------------------------------------------------------------- a small YAML subset
-
-
-def parse_yaml_subset(text: str) -> Any:
-    """Parse the YAML that Gradescope writes, without a YAML library.
-
-    Supported: block mappings and sequences by indentation, ``- key: value``
-    items, plain, single- and double-quoted scalars (also spanning lines),
-    ``|`` and ``>`` block scalars, comments, ``---``. Tags (``!ruby/object``)
-    and anchors are dropped and aliases read as ``None``; every scalar stays a
-    string (``[]`` and ``{}`` become empty containers). Nothing is ever
-    evaluated or constructed, so a hostile file can at worst be misread.
-
-    Raises:
-        ValueError: the text is not YAML of this shape.
-
-    >>> parse_yaml_subset("submission_1:\\n  :submitters:\\n  - :name: Ana\\n    :sid: '42'\\n")
-    {'submission_1': {':submitters': [{':name': 'Ana', ':sid': '42'}]}}
-    """
-    lines = []
-    for number, raw in enumerate(text.replace("\r\n", "\n").replace("\r", "\n").split("\n"), start=1):
-        if raw.strip() in ("---", "...") or raw.startswith("%"):
-            continue
-        stripped = raw.lstrip(" \t")
-        if not stripped or stripped.startswith("#"):
-            continue
-        if "\t" in raw[: len(raw) - len(stripped)]:
-            raise ValueError(f"line {number}: tabs cannot indent YAML")
-        lines.append(_Line(len(raw) - len(stripped), stripped.rstrip(), number))
-    if not lines:
-        return None
-    parser = _YamlParser(lines)
-    value = parser.block(lines[0].indent)
-    if parser.i < len(lines):
-        raise ValueError(f"line {lines[parser.i].number}: unexpected indentation")
-    return value
-
-
-@dataclass(frozen=True)
-class _Line:
-    indent: int
-    text: str
-    number: int
-
-
-class _YamlParser:
-    def __init__(self, lines: list[_Line]) -> None:
-        self.lines = lines
-        self.i = 0
-
-    def peek(self) -> _Line | None:
-        return self.lines[self.i] if self.i < len(self.lines) else None
-
-    def block(self, indent: int) -> Any:
-        line = self.peek()
-        if line is None:
-            return None
-        if _is_item(line.text):
-            return self.sequence(line.indent)
-        if _split_key(line.text) is not None:
-            return self.mapping(line.indent)
-        self.i += 1
-        return self.continued(_scalar_start(line.text), line.indent - 1, line)
-
-    def mapping(self, indent: int) -> dict[str, Any]:
-        out: dict[str, Any] = {}
-        while (line := self.peek()) is not None and line.indent == indent and not _is_item(line.text):
-            split = _split_key(line.text)
-            if split is None:
-                raise ValueError(f"line {line.number}: expected 'key: value'")
-            key, rest = split
-            self.i += 1
-            out[key] = self.value(rest, indent, line)
-        return out
-
-    def sequence(self, indent: int) -> list[Any]:
-        out: list[Any] = []
-        while (line := self.peek()) is not None and line.indent == indent and _is_item(line.text):
-            rest = line.text[1:].lstrip(" ")
-            self.i += 1
-            if not rest:
-                nxt = self.peek()
-                out.append(self.block(nxt.indent) if nxt is not None and nxt.indent > indent else None)
-            elif _is_item(rest) or (_split_key(_strip_props(rest)) is not None and not rest.startswith(("'", '"'))):
-                # "- key: value" (or "- - item"): a block whose lines up with what follows the dash.
-                inner = indent + (len(line.text) - len(rest))
-                self.lines[self.i - 1] = _Line(inner, rest, line.number)
-                self.i -= 1
-                out.append(self.sequence(inner) if _is_item(rest) else self.mapping(inner))
-            else:
-                out.append(self.value_inline(rest, indent, line))
-        return out
-
-    def value(self, rest: str, indent: int, line: _Line) -> Any:
-        rest = _strip_props(rest)
-        nxt = self.peek()
-        if not rest:
-            if nxt is not None and nxt.indent > indent:
-                return self.block(nxt.indent)
-            if nxt is not None and nxt.indent == indent and _is_item(nxt.text):
-                return self.sequence(indent)  # "key:\n- item" at the key's own indentation
-            return None
-        return self.value_inline(rest, indent, line)
-
-    def value_inline(self, rest: str, indent: int, line: _Line) -> Any:
-        rest = _strip_props(rest)
-        if rest[:1] in ("|", ">"):
-            return self.block_scalar(rest[0], indent)
-        return self.continued(_scalar_start(rest), indent, line)
-
-    def continued(self, start: tuple[str, str | None], indent: int, line: _Line) -> Any:
-        """A scalar that may go on over the following, deeper indented lines."""
-        text, open_quote = start
-        if open_quote is None and text[:1] in ("'", '"'):
-            while (nxt := self.peek()) is not None and nxt.indent > indent:
-                self.i += 1  # nothing may follow a closed quoted scalar: skip what does
-            return _unquote(text[: _closing_index(text, text[0]) + 1])
-        parts = [text]
-        while (nxt := self.peek()) is not None and nxt.indent > indent:
-            self.i += 1
-            if open_quote is None and text.startswith(("[", "{")):
-                continue  # the rest of a flow collection: not needed, skipped
-            parts.append(nxt.text)
-            if open_quote is not None and _closes(nxt.text, open_quote):
-                break
-        if open_quote is not None:
-            joined = " ".join(parts)
-            end = _closing_index(joined, open_quote)
-            if end < 0:
-                raise ValueError(f"line {line.number}: unterminated quoted string")
-            return _unquote(joined[: end + 1])
-        value = " ".join(p.strip() for p in parts)
-        if value in ("[]", "{}"):
-            return [] if value == "[]" else {}
-        if value.startswith("*"):
-            return None
-        return _strip_comment(value)
-
-    def block_scalar(self, style: str, indent: int) -> str:
-        parts = []
-        while (nxt := self.peek()) is not None and nxt.indent > indent:
-            self.i += 1
-            parts.append(nxt.text)
-        return ("\n" if style == "|" else " ").join(parts)
-
-
-def _is_item(text: str) -> bool:
-    return text == "-" or text.startswith("- ")
-
-
-def _split_key(text: str) -> tuple[str, str] | None:
-    if text.startswith(("'", '"')):
-        end = _closing_index(text, text[0])
-        if end < 0 or not text[end + 1:].startswith(":") or text[end + 2:end + 3] not in ("", " "):
-            return None
-        return _unquote(text[: end + 1]), text[end + 2:].strip()
-    # Skip a leading ':' (Ruby symbol keys such as ":sid: 42").
-    for index in range(1, len(text)):
-        if text[index] == ":" and (index + 1 == len(text) or text[index + 1] == " "):
-            key = text[:index].strip()
-            if key.startswith(("[", "{", "- ")):
-                return None
-            return key, text[index + 1:].strip()
-    return None
-
-
-def _strip_props(text: str) -> str:
-    """Drop leading tags (``!ruby/hash:Foo``) and anchors (``&id1``)."""
-    text = text.strip()
-    while text[:1] in ("!", "&"):
-        _, _, text = text.partition(" ")
-        text = text.strip()
-    return text
-
-
-def _scalar_start(text: str) -> tuple[str, str | None]:
-    text = _strip_props(text)
-    if text[:1] in ("'", '"') and _closing_index(text, text[0]) < 0:
-        return text, text[0]
-    return text, None
-
-
-def _closes(text: str, quote: str) -> bool:
-    return _closing_index(quote + " " + text, quote) >= 0
-
-
-def _closing_index(text: str, quote: str) -> int:
-    i = 1
-    while i < len(text):
-        ch = text[i]
-        if quote == '"' and ch == "\\":
-            i += 2
-            continue
-        if ch == quote:
-            if quote == "'" and text[i + 1:i + 2] == "'":
-                i += 2
-                continue
-            return i
-        i += 1
-    return -1
-
-
-def _unquote(text: str) -> str:
-    if text[0] == "'":
-        return text[1:-1].replace("''", "'")
-    body = text[1:-1]
-    escapes = {"n": "\n", "t": "\t", "r": "\r", '"': '"', "\\": "\\", "/": "/", "0": "\0", " ": " ", "e": "\x1b"}
-    out = []
-    i = 0
-    while i < len(body):
-        ch = body[i]
-        if ch == "\\" and i + 1 < len(body):
-            nxt = body[i + 1]
-            if nxt in ("x", "u", "U"):
-                width = {"x": 2, "u": 4, "U": 8}[nxt]
-                digits = body[i + 2:i + 2 + width]
-                try:
-                    out.append(chr(int(digits, 16)))
-                    i += 2 + width
-                    continue
-                except ValueError:
-                    pass
-            out.append(escapes.get(nxt, nxt))
-            i += 2
-            continue
-        out.append(ch)
-        i += 1
-    return "".join(out)
-
-
-def _strip_comment(value: str) -> str:
-    index = value.find(" #")
-    return value[:index].rstrip() if index >= 0 else value

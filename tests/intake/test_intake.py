@@ -12,7 +12,9 @@ import pytest
 from conftest import make_zip, nb_bytes, submit_zip
 
 from grader.core.errors import UsageError
-from grader.intake.downloads import collect, detect_format, parse_yaml_subset, safe_extract
+from grader.intake.archives import safe_extract
+from grader.intake.downloads import collect, detect_format
+from grader.intake.yaml_subset import parse_yaml_subset
 
 GRADESCOPE_METADATA = """\
 ---
