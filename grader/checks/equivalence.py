@@ -14,8 +14,9 @@ from typing import Any, Protocol
 import numpy as np
 
 from grader.boundary.proxy import StudentProxy
-from grader.checks.numeric import describe, expect_close, expect_equal
+from grader.checks.numeric import expect_close, expect_equal
 from grader.core.outcomes import CheckFailed
+from grader.core.values import describe
 
 
 class CheckContext(Protocol):

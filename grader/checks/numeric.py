@@ -21,6 +21,9 @@ from grader.core.outcomes import CheckFailed
 from grader.core.values import as_array, as_number, describe, is_real
 from grader.core.wire import Opaque
 
+__all__ = ["as_array", "as_number", "describe", "expect_close", "expect_equal", "expect_shape"]
+"""The conversions come from :mod:`grader.core.values` (both sides use them); course authors find them here."""
+
 
 def expect_shape(actual: Any, shape: tuple[int, ...], *, what: str) -> np.ndarray:
     """Check that ``actual`` is a numeric array of ``shape`` and return it as floats."""

@@ -69,7 +69,7 @@ def observation_shape(env: gym.Env) -> tuple[int, ...]:
     return () if isinstance(space, gym.spaces.Discrete) else tuple(space.shape or ())
 
 
-def validate_actions(actions: Any, space: gym.spaces.Space, n: int, *, who: str) -> np.ndarray:
+def validate_actions(actions: Any, space: gym.spaces.Space[Any], n: int, *, who: str) -> np.ndarray:
     """Turn what a student policy returned into ``n`` valid actions, or raise CheckFailed."""
     try:
         arr = np.asarray(actions)

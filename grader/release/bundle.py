@@ -61,6 +61,7 @@ import tempfile
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import nbformat
 
@@ -177,7 +178,7 @@ def _lines(text: str) -> list[str]:
     return [_norm(line) for line in text.replace("\r\n", "\n").replace("\r", "\n").split("\n")]
 
 
-def _cell_text(cell: dict) -> str:
+def _cell_text(cell: dict[str, Any]) -> str:
     source = cell.get("source", "")
     return "".join(source) if isinstance(source, list) else str(source)
 

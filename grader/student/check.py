@@ -12,7 +12,7 @@ from typing import Any
 from grader.boundary.local import LocalStudent
 from grader.checks.context import CheckContext
 from grader.core.errors import GraderError, UsageError
-from grader.core.results import SubmissionResult
+from grader.core.results import CheckResult, SubmissionResult
 from grader.core.seeding import SeedPlan
 from grader.course.config import Assignment, Course, find_course, load_assignment
 from grader.course.notebook import read_notebook
@@ -84,7 +84,7 @@ def check_notebook(path: Path, course: Course, *, assignment: str | None = None,
 class CheckReport:
     """The outcome of :func:`grader.check`: a table as HTML in Jupyter, as text elsewhere."""
 
-    def __init__(self, assignment: str, results: list) -> None:
+    def __init__(self, assignment: str, results: list[CheckResult]) -> None:
         self.assignment = assignment
         self.results = results
 

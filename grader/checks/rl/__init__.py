@@ -28,7 +28,7 @@ of :mod:`grader.checks`.
 
 from grader.checks.rl.attempts import Attempt, best_of_attempts, score_thresholds
 from grader.checks.rl.calls import StudentSide, student_error
-from grader.checks.rl.cem import MlpCEM, TabularCEM, WeightsCEM, linear_actions, lockstep_sessions
+from grader.checks.rl.cem import MlpCEM, TabularCEM, WeightsCEM, linear_actions
 from grader.checks.rl.curves import add_curve, learning_curve_png
 from grader.checks.rl.declare import PROTOCOLS, declared_check, protocol_from_table, train
 from grader.checks.rl.evaluation import (
@@ -43,6 +43,7 @@ from grader.checks.rl.pg import Reinforce
 from grader.checks.rl.td import TabularTD
 from grader.core.step_budget import StepBudget
 from grader.envs.fast import FastEnv, fast_env_pool
+from grader.envs.lockstep import lockstep_sessions
 from grader.envs.tabular import TabularModel
 
 __all__ = [

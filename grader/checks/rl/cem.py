@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from grader.checks.numeric import as_array, as_number, describe, expect_shape
+from grader.checks.numeric import expect_shape
 from grader.checks.rl.attempts import Attempt, score_thresholds
 from grader.checks.rl.calls import StudentSide
 from grader.checks.rl.curves import add_curve
@@ -34,6 +34,7 @@ from grader.checks.rl.replay import Diverged, SessionReplay, start_playing, with
 from grader.core.outcomes import CheckFailed, CheckTimeout
 from grader.core.seeding import derive_seed
 from grader.core.step_budget import StepBudget
+from grader.core.values import as_array, as_number, describe
 from grader.core.wire import Ref
 from grader.course.training import MlpCEMDeclaration, TabularCEMDeclaration, WeightsCEMDeclaration
 from grader.envs.fast import fast_env_pool, step_all

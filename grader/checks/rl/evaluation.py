@@ -19,8 +19,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from grader.checks.numeric import as_array
 from grader.core.outcomes import CheckFailed
+from grader.core.values import as_array
 from grader.envs.fast import CartPoleBatch, fast_env_pool, step_all
 from grader.envs.make import env_pool, episode_seeds, validate_actions
 
