@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import os
 import shutil
 import stat
@@ -162,6 +164,39 @@ def reconfigured(assignment, top: str = "", **tables: dict[str, object]):
         return load_assignment(assignment.public_dir, assignment.private_dir)
     finally:
         path.write_text(original, encoding="utf-8")
+
+
+# --------------------------------------------------------------------- tests that load the whole machine
+
+
+@contextlib.contextmanager
+def _machine_lock(factory: pytest.TempPathFactory, kind: int) -> Iterator[None]:
+    # The parent of a worker's base temp is shared by every xdist worker of this run (a lone run has its own).
+    path = factory.getbasetemp().parent / "machine-load.lock"
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o600)
+    try:
+        fcntl.flock(fd, kind)
+        yield
+    finally:
+        os.close(fd)
+
+
+@pytest.fixture
+def loads_the_machine(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
+    """For a test that runs CPU burners across the whole machine: it waits until no test that needs a quiet
+    machine is running, and none starts while it runs."""
+    with _machine_lock(tmp_path_factory, fcntl.LOCK_EX):
+        yield
+
+
+@pytest.fixture
+def needs_a_quiet_machine(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
+    """For a test whose grades would move under machine-wide burners. Full-budget trainings run past their
+    wall-clock safety caps when 6 burners share 2 cores with them: that grades depend on load is issue 24's
+    subject. Until it is fixed, such a test and :func:`loads_the_machine`'s never overlap; tests of this kind
+    may run beside each other."""
+    with _machine_lock(tmp_path_factory, fcntl.LOCK_SH):
+        yield
 
 
 # --------------------------------------------------------------------- submissions as downloads

@@ -35,7 +35,7 @@ def test_every_declared_check_has_a_function(name: str) -> None:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", NAMES)
-def test_assignment_validates_at_full_budget(name: str) -> None:
+def test_assignment_validates_at_full_budget(name: str, needs_a_quiet_machine: None) -> None:
     """`rlgrade validate NAME`: solution full marks, template 0 without grader errors, identical regrades."""
     report = validate_assignment(COURSE.load(name))
     assert report.ok, [(i.name, i.details) for i in report.items if not i.ok]

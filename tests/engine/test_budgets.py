@@ -367,7 +367,7 @@ def _stepwise(assignment: Assignment) -> Assignment:
 
 
 @pytest.mark.slow
-def test_a2_grades_the_same_on_a_machine_oversubscribed_three_times() -> None:
+def test_a2_grades_the_same_on_a_machine_oversubscribed_three_times(loads_the_machine: None) -> None:
     """The a2 full-marks example's Q-learning agent and expected SARSA checks, quiet and loaded.
 
     That is the agent's unit checks and the CliffWalking training check (the shortest of a2's
