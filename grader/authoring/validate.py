@@ -157,13 +157,16 @@ def validate_assignment(assignment: Assignment, *, require_isolation: bool = Tru
 
 
 def _first_difference(a: SubmissionResult, b: SubmissionResult) -> str:
+    """What differs between two gradings of one file: the checks whose outcome moved (status, score and the
+    start of each output), else the first field that differs."""
     ja, jb = a.comparable(), b.comparable()
+    moved = [f"check {ta['name']}: {ta['status']} {ta['score']:g} vs {tb['status']} {tb['score']:g}"
+             + (f" ({ta['output'][:120]!r} vs {tb['output'][:120]!r})" if ta["status"] != tb["status"] else "")
+             for ta, tb in zip(ja["tests"], jb["tests"], strict=False) if ta != tb]
+    if moved:
+        return "; ".join(moved)
     for key in ja:
         if ja[key] != jb.get(key):
-            if key == "tests":
-                for ta, tb in zip(ja["tests"], jb["tests"], strict=False):
-                    if ta != tb:
-                        return f"check {ta['name']} differs: {ta['score']} vs {tb['score']}"
             return f"{key} differs"
     return "results differ"
 
@@ -177,7 +180,6 @@ def seed_sweep(assignment: Assignment, n_seeds: int, *, console: _Console | None
     pass rate and the spread of the numbers the check recorded (mean returns,
     thresholds), which is what a calibration needs.
     """
-
 
     if assignment.solution_notebook is None:
         return [ValidationItem("seed sweep", False, "no solution notebook")]

@@ -126,7 +126,6 @@ def namespace_of_notebook(path: Any, *, skip_tags: tuple[str, ...] = ("skip-grad
     Only for trusted notebooks: the reference solution, in calibration scripts and tests.
     """
 
-
     nb, _ = read_notebook(Path(path))
     ns: dict[str, Any] = {"__name__": "__notebook__"}
     for cell in code_cells(nb):

@@ -147,7 +147,6 @@ def check_in_notebook(question: str | None = None, notebook: str | None = None, 
     available.
     """
 
-
     if notebook is not None:
         result = check_notebook(Path(notebook), course or _course_default(), assignment=assignment,
                                 question=question)
@@ -185,7 +184,6 @@ def _kernel_parameters(spec: Any, user_ns: dict[str, Any]) -> Any:
     ipykernel in ``__session__``, VS Code in ``__vsc_ipynb_file__``); otherwise the notebooks of the
     working folder that belong to the assignment are read, and used if they all hold the same parameters.
     """
-
 
     if spec.parameters is None:
         return Parameters({})
