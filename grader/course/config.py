@@ -21,6 +21,7 @@ from typing import Any
 from grader.core.errors import ConfigError, UsageError
 from grader.core.seeding import RESERVED_NAMES
 from grader.course.late import LatePolicy
+from grader.course.toml_values import is_finite_number
 from grader.course.training import declaration_from_table
 
 COURSE_ENV_VAR = "RLGRADE_COURSE"
@@ -494,7 +495,7 @@ def _no_unknown(table: dict[str, Any], known: tuple[str, ...], where: str) -> No
 
 
 def _finite(value: float, what: str, where: str) -> float:
-    if not math.isfinite(value):
+    if not is_finite_number(value):
         raise ConfigError(f"{where}: {what} must be a finite number, got {value!r}")
     return value
 
@@ -651,8 +652,7 @@ def load_assignment(public_dir: Path, private_dir: Path) -> Assignment:
         if visibility not in VISIBILITIES:
             raise ConfigError(f"{cw}: visibility must be one of {VISIBILITIES}, got {visibility!r}")
         timeout = c.get("timeout_s")
-        if timeout is not None and (isinstance(timeout, bool) or not isinstance(timeout, (int, float))
-                                    or not timeout > 0 or not math.isfinite(timeout)):
+        if timeout is not None and (not is_finite_number(timeout) or not timeout > 0):
             raise ConfigError(f"{cw}: timeout_s must be a positive number, got {timeout!r}")
         training = None
         if "training" in c:
@@ -754,8 +754,7 @@ def _exports(raw: dict[str, Any], where: str) -> ExportSettings:
     if cid is not None and (isinstance(cid, bool) or not isinstance(cid, int | str)):
         raise ConfigError(f"{cw} assignment_id must be a number or a string, got {cid!r}")
     points = canvas.get("points_possible")
-    if points is not None and (isinstance(points, bool) or not isinstance(points, int | float)
-                               or not math.isfinite(points) or points <= 0):
+    if points is not None and (not is_finite_number(points) or points <= 0):
         raise ConfigError(f"{cw} points_possible must be a positive number, got {points!r}")
     return ExportSettings(gradescope_hidden_visibility=visibility, canvas_assignment_id=cid,
                           canvas_points_possible=float(points) if points is not None else None)

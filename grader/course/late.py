@@ -7,12 +7,12 @@ from __future__ import annotations
 
 import datetime as dt
 import difflib
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 from grader.core.errors import ConfigError
+from grader.course.toml_values import is_finite_number
 
 __all__ = ["LATE_KEYS", "LatePolicy"]
 
@@ -91,6 +91,6 @@ def _config_time(value: Any, what: str) -> dt.datetime:
 
 
 def _number(value: Any, what: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+    if not is_finite_number(value):
         raise ConfigError(f"{what} must be a number, got {value!r}")
     return float(value)

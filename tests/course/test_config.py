@@ -408,3 +408,23 @@ def test_nothing_reads_the_toml_after_loading():
     from grader.course.config import Assignment
 
     assert "raw" not in {f.name for f in fields(Assignment)}
+
+
+@pytest.mark.parametrize("tables", [
+    {"canvas": {"points_possible": 10**400}},
+    {"late": {"deadline": "2025-03-07T23:59:00+00:00", "penalty_per_day": 10**400}},
+])
+def test_an_integer_too_large_for_a_float_is_a_clear_refusal(demo, tables):
+    """TOML allows integers of any size; math.isfinite raised OverflowError on them (a traceback, not a message)."""
+    from conftest import reconfigured
+
+    with pytest.raises(ConfigError, match="must be a"):
+        reconfigured(demo, **tables)
+
+
+def test_a_check_timeout_too_large_for_a_float_is_a_clear_refusal(demo):
+    path = demo.public_dir / "assignment.toml"
+    path.write_text(path.read_text().replace('function = "check_answer"',
+                                             f'function = "check_answer"\ntimeout_s = {10**400}', 1))
+    with pytest.raises(ConfigError, match="timeout_s must be a positive number"):
+        load_assignment(demo.public_dir, demo.private_dir)
