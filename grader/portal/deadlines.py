@@ -12,7 +12,7 @@ import datetime as dt
 from dataclasses import dataclass
 
 from grader.course.config import Assignment
-from grader.records.scoring import LatePolicy, late_policy
+from grader.course.late import LatePolicy
 
 __all__ = ["Schedule", "schedule"]
 
@@ -61,7 +61,7 @@ class Schedule:
 
 def schedule(assignment: Assignment) -> Schedule:
     """The assignment's schedule (its ``[late]`` table was validated when it loaded: a bad one does not load)."""
-    policy = late_policy(assignment)
+    policy = assignment.late
     if policy is None:
         return Schedule(None, None)
     grace = dt.timedelta(minutes=policy.grace_minutes)

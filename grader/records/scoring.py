@@ -49,10 +49,9 @@ from dataclasses import dataclass
 
 from grader.core.errors import UsageError
 from grader.core.results import SubmissionResult
-from grader.course.config import Assignment
 from grader.course.late import LatePolicy
 
-__all__ = ["LateOutcome", "LatePolicy", "apply_late_policy", "format_duration", "late_policy", "with_late_note"]
+__all__ = ["LateOutcome", "LatePolicy", "apply_late_policy", "format_duration", "with_late_note"]
 
 _DAY_S = 86_400.0
 _MINUS = "\u2212"
@@ -74,11 +73,6 @@ class LateOutcome:
     """Started days late that the penalty counts."""
     zeroed: bool = False
     """True when ``max_days`` or ``cutoff`` set the score to 0."""
-
-
-def late_policy(assignment: Assignment) -> LatePolicy | None:
-    """The assignment's late policy (validated when ``assignment.toml`` was loaded), or ``None`` without ``[late]``."""
-    return assignment.late
 
 
 def apply_late_policy(result: SubmissionResult, submitted_at: str | None, policy: LatePolicy | None, *,

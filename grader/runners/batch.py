@@ -31,7 +31,6 @@ from grader.outputs.feedback import write_feedback
 from grader.outputs.report import write_class_report
 from grader.outputs.similarity import collect_solution_code
 from grader.records.gradebook import Gradebook
-from grader.records.scoring import late_policy
 from grader.runners import pool as worker_pool
 from grader.runners.distributed import require_dask, run_on_dask
 from grader.runners.finish import finish
@@ -91,7 +90,7 @@ class BatchGrader:
               on_event: Callable[..., None] | None) -> _OpenBatch:
         """Open the gradebook and sort out what is already graded."""
 
-        job = _OpenBatch(self, submissions, time.monotonic(), late_policy(self.assignment))
+        job = _OpenBatch(self, submissions, time.monotonic())
         self.out_dir.mkdir(parents=True, exist_ok=True)
         job.forbidden = self.forbidden + tuple(sorted({s.path.resolve().parent for s in submissions}))
         job.book = stack.enter_context(Gradebook(self.db_path, timeout_s=self.db_timeout_s / 3, retries=2))
@@ -111,7 +110,7 @@ class BatchGrader:
         """Store one graded submission and count it."""
         if job.copies is not None:
             result = job.copies.annotate(result)
-        result = self._store(job.book, sub, result, job.policy)
+        result = self._store(job.book, sub, result)
         summary = job.summary
         if result.status == "failed":
             summary.failed += 1
@@ -132,7 +131,7 @@ class BatchGrader:
         code = collect_solution_code(current, template)
         return write_class_report(book, self.assignment, self.out_dir, code)
 
-    def _store(self, book: Gradebook, sub: Submission, result: SubmissionResult, policy: Any) -> SubmissionResult:
+    def _store(self, book: Gradebook, sub: Submission, result: SubmissionResult) -> SubmissionResult:
         """Write one result (JSON, feedback page) and then record it (:func:`grader.runners.finish.finish`)."""
         old = bool(sub.meta.get("superseded"))
         name = f"{sub.student}.attempt-{sub.meta.get('attempt')}" if old else sub.student
@@ -145,8 +144,8 @@ class BatchGrader:
 
         # What the intake noticed (a zip's student id the LMS contradicts, no notebook at all) goes on the result.
         intake_notes = [*([sub.meta["note"]] if sub.meta.get("note") else []), *sub.meta.get("notes", [])]
-        return finish(result, book, policy=policy, submitted_at=sub.submitted_at, show=show, notes=intake_notes,
-                      lms_late=bool(sub.meta.get("late"))).result
+        return finish(result, book, policy=self.assignment.late, submitted_at=sub.submitted_at, show=show,
+                      notes=intake_notes, lms_late=bool(sub.meta.get("late"))).result
 
 
 @dataclass
@@ -156,7 +155,6 @@ class _OpenBatch:
     batch: BatchGrader
     submissions: list[Submission]
     started: float
-    policy: Any
     forbidden: tuple[Path, ...] = ()
     book: Any = None
     todo: list[Submission] = field(default_factory=list)

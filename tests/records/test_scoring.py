@@ -10,7 +10,7 @@ from conftest import reconfigured
 
 from grader.core.errors import ConfigError, UsageError
 from grader.core.results import CheckResult, SubmissionResult
-from grader.records.scoring import LatePolicy, apply_late_policy, format_duration, late_policy, with_late_note
+from grader.records.scoring import LatePolicy, apply_late_policy, format_duration, with_late_note
 
 DEADLINE = "2025-03-07T23:59:00+00:00"
 
@@ -70,8 +70,8 @@ def test_from_toml_rejects_bad_tables_with_clear_messages(table, message):
 
 def test_late_policy_of_an_assignment(demo):
     """The [late] table is validated when assignment.toml loads, so the CLI, the batch and the portal agree."""
-    assert late_policy(demo) is None
-    p = late_policy(reconfigured(demo, late={"deadline": DEADLINE, "penalty_per_day": 0.2}))
+    assert demo.late is None
+    p = reconfigured(demo, late={"deadline": DEADLINE, "penalty_per_day": 0.2}).late
     assert p is not None and p.penalty_per_day == 0.2
     with pytest.raises(ConfigError, match=r"demo/assignment.toml: \[late\]"):
         reconfigured(demo, late={"penalty_per_day": 0.2})
