@@ -19,24 +19,19 @@ The metadata the grader reads:
 
 Every cell gets a stable id (random ones would change the committed file at every build): the one it is
 given, or else the next number of :func:`notebook`'s ``id_prefix`` (until then such a cell has no id).
-
-nbformat is imported when a cell is made, not when this module is (``rlgrade --help`` imports the
-scaffolds but makes no notebook).
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:
-    import nbformat
+import nbformat
+from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
 
-__all__ = ["SKIP_GRADING_TAG", "code", "markdown", "notebook", "write_notebook"]
+from grader.course.notebook import SKIP_TAG
 
-SKIP_GRADING_TAG = "skip-grading"
-"""Tag of the cells the grader does not run (a student's own training runs and plots)."""
+__all__ = ["code", "markdown", "notebook", "write_notebook"]
 
 KERNELSPEC = {"name": "python3", "display_name": "Python 3", "language": "python"}
 """The kernel every notebook is written for."""
@@ -78,7 +73,6 @@ def markdown(text: str, *, id: str | None = None, tags: Iterable[str] = (), manu
             ``metadata.rlgrade.parameterised_source``, to be rendered for each student.
         strip: Drop the line breaks that start and end ``text`` (a triple-quoted string has them).
     """
-    from nbformat.v4 import new_markdown_cell  # noqa: PLC0415 - `rlgrade --help` stays free of nbformat
 
     source = text.strip("\n") if strip else text
     metadata = _metadata(source, tags, manual=manual, parameterised=parameterised)
@@ -99,10 +93,9 @@ def code(text: str, *, id: str | None = None, tags: Iterable[str] = (), locked: 
             ``metadata.rlgrade.parameterised_source``, to be rendered for each student.
         strip: Drop the line breaks that start and end ``text`` (a triple-quoted string has them).
     """
-    from nbformat.v4 import new_code_cell  # noqa: PLC0415 - as above
 
     source = text.strip("\n") if strip else text
-    metadata = _metadata(source, [*tags, *([SKIP_GRADING_TAG] if skip else [])], locked=locked,
+    metadata = _metadata(source, [*tags, *([SKIP_TAG] if skip else [])], locked=locked,
                          parameterised=parameterised)
     return _with_id(new_code_cell(source, metadata=metadata, **({} if id is None else {"id": id})), id)
 
@@ -126,8 +119,6 @@ def notebook(cells: Sequence[nbformat.NotebookNode], assignment: str, *, id_pref
         ValueError: If two cells have the same id.
         nbformat.ValidationError: If the notebook is not valid nbformat 4.
     """
-    import nbformat  # noqa: PLC0415 - as above
-    from nbformat.v4 import new_notebook  # noqa: PLC0415 - as above
 
     metadata: dict[str, object] = {"kernelspec": dict(KERNELSPEC)}
     if language_info:
@@ -147,7 +138,6 @@ def notebook(cells: Sequence[nbformat.NotebookNode], assignment: str, *, id_pref
 
 def write_notebook(nb: nbformat.NotebookNode, path: Path | str) -> Path:
     """Write ``nb`` to ``path`` (UTF-8, ``\\n`` line ends) and return the path."""
-    import nbformat  # noqa: PLC0415 - as above
 
     path = Path(path)
     with path.open("w", encoding="utf-8", newline="\n") as out:

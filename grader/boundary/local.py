@@ -20,7 +20,7 @@ from typing import Any
 from grader.boundary.proxy import CodeRun, RemoteObject, StudentProxy
 from grader.core import targets, wire
 from grader.core.outcomes import MissingName, StudentCodeError, UnanswerableCall
-from grader.course.notebook import code_cells, read_notebook
+from grader.course.notebook import SKIP_TAG, code_cells, read_notebook
 
 
 def _roundtrip(value: Any) -> Any:
@@ -120,7 +120,7 @@ class LocalStudent(StudentProxy):
             torch.manual_seed(seed)
 
 
-def namespace_of_notebook(path: Any, *, skip_tags: tuple[str, ...] = ("skip-grading",)) -> dict[str, Any]:
+def namespace_of_notebook(path: Any, *, skip_tags: tuple[str, ...] = (SKIP_TAG,)) -> dict[str, Any]:
     """Execute a notebook's code cells (outside any sandbox) and return its namespace.
 
     Only for trusted notebooks: the reference solution, in calibration scripts and tests.

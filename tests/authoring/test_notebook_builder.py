@@ -8,7 +8,8 @@ from pathlib import Path
 import nbformat
 import pytest
 
-from grader.authoring.notebook_builder import SKIP_GRADING_TAG, code, markdown, notebook, write_notebook
+from grader.authoring.notebook_builder import code, markdown, notebook, write_notebook
+from grader.course.notebook import SKIP_TAG
 from grader.engine.lock_cells import is_locked
 
 
@@ -29,9 +30,9 @@ def test_locked_and_skipped_code_cells() -> None:
     assert locked.metadata == {"rlgrade": {"locked": True}}
     assert is_locked(locked)
     skipped = code("train()", id="try", skip=True)
-    assert skipped.metadata == {"tags": [SKIP_GRADING_TAG]}
+    assert skipped.metadata == {"tags": [SKIP_TAG]}
     both = code("x = 1", id="x", tags=("instructor",), locked=True, skip=True)
-    assert both.metadata == {"rlgrade": {"locked": True}, "tags": ["instructor", SKIP_GRADING_TAG]}
+    assert both.metadata == {"rlgrade": {"locked": True}, "tags": ["instructor", SKIP_TAG]}
 
 
 def test_manual_and_parameterised_cells() -> None:
