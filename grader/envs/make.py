@@ -64,11 +64,6 @@ def episode_seeds(seed: int, n: int, stream: str = "episode") -> list[int]:
     return [derive_seed(seed, stream, i) for i in range(n)]
 
 
-def observation_shape(env: gym.Env) -> tuple[int, ...]:
-    space = env.observation_space
-    return () if isinstance(space, gym.spaces.Discrete) else tuple(space.shape or ())
-
-
 def validate_actions(actions: Any, space: gym.spaces.Space[Any], n: int, *, who: str) -> np.ndarray:
     """Turn what a student policy returned into ``n`` valid actions, or raise CheckFailed."""
     try:

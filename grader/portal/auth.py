@@ -137,10 +137,6 @@ def staff_only(view: _F) -> _F:
     return wrapper  # type: ignore[return-value]
 
 
-def _wants_json(req: Request) -> bool:
-    return req.path.endswith(".json") or req.accept_mimetypes.best == "application/json"
-
-
 def wants_json(req: Request) -> bool:
     """The client asked for JSON (an ``.json`` path or an ``Accept`` header), not a page."""
     return req.path.endswith(".json") or req.accept_mimetypes.best == "application/json"

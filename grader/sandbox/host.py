@@ -9,7 +9,6 @@ process it started.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import shutil
@@ -578,7 +577,3 @@ def _parent_pid(pid: int) -> int | None:
         return None
     return None
 
-
-def isolation_summary(host: SandboxHost) -> dict[str, Any]:
-    """What the result records about the sandbox that graded it."""
-    return dataclasses.asdict(host.isolation) | host.isolation.describe()
