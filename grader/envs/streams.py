@@ -14,7 +14,7 @@ Nothing here is secret: the student side imports it.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 
@@ -84,8 +84,7 @@ class EpisodeStreams:
         done = Transitions()
         for i, a in zip(streams, actions, strict=True):
             s2, reward, terminated, truncated, _ = self.envs[i].step(int(a))
-            # cast: callers step active streams only (see active()), whose observation is set.
-            done.states.append(int(cast(int, self.obs[i])))
+            done.states.append(int(self.obs[i]))  # type: ignore[arg-type]  # active streams only: set (no cast per step)
             done.actions.append(int(a))
             done.rewards.append(float(reward))
             done.next_states.append(int(s2))
