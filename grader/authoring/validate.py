@@ -197,7 +197,8 @@ def seed_sweep(assignment: Assignment, n_seeds: int, *, console: _Console | None
             ctx = CheckContext(spec=spec, student=LocalStudent(namespace), seed=plan.check(spec.name),
                                assignment=assignment.name, deadline=time.monotonic() + budget,
                                reference_module=checks.reference if spec.hidden else None,
-                               data_dir=assignment.public_dir, variant=variant)
+                               data_dir=assignment.public_dir, variant=variant,
+                               evaluation_secret=assignment.evaluation_secret)
             started = time.monotonic()
             result = run_check(spec, checks.functions[spec.name], ctx)
             results.append((result, time.monotonic() - started))

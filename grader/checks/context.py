@@ -30,6 +30,7 @@ from grader.checks.equivalence import expect_equivalent
 from grader.core.budgets import Budget
 from grader.core.outcomes import CheckTimeout
 from grader.core.results import Artifact
+from grader.core.seeding import derive_seed, private_seed
 from grader.course.config import CheckSpec
 from grader.course.parameters import Parameters
 
@@ -61,6 +62,9 @@ class CheckContext:
     budget: Budget | None = None
     """The check's budget when it is graded: CPU time of the sandbox and of the grading thread, with a
     wall-clock safety cap, inside the submission's budget (:mod:`grader.core.budgets`). ``None``: ``deadline``."""
+    evaluation_secret: str | None = None
+    """The course's private evaluation secret (:attr:`grader.course.config.Assignment.evaluation_secret`):
+    never sent to the student side."""
     rng: np.random.Generator = field(init=False)
 
     def __post_init__(self) -> None:
@@ -77,6 +81,16 @@ class CheckContext:
             raise RuntimeError(
                 f"check {self.spec.name} uses the reference implementation, which only hidden checks may do")
         return self.reference_module
+
+    def private_seed(self, attempt_seed: int, *names: object) -> int:
+        """A seed the student side cannot compute (evaluation episodes): from the course's secret and the attempt.
+
+        Without a secret (a student's own copy of the assignment) it derives from the attempt seed, as any
+        seed of the student's own run may.
+        """
+        if self.evaluation_secret:
+            return private_seed(self.evaluation_secret, self.assignment, self.spec.name, attempt_seed, *names)
+        return derive_seed(attempt_seed, *names)
 
     def remaining(self) -> float:
         """Seconds left in this check's budget (CPU seconds, or less if its wall-clock safety cap is nearer)."""

@@ -31,6 +31,19 @@ def derive_seed(base: int, *names: object) -> int:
     return int.from_bytes(digest[:8], "little") % (2**SEED_BITS)
 
 
+def private_seed(secret: str, *names: object) -> int:
+    """A seed in ``[0, 2**31)`` that only whoever holds ``secret`` can compute (evaluation episodes).
+
+    >>> private_seed("s3cret", 12345, "evaluation") == private_seed("s3cret", 12345, "evaluation")
+    True
+    >>> private_seed("s3cret", 12345, "evaluation") != private_seed("other", 12345, "evaluation")
+    True
+    """
+    text = "\x1f".join(["private", secret, *(str(n) for n in names)])
+    digest = hashlib.sha256(text.encode("utf-8")).digest()
+    return int.from_bytes(digest[:8], "little") % (2**SEED_BITS)
+
+
 def parameters_seed(base: int, assignment: str, student: str) -> int:
     """Seed from which one student's per-student parameters are drawn (``grader.course.parameters``).
 

@@ -265,6 +265,11 @@ class Assignment:
     exports: ExportSettings = field(default_factory=ExportSettings)
     hidden_checks_name: str = "hidden_checks.py"
     """The hidden checks module's file name as declared (kept to say what is missing)."""
+    evaluation_secret: str | None = None
+    """The course's private secret that training checks' evaluation episodes are seeded from
+    (:func:`grader.core.seeding.private_seed`): the private folder's ``evaluation_secret`` file, or the
+    grading machine's ``RLGRADE_EVALUATION_SECRET``. ``None`` where neither exists (a student's copy of
+    the assignment): evaluation episodes then derive from the public attempt seed."""
 
     @property
     def template_notebook(self) -> Path:
@@ -722,7 +727,27 @@ def load_assignment(public_dir: Path, private_dir: Path) -> Assignment:
         data_files=data_files, preload=preload, parameters=parameters, manual=manual, late=late,
         similarity=_similarity(raw, where), exports=_exports(raw, where),
         hidden_checks_name=files.get("hidden_checks", "hidden_checks.py"),
+        evaluation_secret=evaluation_secret(private_dir),
     )
+
+
+EVALUATION_SECRET_FILE = "evaluation_secret"  # noqa: S105  (a file name, not the secret)
+"""The private folder's file holding the course's evaluation secret (one line, any text)."""
+
+
+def evaluation_secret(private_dir: Path) -> str | None:
+    """The secret evaluation seeds derive from: ``RLGRADE_EVALUATION_SECRET``, else the private folder's file."""
+    from_env = os.environ.get("RLGRADE_EVALUATION_SECRET", "").strip()
+    if from_env:
+        return from_env
+    path = private_dir / EVALUATION_SECRET_FILE
+    try:
+        text = path.read_text(encoding="utf-8").strip()
+    except FileNotFoundError:
+        return None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: the evaluation secret cannot be read ({exc})") from None
+    return text or None
 
 
 def _similarity(raw: dict[str, Any], where: str) -> SimilaritySettings:

@@ -5,6 +5,8 @@ A performance check with a ``[checks.training]`` table names a protocol and its 
     [checks.training]
     protocol = "tabular_td"
     agent = "QLearningAgent"
+    update_rule = "q_learning"
+    agent_kwargs = { alpha = 0.1, epsilon = 0.5, discount = 0.99 }
     env = "FrozenLake-v1"
     n_episodes = 5000
     max_env_steps = 600000
@@ -24,7 +26,14 @@ from typing import Any
 
 from grader.core.errors import ConfigError
 
-__all__ = ["DECLARATIONS", "declaration_from_table", "play_ahead_field"]
+__all__ = ["DECLARATIONS", "UPDATE_RULES", "declaration_from_table", "play_ahead_field"]
+
+UPDATE_RULES = ("q_learning", "sarsa", "expected_sarsa")
+"""The tabular TD update rules a ``tabular_td`` protocol may declare (``update_rule``)."""
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
 def play_ahead_field() -> Any:
@@ -49,6 +58,10 @@ class TabularTDDeclaration:
     """Environment steps the training may use; more is a timeout (a correct agent needs far fewer)."""
     agent_kwargs: dict[str, Any] = field(default_factory=dict)
     """Constructor keyword arguments (``alpha``, ``epsilon``, ``discount``)."""
+    update_rule: str = ""
+    """The rule every ``update`` must follow: ``q_learning``, ``sarsa`` or ``expected_sarsa`` (:data:`UPDATE_RULES`).
+    The grader builds the evaluated table from the ``Q(s, a)`` the agent reports after each update and checks
+    each against this rule, with ``alpha`` and ``discount`` from ``agent_kwargs`` (:mod:`grader.checks.rl.audit`)."""
     legal_actions_kwarg: str | None = None
     """The constructor argument that receives ``state -> list of actions`` (``get_legal_actions``), if any."""
     env_kwargs: dict[str, Any] = field(default_factory=dict)
@@ -76,6 +89,22 @@ class TabularTDDeclaration:
 
     def required(self) -> tuple[str, ...]:
         return (self.agent,)
+
+    def __post_init__(self) -> None:
+        problem = self.problem()
+        if problem:
+            raise TypeError(problem)  # declaration_from_table says where
+
+    def problem(self) -> str | None:
+        """Why this declaration cannot be audited (``None`` when it can)."""
+        if self.update_rule not in UPDATE_RULES:
+            return (f"protocol 'tabular_td' needs update_rule = one of {', '.join(map(repr, UPDATE_RULES))} (the rule "
+                    f"the grader audits every update against), got {self.update_rule!r}")
+        missing = [k for k in ("alpha", "discount") if not _is_number(self.agent_kwargs.get(k))]
+        if missing:
+            return (f"protocol 'tabular_td' audits the {self.update_rule} rule with agent_kwargs alpha and discount; "
+                    f"agent_kwargs has no number for {', '.join(missing)}")
+        return None
 
     def label(self) -> str:
         args = ", ".join(f"{k}={v!r}" for k, v in self.agent_kwargs.items())
@@ -259,6 +288,7 @@ def declaration_from_table(table: dict[str, Any], where: str) -> Any:
     if not values.get("thresholds"):
         raise ConfigError(f"{where}: thresholds must list at least one number")
     try:
-        return cls(**values)
+        declaration = cls(**values)
     except TypeError as exc:
         raise ConfigError(f"{where}: {exc}") from None
+    return declaration

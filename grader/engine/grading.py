@@ -436,7 +436,8 @@ class AssignmentGrader:
         proxy.budget = budget
         ctx = CheckContext(spec=spec, student=proxy, seed=seed, assignment=self.assignment.name,
                            budget=budget, reference_module=self.checks.reference if spec.hidden else None,
-                           data_dir=self.assignment.public_dir, variant=run.variant)
+                           data_dir=self.assignment.public_dir, variant=run.variant,
+                           evaluation_secret=self.assignment.evaluation_secret)
         result = run_check(spec, self.checks.functions[spec.name], ctx)
         if result.status == "error" and not (run.box and run.box.alive):
             run.death_notes.append(result.output)

@@ -187,8 +187,12 @@ def _td_agent(cls: Any, label: str, kwargs: dict[str, Any], legal_kwarg: str | N
 
 
 def td_start(cls: Any, label: str, kwargs: dict[str, Any], legal_kwarg: str | None, n_actions: int,
-             epsilon_attr: str) -> dict[str, Any]:
-    """Make the student's agent; say how its ``update`` wants its arguments."""
+             epsilon_attr: str, table_method: str) -> dict[str, Any]:
+    """Make the student's agent; say how its ``update`` wants its arguments.
+
+    After every ``update(s, a, ...)`` the loop reads the new ``Q(s, a)`` with ``table_method``: the value the
+    grader's table takes (and audits) for that step.
+    """
 
     def start() -> dict[str, Any]:
         agent = _td_agent(cls, label, kwargs, legal_kwarg, n_actions)
@@ -199,8 +203,12 @@ def td_start(cls: Any, label: str, kwargs: dict[str, Any], legal_kwarg: str | No
         done_kw = next((p for p in params if p in ("terminated", "done", "is_terminal", "terminal")), None)
         sarsa = "next_action" in params
         _RUN.clear()
-        _RUN.update(agent=agent, done_kw=done_kw, sarsa=sarsa, epsilon_attr=epsilon_attr)
-        return {"update_parameters": params, "terminated_keyword": done_kw, "sarsa": sarsa}
+        read_q = getattr(agent, table_method)
+        _RUN.update(agent=agent, done_kw=done_kw, sarsa=sarsa, epsilon_attr=epsilon_attr, read_q=read_q,
+                    table_method=table_method)
+        # The value every entry starts at (0, or an optimistic constant): the grader's table starts there too.
+        initial = _qvalue(_student(table_method, read_q, 0, 0))
+        return {"update_parameters": params, "terminated_keyword": done_kw, "sarsa": sarsa, "initial": initial}
 
     return _answer(start)
 
@@ -236,24 +244,38 @@ def td_step(states: Any, actions: Any, rewards: Any, next_states: Any, terminate
     ``next_obs[j]`` is a state some stream acts in next; ``from_transition[j]`` is the index of the transition
     whose next state it is, or -1 for the first state of a new episode. For SARSA-style agents
     (``update(..., next_action)``) the action chosen in a transition's next state is both the one ``update``
-    sees and the one the stream takes next.
+    sees and the one the stream takes next. The value: ``actions`` (the next ones), ``values`` (``Q(s, a)``
+    after each update) and ``next_actions`` (what each update was given as ``next_action``, -1 without).
     """
 
-    def step() -> np.ndarray:
-        return _feed_and_choose(states, actions, rewards, next_states, terminated, next_obs, from_transition,
-                                epsilon)
+    def step() -> dict[str, np.ndarray]:
+        chosen, values, next_actions = _feed_and_choose(states, actions, rewards, next_states, terminated, next_obs,
+                                                        from_transition, epsilon)
+        return {"actions": chosen, "values": np.asarray(values, dtype=np.float64),
+                "next_actions": np.asarray(next_actions, dtype=np.int64)}
 
     return _training_step(step)
 
 
+def _qvalue(value: Any) -> float:
+    """A Q-value the agent reported, as a float (else a report naming the function)."""
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise _Raised({"function": _RUN["table_method"], "ename": "TypeError", "traceback": [],
+                       "evalue": f"it should return a number, got {value!r:.80}"}) from None
+
+
 def _feed_and_choose(states: Any, actions: Any, rewards: Any, next_states: Any, terminated: Any, next_obs: Any,
-                     from_transition: Any, epsilon: float) -> np.ndarray:
+                     from_transition: Any, epsilon: float) -> tuple[np.ndarray, list[float], list[int]]:
     """The student calls of one lockstep step (see :func:`td_step`); raises :class:`_Raised`."""
-    agent = _RUN["agent"]
-    done_kw, sarsa, attr = _RUN["done_kw"], _RUN["sarsa"], _RUN["epsilon_attr"]
+    agent, read_q = _RUN["agent"], _RUN["read_q"]
+    done_kw, sarsa, attr, method = _RUN["done_kw"], _RUN["sarsa"], _RUN["epsilon_attr"], _RUN["table_method"]
     if sarsa:
         setattr(agent, attr, epsilon)
     chosen: dict[int, int] = {}
+    values: list[float] = []
+    next_actions: list[int] = []
     for i, (s, a, r, s2, term) in enumerate(zip(states, actions, rewards, next_states, terminated, strict=True)):
         kwargs: dict[str, Any] = {}
         if done_kw:
@@ -261,10 +283,13 @@ def _feed_and_choose(states: Any, actions: Any, rewards: Any, next_states: Any, 
         if sarsa:
             chosen[i] = kwargs["next_action"] = _action(_student("get_action", agent.get_action, int(s2)))
         _student("update", agent.update, int(s), int(a), float(r), int(s2), **kwargs)
+        values.append(_qvalue(_student(method, read_q, int(s), int(a))))
+        next_actions.append(chosen.get(i, -1))
     setattr(agent, attr, epsilon)
-    return np.asarray([chosen[int(k)] if sarsa and int(k) >= 0 else
-                       _action(_student("get_action", agent.get_action, int(o)))
-                       for o, k in zip(next_obs, from_transition, strict=True)], dtype=np.int64)
+    return (np.asarray([chosen[int(k)] if sarsa and int(k) >= 0 else
+                        _action(_student("get_action", agent.get_action, int(o)))
+                        for o, k in zip(next_obs, from_transition, strict=True)], dtype=np.int64),
+            values, next_actions)
 
 
 def td_play_start(n_episodes: int, seed: int, max_env_steps: int, epsilon: float, epsilon_decay: float,
@@ -294,7 +319,9 @@ def td_play(n_steps: int) -> dict[str, Any]:
     The value is the transcript the grader replays: every action taken, in
     step and stream order (``actions``), and what this side's environments
     answered to the ``steps`` steps played (``next_states``, ``rewards``,
-    ``ends``); ``more`` when the training goes on. A step whose actions are
+    ``ends``), and per update the agent's new ``Q(s, a)`` (``values``) and the
+    ``next_action`` it was given (``next_actions``, -1 without); ``more`` when
+    the training goes on. A step whose actions are
     outside the action space, or that would go past the budget of
     environment steps, is not played: its actions end the transcript (the
     grader's replay stops there with the reason). When a student function
@@ -305,6 +332,8 @@ def td_play(n_steps: int) -> dict[str, Any]:
     next_states: list[int] = []
     rewards: list[float] = []
     ends: list[int] = []
+    values: list[float] = []
+    next_actions: list[int] = []
     played = 0
 
     def play() -> bool:
@@ -327,31 +356,23 @@ def td_play(n_steps: int) -> dict[str, Any]:
             rewards.extend(done.rewards)
             ends.extend(done.ends)
             following = streams.active()
-            _RUN["chosen"] = _feed_and_choose(*done.arrays(), streams.observations(following),
-                                              np.asarray([done.position.get(i, -1) for i in following]),
-                                              max(floor, epsilon * decay ** len(streams.returns)))
+            _RUN["chosen"], step_values, step_next = _feed_and_choose(
+                *done.arrays(), streams.observations(following),
+                np.asarray([done.position.get(i, -1) for i in following]),
+                max(floor, epsilon * decay ** len(streams.returns)))
+            values.extend(step_values)
+            next_actions.extend(step_next)
         return bool(streams.active())
 
     reply = _training_step(play)
     transcript: dict[str, Any] = {
         "actions": np.asarray(actions, dtype=np.int64), "steps": played,
         "next_states": np.asarray(next_states, dtype=np.int64), "rewards": np.asarray(rewards, dtype=np.float64),
-        "ends": np.asarray(ends, dtype=np.int8), "more": reply.get("value") is True}
+        "ends": np.asarray(ends, dtype=np.int8), "values": np.asarray(values, dtype=np.float64),
+        "next_actions": np.asarray(next_actions, dtype=np.int64), "more": reply.get("value") is True}
     if "raised" in reply:
         transcript["raised"] = reply["raised"]
     return {"value": transcript}
-
-
-def td_table(n_states: int, n_actions: int, method: str) -> dict[str, Any]:
-    """The learnt table, ``Q[s, a]``, read with the agent's ``method`` (``get_qvalue``)."""
-
-    def table() -> np.ndarray:
-        agent = _RUN["agent"]
-        get = getattr(agent, method)
-        return np.asarray([[float(_student(method, get, s, a)) for a in range(n_actions)] for s in range(n_states)],
-                          dtype=np.float64)
-
-    return _answer(table)
 
 
 # --------------------------------------------------------------------- tabular CEM

@@ -170,7 +170,7 @@ def check_in_notebook(question: str | None = None, notebook: str | None = None, 
             continue
         ctx = CheckContext(spec=c, student=proxy, seed=plan.check(c.name), assignment=spec.name,
                            deadline=time.monotonic() + (c.timeout_s or spec.limits.check_timeout_s),
-                           data_dir=spec.public_dir, variant=variant)
+                           data_dir=spec.public_dir, variant=variant, evaluation_secret=spec.evaluation_secret)
         results.append(run_check(c, checks.functions[c.name], ctx))
     if not results:
         raise UsageError(f"{spec.name} has no public checks for {question!r}")

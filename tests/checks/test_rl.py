@@ -27,6 +27,7 @@ from grader.checks.rl import (
     protocol_from_table,
 )
 from grader.checks.rl import td as td_module
+from grader.checks.rl.audit import ExplorationAudit, TabularRule
 from grader.core.errors import ConfigError
 from grader.core.results import CheckResult
 from grader.course.config import CheckSpec, load_assignment
@@ -80,7 +81,8 @@ FROZEN = {"env": "FrozenLake-v1", "env_kwargs": {"is_slippery": False}}
 
 
 def td(**changes: Any) -> TabularTD:
-    base = TabularTD(agent="QLearningAgent", n_episodes=400, thresholds=(0.5, 0.9), max_env_steps=50_000,
+    base = TabularTD(agent="QLearningAgent", update_rule="q_learning", n_episodes=400, thresholds=(0.5, 0.9),
+                     max_env_steps=50_000,
                      agent_kwargs={"alpha": 0.5, "epsilon": 1.0, "discount": 0.95},
                      legal_actions_kwarg="get_legal_actions", epsilon=1.0, epsilon_decay=0.99, eval_episodes=20,
                      **FROZEN)
@@ -117,10 +119,10 @@ def comparable(result: CheckResult) -> tuple[Any, ...]:
 
 def test_a_training_table_becomes_its_protocol() -> None:
     protocol = protocol_from_table({"protocol": "tabular_td", "agent": "A", "env": "Taxi-v4", "n_episodes": 10,
-                                    "thresholds": [1, 2.5], "max_env_steps": 100,
-                                    "agent_kwargs": {"sizes": [20, 20], "alpha": 0.5}}, "here")
+                                    "thresholds": [1, 2.5], "max_env_steps": 100, "update_rule": "q_learning",
+                                    "agent_kwargs": {"sizes": [20, 20], "alpha": 0.5, "discount": 1}}, "here")
     assert isinstance(protocol, TabularTD) and protocol.thresholds == (1.0, 2.5)
-    assert protocol.agent_kwargs == {"sizes": (20, 20), "alpha": 0.5}  # TOML has no tuples
+    assert protocol.agent_kwargs == {"sizes": (20, 20), "alpha": 0.5, "discount": 1}  # TOML has no tuples
 
 
 @pytest.mark.parametrize(("table", "message"), [
@@ -128,6 +130,10 @@ def test_a_training_table_becomes_its_protocol() -> None:
     ({"protocol": "tabular_td", "agent": "A", "env": "E", "n_episodes": 1, "thresholds": [1], "max_env_steps": 1,
       "n_episode": 3}, "did you mean 'n_episodes'"),
     ({"protocol": "tabular_td", "agent": "A", "env": "E", "thresholds": [1]}, "needs n_episodes, max_env_steps"),
+    ({"protocol": "tabular_td", "agent": "A", "env": "E", "n_episodes": 1, "thresholds": [1], "max_env_steps": 1,
+      "agent_kwargs": {"alpha": 0.5, "discount": 0.9}}, "needs update_rule = one of 'q_learning'"),
+    ({"protocol": "tabular_td", "agent": "A", "env": "E", "n_episodes": 1, "thresholds": [1], "max_env_steps": 1,
+      "update_rule": "sarsa", "agent_kwargs": {"alpha": 0.5}}, "agent_kwargs has no number for discount"),
     ({"protocol": "weights_cem", "env": "E", "max_iterations": 1, "target": 1, "thresholds": []}, "at least one"),
     ({"protocol": "weights_cem", "env": "E", "max_iterations": 1, "target": 1, "thresholds": ["high"]},
      "list of numbers"),
@@ -153,6 +159,8 @@ points = 6
 [checks.training]
 protocol = "tabular_td"
 agent = "QLearningAgent"
+update_rule = "q_learning"
+agent_kwargs = { alpha = 0.5, epsilon = 1.0, discount = 0.95 }
 env = "FrozenLake-v1"
 env_kwargs = { is_slippery = false }
 n_episodes = 100
@@ -203,7 +211,7 @@ def test_terminated_is_passed_where_update_takes_it() -> None:
 
 def test_sarsa_gets_the_next_action_it_will_take() -> None:
     ns = namespace(SARSA_AGENT)
-    protocol = td(agent="SarsaAgent", n_episodes=20, thresholds=(0.0,), n_streams=3)
+    protocol = td(agent="SarsaAgent", update_rule="sarsa", n_episodes=20, thresholds=(0.0,), n_streams=3)
     spec = CheckSpec("training", "q", 10.0, "visible", "training", kind="performance", training=protocol)
     ctx = CheckContext(spec=spec, student=LocalStudent(ns), seed=5, assignment="x", deadline=time.monotonic() + 60)
     attempt = protocol.attempt(ctx, StudentSide(ctx), 5)
@@ -262,7 +270,7 @@ def everything(result: CheckResult) -> tuple[Any, ...]:
 @pytest.mark.parametrize(("source", "changes", "chunk"), [
     (Q_AGENT, {}, None),
     (Q_AGENT, {}, 7),  # many chunks of two or three steps: every chunk boundary, the next chunk played meanwhile
-    (SARSA_AGENT, {"agent": "SarsaAgent", "n_streams": 3}, 5),
+    (SARSA_AGENT, {"agent": "SarsaAgent", "update_rule": "sarsa", "n_streams": 3}, 5),
     (Q_AGENT, {"env": "Taxi-v4", "env_kwargs": {}, "n_episodes": 60, "thresholds": (-250.0, -100.0),
                "epsilon_decay": 0.95, "epsilon_min": 0.05}, 400),
     (Q_AGENT, {"env_kwargs": {"is_slippery": True}, "n_episodes": 150, "n_streams": 4}, 50),  # stochastic steps
@@ -359,8 +367,13 @@ def test_a_forged_td_transcript_is_a_divergence_never_a_grader_error(transcript:
     spec = CheckSpec("training", "q", 10.0, "visible", "training", kind="performance", training=protocol)
     ctx = CheckContext(spec=spec, student=LocalStudent({}), seed=1, assignment="x", deadline=time.monotonic() + 60)
     streams = EpisodeStreams(new_env_pool(protocol.env, protocol.n_streams, protocol.env_kwargs), 20, 1)
+    audit = td_module._Audit(TabularRule("q_learning", 16, 4, alpha=0.5, discount=0.95, terminated_keyword=True,
+                                         label="QLearningAgent"), ExplorationAudit("get_action"), 1.0, False)
+    if isinstance(transcript.get("next_states"), list):  # with what an honest side reports per update, too
+        transcript = {**transcript, "values": [0.0] * len(transcript["next_states"]),
+                      "next_actions": [-1] * len(transcript["next_states"])}
     with pytest.raises(Diverged):
-        protocol._replay(transcript, streams, StepBudget(ctx, 1000))
+        protocol._replay(transcript, streams, StepBudget(ctx, 1000), audit)
 
 
 def test_a_value_in_process_that_cannot_cross_the_wire_is_the_students_failure() -> None:
@@ -441,6 +454,7 @@ points = 6
 [checks.training]
 protocol = "tabular_td"
 agent = "QLearningAgent"
+update_rule = "q_learning"
 agent_kwargs = { alpha = 0.5, epsilon = 1.0, discount = 0.95 }
 legal_actions_kwarg = "get_legal_actions"
 env = "FrozenLake-v1"

@@ -138,7 +138,8 @@ class _Session:
         ctx = CheckContext(spec=spec, student=LocalStudent(namespace), seed=self.plan.check(spec.name),
                            assignment=self.assignment.name, deadline=time.monotonic() + budget,
                            reference_module=self.checks.reference if spec.hidden else None,
-                           data_dir=self.assignment.public_dir, variant=self.variant)
+                           data_dir=self.assignment.public_dir, variant=self.variant,
+                           evaluation_secret=self.assignment.evaluation_secret)
         workdir = self.source.workdir if self.source.is_notebook else None
         # In the sandbox a student's prints and warnings are output; here they must not reach the report.
         with _quiet(), contextlib.chdir(workdir) if workdir else contextlib.nullcontext():

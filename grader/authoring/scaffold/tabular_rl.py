@@ -79,6 +79,7 @@ description = "the grader trains QLearningAgent on FrozenLake-v1 (4x4, no slippi
 [checks.training]
 protocol = "tabular_td"
 agent = "QLearningAgent"                        # the notebook's class, built with these keyword arguments
+update_rule = "q_learning"   # every update is checked against it (or "sarsa", "expected_sarsa")
 agent_kwargs = { alpha = 0.5, epsilon = 1.0, discount = 0.99 }
 legal_actions_kwarg = "get_legal_actions"       # the grader passes `state -> [0, 1, 2, 3]`
 env = "FrozenLake-v1"

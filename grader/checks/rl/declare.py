@@ -12,6 +12,7 @@ A check with a ``[checks.training]`` table needs no Python::
     [checks.training]
     protocol = "tabular_td"
     agent = "QLearningAgent"
+    update_rule = "q_learning"
     env = "FrozenLake-v1"
     env_kwargs = { is_slippery = true }
     agent_kwargs = { alpha = 0.1, epsilon = 0.5, discount = 0.99 }
