@@ -38,9 +38,8 @@ def grade_in_process(assignment, checks, notebook: Path) -> float:
     plan = SeedPlan(assignment.seed, assignment.name, "bench")
     total = 0.0
     for spec in assignment.checks:
-        ctx = CheckContext(spec=spec, student=proxy, seed=plan.check(spec.name), assignment=assignment.name,
-                           deadline=time.monotonic() + 60,
-                           reference_module=checks.reference if spec.hidden else None)
+        ctx = CheckContext.of(assignment, spec, proxy, plan.check(spec.name), reference=checks.reference,
+                              deadline=time.monotonic() + 60)
         total += run_check(spec, checks.functions[spec.name], ctx).score
     return total
 

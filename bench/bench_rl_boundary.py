@@ -54,9 +54,8 @@ def in_process() -> Callable[[], tuple[float, str]]:
     spec = a2.check(CHECK)
 
     def once() -> tuple[float, str]:
-        ctx = CheckContext(spec=spec, student=LocalStudent(ns),
-                           seed=SeedPlan(a2.seed, a2.name, "full_marks").check(CHECK),
-                           assignment=a2.name, deadline=time.monotonic() + 600, data_dir=a2.public_dir)
+        ctx = CheckContext.of(a2, spec, LocalStudent(ns), SeedPlan(a2.seed, a2.name, "full_marks").check(CHECK),
+                              deadline=time.monotonic() + 600)
         started = time.perf_counter()
         result = run_check(spec, checks.functions[CHECK], ctx)
         elapsed = time.perf_counter() - started

@@ -194,11 +194,8 @@ def seed_sweep(assignment: Assignment, n_seeds: int, *, console: _Console | None
         for k in range(n_seeds):
             plan = SeedPlan(assignment.seed, assignment.name, f"sweep-{k}")
             budget = spec.timeout_s or assignment.limits.check_timeout_s
-            ctx = CheckContext(spec=spec, student=LocalStudent(namespace), seed=plan.check(spec.name),
-                               assignment=assignment.name, deadline=time.monotonic() + budget,
-                               reference_module=checks.reference if spec.hidden else None,
-                               data_dir=assignment.public_dir, variant=variant,
-                               evaluation_secret=assignment.evaluation_secret)
+            ctx = CheckContext.of(assignment, spec, LocalStudent(namespace), plan.check(spec.name),
+                                  reference=checks.reference, deadline=time.monotonic() + budget, variant=variant)
             started = time.monotonic()
             result = run_check(spec, checks.functions[spec.name], ctx)
             results.append((result, time.monotonic() - started))

@@ -31,7 +31,7 @@ from grader.core.budgets import Budget
 from grader.core.outcomes import CheckTimeout
 from grader.core.results import Artifact
 from grader.core.seeding import derive_seed, private_seed
-from grader.course.config import CheckSpec
+from grader.course.config import Assignment, CheckSpec
 from grader.course.parameters import Parameters
 
 
@@ -62,6 +62,10 @@ class CheckContext:
     budget: Budget | None = None
     """The check's budget when it is graded: CPU time of the sandbox and of the grading thread, with a
     wall-clock safety cap, inside the submission's budget (:mod:`grader.core.budgets`). ``None``: ``deadline``."""
+    audit_reference: ModuleType | None = None
+    """The reference implementation as a performance check's training audit uses it (the declared loss a
+    gradient is checked against, :mod:`grader.checks.rl.audit`): run in the grader's process, never shown.
+    ``None`` where the reference is not at hand (a student's own check)."""
     evaluation_secret: str | None = None
     """The course's private evaluation secret (:attr:`grader.course.config.Assignment.evaluation_secret`):
     never sent to the student side."""
@@ -69,6 +73,21 @@ class CheckContext:
 
     def __post_init__(self) -> None:
         self.rng = np.random.default_rng(self.seed)
+
+    @classmethod
+    def of(cls, assignment: Assignment, spec: CheckSpec, student: StudentProxy, seed: int, *,
+           reference: ModuleType | None = None, **fields: Any) -> CheckContext:
+        """The context a check of ``assignment`` gets wherever it runs (grading, validate, mutants, tests).
+
+        ``reference`` (the loaded reference implementation, if at hand) reaches hidden checks as
+        :attr:`reference` and performance checks' training audits as :attr:`audit_reference`; the
+        assignment's public folder is :attr:`data_dir` and its secret :attr:`evaluation_secret`.
+        ``fields`` are the rest (``budget`` or ``deadline``, ``variant``).
+        """
+        return cls(spec=spec, student=student, seed=seed, assignment=assignment.name,
+                   reference_module=reference if spec.hidden else None,
+                   audit_reference=reference if spec.kind == "performance" else None,
+                   data_dir=assignment.public_dir, evaluation_secret=assignment.evaluation_secret, **fields)
 
     @property
     def visible(self) -> bool:

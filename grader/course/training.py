@@ -26,10 +26,12 @@ from typing import Any
 
 from grader.core.errors import ConfigError
 
-__all__ = ["DECLARATIONS", "UPDATE_RULES", "declaration_from_table", "play_ahead_field"]
+__all__ = ["DECLARATIONS", "MLP_ACTIVATIONS", "UPDATE_RULES", "declaration_from_table", "play_ahead_field"]
 
 UPDATE_RULES = ("q_learning", "sarsa", "expected_sarsa")
 """The tabular TD update rules a ``tabular_td`` protocol may declare (``update_rule``)."""
+MLP_ACTIVATIONS = ("tanh", "relu")
+"""The hidden-layer activations of an ``mlp_cem`` protocol's declared network."""
 
 
 def _is_number(value: Any) -> bool:
@@ -182,6 +184,11 @@ class MlpCEMDeclaration:
     """``partial_fit`` calls (optimizer steps) per iteration, all on the same elite pairs."""
     predict: str = "predict_probs"
     fit: str = "partial_fit"
+    activation: str = "tanh"
+    """The declared network: ``Linear`` layers of ``agent_kwargs["hidden_sizes"]`` with this activation between
+    them (``tanh``, ``relu``), then ``n_actions`` logits; ``partial_fit`` takes one Adam step
+    (``agent_kwargs["learning_rate"]``) on the elites' mean cross-entropy. The grader holds a copy of the
+    agent's weights, checks every step's probabilities and every fit against it, and evaluates it."""
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     eval_episodes: int = 100
     max_env_steps: int = 0
@@ -196,6 +203,22 @@ class MlpCEMDeclaration:
 
     def required(self) -> tuple[str, ...]:
         return (self.agent,)
+
+    def __post_init__(self) -> None:
+        problem = self.problem()
+        if problem:
+            raise TypeError(problem)  # declaration_from_table says where
+
+    def problem(self) -> str | None:
+        """Why the declared network cannot be rebuilt by the grader (``None`` when it can)."""
+        if self.activation not in MLP_ACTIVATIONS:
+            return f"protocol 'mlp_cem' activation must be one of {', '.join(map(repr, MLP_ACTIVATIONS))}"
+        sizes = self.agent_kwargs.get("hidden_sizes")
+        if not isinstance(sizes, (tuple, list)) or not all(isinstance(n, int) and n > 0 for n in sizes):
+            return "protocol 'mlp_cem' needs agent_kwargs hidden_sizes, a list of layer widths (the declared network)"
+        if not _is_number(self.agent_kwargs.get("learning_rate")):
+            return "protocol 'mlp_cem' needs agent_kwargs learning_rate, a number (the declared Adam step)"
+        return None
 
 
 @dataclass(frozen=True)
@@ -217,7 +240,13 @@ class ReinforceDeclaration:
     value_factory: str = "make_value_network"
     """The factory of the value network (with a baseline), likewise."""
     harness: str | None = None
-    """A public file of the assignment (``harness.py``) installed on the student's side before training."""
+    """A public file of the assignment (``harness.py``) installed on the student's side before training; the
+    grader imports it too, to build its own copies of ``harness:`` factories' networks."""
+    audit_loss: str | None = None
+    """The reference implementation's loss the gradients are audited against (``compute_loss``): called as
+    ``fn(net, states, actions, rewards, gamma=, entropy_coef=)`` it returns ``(loss, gradients)``; with a
+    baseline ``fn(policy, value, ...)`` returns ``{"policy_grads": ..., "value_grads": ...}``. ``None``:
+    the gradients are not audited (:mod:`grader.checks.rl.audit` says what is certified then)."""
     predict: str = "predict_probs"
     sample: str = "sample_actions"
     lr: float = 0.03

@@ -18,6 +18,7 @@ from grader.core.budgets import Expiry
 from grader.core.errors import ProtocolError, SandboxDied, SandboxError
 from grader.core.outcomes import CheckFailed, CheckTimeout, Partial
 from grader.core.results import CheckResult
+from grader.core.seeding import derive_seed
 from grader.course.config import CheckSpec
 
 
@@ -47,7 +48,8 @@ def run_check(spec: CheckSpec, func: Any, ctx: CheckContext) -> CheckResult:
         return check_result(spec, ctx.seed, status, fraction, output, ctx, started, internal)
 
     try:
-        ctx.student.seed(ctx.seed)
+        # Derived, so that the student side's generators say nothing of the check's seed (issue 23).
+        ctx.student.seed(derive_seed(ctx.seed, "student-rng"))
         outcome = func(ctx)
     except CheckTimeout as exc:
         return result("timeout", 0.0, _check_timeout_message(ctx, exc, budget))

@@ -434,10 +434,8 @@ class AssignmentGrader:
             return check_result(spec, seed, "error", 0.0, f"not run: {why}", None, time.monotonic())
         budget = run.budget_for(spec.timeout_s or limits.check_timeout_s, "the check")
         proxy.budget = budget
-        ctx = CheckContext(spec=spec, student=proxy, seed=seed, assignment=self.assignment.name,
-                           budget=budget, reference_module=self.checks.reference if spec.hidden else None,
-                           data_dir=self.assignment.public_dir, variant=run.variant,
-                           evaluation_secret=self.assignment.evaluation_secret)
+        ctx = CheckContext.of(self.assignment, spec, proxy, seed, reference=self.checks.reference, budget=budget,
+                              variant=run.variant)
         result = run_check(spec, self.checks.functions[spec.name], ctx)
         if result.status == "error" and not (run.box and run.box.alive):
             run.death_notes.append(result.output)

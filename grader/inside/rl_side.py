@@ -396,8 +396,9 @@ def cem_iteration(select_elites: Any, get_new_policy: Any, smooth_policy: Any, n
         elite_states, elite_actions = elites
         new_policy = _student(names[1], get_new_policy, elite_states, elite_actions)
         smoothed = _student(names[2], smooth_policy, policy, new_policy, learning_rate)
+        # The elite pairs too: the grader audits all three results against the declared rule.
         return (np.asarray(new_policy, dtype=float), np.asarray(smoothed, dtype=float), len(elite_states),
-                len(elite_actions))
+                len(elite_actions), np.asarray(elite_states), np.asarray(elite_actions))
 
     return _answer(iteration)
 
@@ -405,12 +406,28 @@ def cem_iteration(select_elites: Any, get_new_policy: Any, smooth_policy: Any, n
 # --------------------------------------------------------------------- an agent with predict_probs / partial_fit
 
 
-def fit_steps(agent: Any, method: str, states: Any, actions: Any, n_steps: int) -> dict[str, Any]:
-    """``n_steps`` calls of the agent's ``method`` (``partial_fit``) on the same elite pairs; their losses."""
+def _module_weights(agent: Any) -> list[np.ndarray]:
+    import torch
+    if not isinstance(agent, torch.nn.Module):
+        raise _Raised({"function": type(agent).__name__, "ename": "TypeError", "traceback": [],
+                       "evalue": "the agent should be a torch.nn.Module (the grader holds a copy of its weights)"})
+    with torch.no_grad():
+        return [p.detach().to(torch.float32).numpy().copy() for p in agent.parameters()]
 
-    def fit() -> np.ndarray:
+
+def mlp_weights(agent: Any) -> dict[str, Any]:
+    """The agent's weights, one float32 array per parameter in ``parameters()`` order (the grader's copy)."""
+    return _answer(lambda: _module_weights(agent))
+
+
+def fit_steps(agent: Any, method: str, states: Any, actions: Any, n_steps: int) -> dict[str, Any]:
+    """``n_steps`` calls of the agent's ``method`` (``partial_fit``) on the same elite pairs: their losses and the
+    weights after them (the grader checks them against its own optimiser's steps and keeps them)."""
+
+    def fit() -> dict[str, Any]:
         fn = getattr(agent, method)
-        return np.asarray([float(_student(method, fn, states, actions)) for _ in range(n_steps)], dtype=np.float64)
+        losses = np.asarray([float(_student(method, fn, states, actions)) for _ in range(n_steps)], dtype=np.float64)
+        return {"losses": losses, "weights": _module_weights(agent)}
 
     return _answer(fit)
 
@@ -432,18 +449,51 @@ def cem_play(agent: Any, method: str, n_actions: int, seeds: Any) -> dict[str, A
 
 # --------------------------------------------------------------------- policy gradients (torch)
 
+_LAYERS = {"Linear", "ReLU", "Tanh", "Sigmoid", "ELU", "LeakyReLU", "GELU", "SiLU", "Softplus", "Identity"}
+"""The layers a network described by :func:`_describe` may hold (rebuilt by :mod:`grader.checks.rl.networks`)."""
+
 
 def _architecture(net: Any) -> list[Any]:
     return [(type(m).__name__, tuple(tuple(p.shape) for p in m.parameters(recurse=False)))
             for m in net.modules() if m is not net]
 
 
-def pg_start(model: Any, model_name: str, factory: Any, factory_name: str, seed: int, lr: float,
-             value_factory: Any, value_factory_name: str, value_lr: float | None) -> dict[str, Any]:
-    """Re-initialise the notebook's policy network in place (seeded, from its instructor factory) and make Adam.
+def _describe(net: Any) -> dict[str, Any]:
+    """The network as plain data the grader can rebuild: an ``nn.Sequential`` of known layers, else why not."""
+    import torch
+    if type(net) is not torch.nn.Sequential:
+        return {"unsupported": f"it is a {type(net).__name__}, not a torch.nn.Sequential"}
+    layers: list[dict[str, Any]] = []
+    for m in net:
+        kind = type(m).__name__
+        if kind not in _LAYERS or not type(m).__module__.startswith("torch.nn.modules."):  # torch's own class
+            return {"unsupported": f"it holds a {kind} layer (the grader rebuilds {', '.join(sorted(_LAYERS))})"}
+        layer: dict[str, Any] = {"type": kind}
+        if kind == "Linear":
+            layer.update(inputs=int(m.in_features), outputs=int(m.out_features),  # type: ignore[arg-type]
+                         bias=m.bias is not None)
+        elif kind == "LeakyReLU":
+            layer["negative_slope"] = float(m.negative_slope)  # type: ignore[arg-type]
+        layers.append(layer)
+    return {"layers": layers}
 
-    With ``value_lr`` a value network is made too, by the notebook's value factory. Returns a problem message
-    when the network is not the instructor's.
+
+def _load_weights(net: Any, weights: Any) -> None:
+    """Copy the grader's weights into ``net``, parameter by parameter (the grader holds the network)."""
+    import torch
+    with torch.no_grad():
+        for p, w in zip(net.parameters(), weights, strict=True):
+            p.copy_(torch.as_tensor(np.asarray(w, dtype=np.float32)).reshape(p.shape))
+            p.grad = None
+
+
+def pg_start(model: Any, model_name: str, factory: Any, factory_name: str, value_factory: Any,
+             value_factory_name: str, with_value: bool) -> dict[str, Any]:
+    """Check that the notebook's policy network is its instructor factory's; make the value network (with one).
+
+    The grader holds the weights and the optimisers (:mod:`grader.checks.rl.pg`): this side only loads the
+    weights it is sent before each batch of sessions and each loss. Returns a problem message when the
+    network is not the instructor's, and the networks' shapes and descriptions for the grader's copies.
     """
     import torch  # only the policy-gradient protocol needs it
 
@@ -451,48 +501,70 @@ def pg_start(model: Any, model_name: str, factory: Any, factory_name: str, seed:
         if not isinstance(model, torch.nn.Module):
             return {"problem": f"`{model_name}` should be the torch network made by the instructor's cell, got a "
                                f"{type(model).__name__}."}
-        torch.manual_seed(seed)
         fresh = _student(factory_name, factory)
         if type(fresh) is not type(model) or _architecture(fresh) != _architecture(model):
             return {"problem": f"`{model_name}` is not the network of the instructor's cell ({factory_name}()); the "
                                "grader trains that network, so run the instructor's cell as given and do not "
                                "redefine the name."}
-        with torch.no_grad():
-            for p, q in zip(model.parameters(), fresh.parameters(), strict=True):
-                p.copy_(q)
-                p.grad = None
         model.train()
         _RUN.clear()
-        _RUN.update(model=model, factory=factory, factory_name=factory_name,
-                    optimizer=torch.optim.Adam(model.parameters(), lr=lr), snapshot=None)
-        if value_lr is not None:
+        _RUN.update(model=model)
+        reply: dict[str, Any] = {"problem": None, "shapes": [list(p.shape) for p in model.parameters()],
+                                 "network": _describe(fresh)}
+        if with_value:
             value = _student(value_factory_name, value_factory)
-            _RUN.update(value=value, value_optimizer=torch.optim.Adam(value.parameters(), lr=value_lr))
-        return {"problem": None}
+            if not isinstance(value, torch.nn.Module):
+                return {"problem": f"{value_factory_name}() should make a torch network, got a "
+                                   f"{type(value).__name__}."}
+            _RUN.update(value=value)
+            reply.update(value_shapes=[list(p.shape) for p in value.parameters()], value_network=_describe(value))
+        return reply
 
     return _answer(start)
 
 
-def pg_act(predict_probs: Any, sample_actions: Any, names: list[str], states: Any) -> dict[str, Any]:
-    """One lockstep step: the student's probabilities and sampled actions for a batch of states."""
+def _pg_answer(predict_probs: Any, sample_actions: Any, names: list[str], states: np.ndarray) -> dict[str, Any]:
+    probs = _student(names[0], predict_probs, states)
+    actions = _student(names[1], sample_actions, probs)
+    try:  # committed with the actions: the grader checks them against its own network's probabilities
+        committed = np.asarray(probs, dtype=np.float64)
+    except (TypeError, ValueError, RuntimeError):
+        raise _Raised({"function": names[0], "ename": "TypeError", "traceback": [],
+                       "evalue": f"it should return a numpy array of probabilities, got {type(probs).__name__}"}
+                      ) from None
+    return {"actions": np.asarray(actions), "probs": committed}
 
-    def act() -> np.ndarray:
-        probs = _student(names[0], predict_probs, np.asarray(states, dtype=np.float32))
-        return np.asarray(_student(names[1], sample_actions, probs))
+
+def pg_act(predict_probs: Any, sample_actions: Any, names: list[str], states: Any, weights: Any) -> dict[str, Any]:
+    """One lockstep step: the student's probabilities and sampled actions for a batch of states.
+
+    ``weights``: the grader's current weights, loaded first (``None``: unchanged since the last call).
+    """
+
+    def act() -> dict[str, Any]:
+        if weights is not None:
+            _load_weights(_RUN["model"], weights)
+        return _pg_answer(predict_probs, sample_actions, names, np.asarray(states, dtype=np.float32))
 
     return _answer(act)
 
 
-def pg_play(predict_probs: Any, sample_actions: Any, names: list[str], seeds: Any) -> dict[str, Any]:
-    """One batch of sessions, :func:`pg_act` choosing every step's actions (see :func:`_play_sessions`)."""
+def pg_play(predict_probs: Any, sample_actions: Any, names: list[str], seeds: Any, weights: Any) -> dict[str, Any]:
+    """One batch of sessions with the grader's ``weights``, :func:`pg_act` choosing every step's actions
+    (see :func:`_play_sessions`)."""
     from grader.envs.make import validate_actions
     space = _RUN["play_envs"][0].action_space
+    try:
+        _load_weights(_RUN["model"], weights)
+    except Exception as exc:  # the student's code may have changed the network since
+        return {"value": {"raised": _report("training", exc), "observations": np.zeros((0, 1), np.float32),
+                          "steps": [], "answers": []}}
 
-    def ask(states: np.ndarray) -> np.ndarray:
-        return np.asarray(_student(names[1], sample_actions, _student(names[0], predict_probs, states)))
+    def accept(answer: Any, states: np.ndarray) -> np.ndarray:
+        chosen = answer.get("actions") if isinstance(answer, dict) else None
+        return validate_actions(chosen, space, len(states), who=f"{names[1]}({names[0]}(states))")
 
-    return _play_sessions(seeds, ask, lambda chosen, states: validate_actions(
-        chosen, space, len(states), who=f"{names[1]}({names[0]}(states))"))
+    return _play_sessions(seeds, lambda states: _pg_answer(predict_probs, sample_actions, names, states), accept)
 
 
 def _scalar(loss: Any, what: str) -> Any:
@@ -511,33 +583,30 @@ def _session(session: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             np.asarray(rewards, dtype=np.float32))
 
 
-def _take_snapshot() -> None:
-    snapshot = _RUN["factory"]()
-    snapshot.load_state_dict({k: v.detach().clone() for k, v in
-                              zip(snapshot.state_dict(), _RUN["model"].parameters(), strict=True)})
-    snapshot.eval()
-    _RUN["snapshot"] = snapshot
+def _gradients(net: Any) -> list[np.ndarray]:
+    return [np.zeros(tuple(p.shape), dtype=np.float32) if p.grad is None else
+            p.grad.detach().to(dtype=p.dtype).numpy().astype(np.float32, copy=True) for p in net.parameters()]
 
 
 def pg_train(loss_fn: Any, loss_name: str, sessions: list[Any], gamma: float, entropy_coef: float,
-             snapshot_first: bool) -> dict[str, Any]:
-    """One update on a batch of sessions: the mean of the student's per-session losses, one Adam step.
+             weights: Any, value_weights: Any) -> dict[str, Any]:
+    """The gradient of one update: the mean of the student's per-session losses, at the grader's weights.
 
-    With ``snapshot_first`` the weights that generated this batch are copied first (the graded snapshot).
+    Nothing is stepped here: the grader checks the gradient and applies its own Adam step to the weights it
+    holds. The value: ``loss`` (the mean), ``grads`` (one array per policy parameter) and, with a baseline,
+    ``value_grads``.
     """
     import torch
-    def train() -> float:
-        if snapshot_first:
-            _take_snapshot()
-        model, optimizer = _RUN["model"], _RUN["optimizer"]
-        value = _RUN.get("value")
-        optimizer.zero_grad()
+
+    def train() -> dict[str, Any]:
+        model, value = _RUN["model"], _RUN.get("value")
+        _load_weights(model, weights)
         if value is None:
             losses = [_scalar(_student(loss_name, loss_fn, model, *_session(s), gamma=gamma,
                                        entropy_coef=entropy_coef), loss_name) for s in sessions]
             total = torch.stack(losses).mean()
         else:
-            _RUN["value_optimizer"].zero_grad()
+            _load_weights(value, value_weights)
             policy_losses, value_losses = [], []
             for s in sessions:
                 out = _student(loss_name, loss_fn, model, value, *_session(s), gamma=gamma, entropy_coef=entropy_coef)
@@ -548,35 +617,9 @@ def pg_train(loss_fn: Any, loss_name: str, sessions: list[Any], gamma: float, en
                 value_losses.append(_scalar(out[1], f"{loss_name} (value_loss)"))
             total = torch.stack(policy_losses).mean() + torch.stack(value_losses).mean()
         _student(loss_name, total.backward)
-        optimizer.step()
+        reply: dict[str, Any] = {"loss": float(total.detach()), "grads": _gradients(model)}
         if value is not None:
-            _RUN["value_optimizer"].step()
-        return float(total.detach())
+            reply["value_grads"] = _gradients(value)
+        return reply
 
     return _answer(train)
-
-
-def pg_snapshot() -> dict[str, Any]:
-    """Copy the current weights: the network the grader evaluates."""
-    return _answer(_take_snapshot)
-
-
-def pg_snapshot_probs(states: Any) -> dict[str, Any]:
-    """Action probabilities of the snapshot for a batch of states (the student's weights, this helper's code)."""
-    import torch
-    def probs() -> np.ndarray:
-        with torch.no_grad():
-            logits = _RUN["snapshot"](torch.as_tensor(np.asarray(states, dtype=np.float32)))
-            return torch.softmax(logits, dim=-1).double().numpy()
-
-    return _answer(probs)
-
-
-def pg_snapshot_state() -> dict[str, Any]:
-    """For tests: a copy of the snapshot's weights."""
-
-    def state() -> dict[str, Any]:
-        snap = _RUN.get("snapshot")
-        return {} if snap is None else {k: v.detach().double().numpy() for k, v in snap.state_dict().items()}
-
-    return _answer(state)

@@ -145,8 +145,10 @@ def render_feedback(result: SubmissionResult, *, title: str, questions: list[tup
         parts.append(_notebook(result.executed_notebook, {c.index: c.status for c in result.cells}))
     if result.raw_output.strip():
         parts.append(_details("Process output outside cells", _pre(result.raw_output)))
-    if result.seeds or result.environment:
-        body = ("<h3>Seeds</h3>" + _table(result.seeds)) if result.seeds else ""
+    # The checks' seeds are the staff's (a regrade reproduces them): a student's page keeps the notebook's.
+    seeds = result.seeds if show_hidden_details else {k: v for k, v in result.seeds.items() if k in STUDENT_SEEDS}
+    if seeds or result.environment:
+        body = ("<h3>Seeds</h3>" + _table(seeds)) if seeds else ""
         body += ("<h3>Environment</h3>" + _table(result.environment)) if result.environment else ""
         parts.append(_details("Seeds and environment", body))
     return ('<!DOCTYPE html>\n<html lang="en">\n<head>\n<meta charset="utf-8">\n'
@@ -387,6 +389,10 @@ def _pre(text: str, css: str = "") -> str:
         text = text[:MAX_OUTPUT_CHARS]
     cls = f' class="{css}"' if css else ""
     return f"<pre{cls}>{_esc(text)}</pre>{note}"
+
+
+STUDENT_SEEDS = frozenset({"base", "notebook", "PYTHONHASHSEED"})
+"""The seeds a student's own feedback shows: those of the notebook's run, none of a check's attempts."""
 
 
 def _details(summary: str, body: str) -> str:

@@ -26,7 +26,7 @@ from typing import Any
 
 from grader.core.results import SubmissionResult, write_bytes_atomic
 from grader.course.config import Assignment
-from grader.outputs.feedback import render_feedback
+from grader.outputs.feedback import STUDENT_SEEDS, render_feedback
 
 __all__ = ["VARIANTS", "public_result", "read_executed", "read_page", "render_pages", "visible_points", "with_bar",
            "write_pages"]
@@ -44,7 +44,7 @@ def public_result(result: SubmissionResult) -> SubmissionResult:
         notes.append(HIDDEN_NOTE)
     return dataclasses.replace(
         result, tests=[t for t in result.tests if not t.hidden],
-        seeds={k: v for k, v in result.seeds.items() if k not in hidden}, raw_output="", notes=notes)
+        seeds={k: v for k, v in result.seeds.items() if k in STUDENT_SEEDS}, raw_output="", notes=notes)
 
 
 def visible_points(result: SubmissionResult) -> tuple[float, float]:

@@ -168,9 +168,8 @@ def check_in_notebook(question: str | None = None, notebook: str | None = None, 
     for c in spec.checks:
         if c.hidden or (question and question not in (c.question, c.name)):
             continue
-        ctx = CheckContext(spec=c, student=proxy, seed=plan.check(c.name), assignment=spec.name,
-                           deadline=time.monotonic() + (c.timeout_s or spec.limits.check_timeout_s),
-                           data_dir=spec.public_dir, variant=variant, evaluation_secret=spec.evaluation_secret)
+        ctx = CheckContext.of(spec, c, proxy, plan.check(c.name),
+                              deadline=time.monotonic() + (c.timeout_s or spec.limits.check_timeout_s), variant=variant)
         results.append(run_check(c, checks.functions[c.name], ctx))
     if not results:
         raise UsageError(f"{spec.name} has no public checks for {question!r}")

@@ -88,9 +88,8 @@ def main(argv: list[str] | None = None) -> int:
         plan = SeedPlan(assignment.seed, assignment.name, student)
         points = {}
         for spec in assignment.checks:
-            ctx = CheckContext(spec=spec, student=proxy, seed=plan.check(spec.name), assignment=assignment.name,
-                               deadline=time.monotonic() + 30, variant=parameters,
-                               reference_module=checks.reference if spec.hidden else None)
+            ctx = CheckContext.of(assignment, spec, proxy, plan.check(spec.name), reference=checks.reference,
+                                  deadline=time.monotonic() + 30, variant=parameters)
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 points[spec.name] = run_check(spec, checks.functions[spec.name], ctx).score

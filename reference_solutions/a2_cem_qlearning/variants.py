@@ -314,10 +314,8 @@ class Course:
         spec = self.spec(name)
         seed = SeedPlan(self.assignment.seed, self.assignment.name, student).check(name)
         budget = budget_s or spec.timeout_s or self.assignment.limits.check_timeout_s
-        ctx = CheckContext(spec=spec, student=proxy or LocalStudent(namespace), seed=seed,
-                           assignment=self.assignment.name,
-                           deadline=time.monotonic() + budget,
-                           reference_module=self.reference if spec.hidden else None, data_dir=PUBLIC)
+        ctx = CheckContext.of(self.assignment, spec, proxy or LocalStudent(namespace), seed, reference=self.reference,
+                              deadline=time.monotonic() + budget)
         return run_check(spec, self.functions[name], ctx)
 
 

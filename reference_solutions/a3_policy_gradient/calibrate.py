@@ -68,9 +68,8 @@ def grade_check(assignment: Assignment, checks: LoadedChecks, student: LocalStud
     spec = assignment.check(name)
     plan = SeedPlan(assignment.seed, assignment.name, student_id)
     budget = spec.timeout_s or assignment.limits.check_timeout_s
-    ctx = CheckContext(spec=spec, student=student, seed=plan.check(name), assignment=assignment.name,
-                       deadline=time.monotonic() + budget,
-                       reference_module=checks.reference if spec.hidden else None, data_dir=assignment.public_dir)
+    ctx = CheckContext.of(assignment, spec, student, plan.check(name), reference=checks.reference,
+                          deadline=time.monotonic() + budget)
     started = time.monotonic()
     result = run_check(spec, checks.functions[name], ctx)
     return result, time.monotonic() - started

@@ -72,9 +72,8 @@ def grade_check(student: LocalStudent, name: str, student_id: str = "test") -> C
     """One check as the grader runs it for ``student_id``, in-process."""
     spec = ASSIGNMENT.check(name)
     plan = SeedPlan(ASSIGNMENT.seed, ASSIGNMENT.name, student_id)
-    ctx = CheckContext(spec=spec, student=student, seed=plan.check(name), assignment=ASSIGNMENT.name,
-                       deadline=time.monotonic() + (spec.timeout_s or ASSIGNMENT.limits.check_timeout_s),
-                       reference_module=REF if spec.hidden else None, data_dir=ASSIGNMENT.public_dir)
+    ctx = CheckContext.of(ASSIGNMENT, spec, student, plan.check(name), reference=REF,
+                          deadline=time.monotonic() + (spec.timeout_s or ASSIGNMENT.limits.check_timeout_s))
     return run_check(spec, CHECKS.functions[name], ctx)
 
 
@@ -329,21 +328,26 @@ def test_an_edited_instructor_cell_is_reported() -> None:
 # ====================================================================== (d) the learning protocol
 
 
-def _scripted_student(good: bool) -> LocalStudent:
-    """A fake student: a hand-written controller plays; its "loss" is the sum of the weights.
+def _scripted_student(controller: bool = False) -> LocalStudent:
+    """A fake student whose "loss" is the sum of the weights; it plays the network's own probabilities.
 
     The loss's gradient is 1 for every weight, so each Adam step lowers every weight by exactly the
-    learning rate: the weights tell how many updates the snapshot had seen.
+    learning rate: the weights tell how many updates the snapshot had seen. With ``controller`` it plays a
+    hand-written controller instead of the network (the red team's trick: the probabilities do not come
+    from the network the grader holds).
     """
     model = H.make_policy_network()
 
     def predict_probs(states: np.ndarray) -> np.ndarray:
         s = np.asarray(states)
-        push_right = (s[:, 2] + 0.5 * s[:, 3] > 0) if good else np.zeros(len(s), dtype=bool)
-        return np.stack([~push_right, push_right], axis=1).astype(float)
+        if controller:
+            push_right = s[:, 2] + 0.5 * s[:, 3] > 0
+            return np.stack([~push_right, push_right], axis=1).astype(float)
+        with torch.no_grad():
+            return torch.softmax(model(torch.as_tensor(s, dtype=torch.float32)), dim=-1).numpy()
 
     def sample_actions(probs: np.ndarray) -> np.ndarray:
-        return np.argmax(probs, axis=1)
+        return np.array([np.random.choice(len(p), p=p / p.sum()) for p in np.asarray(probs, dtype=float)])
 
     def compute_loss(model: torch.nn.Module, *_args: Any, **_kwargs: Any) -> torch.Tensor:
         return sum(p.sum() for p in model.parameters())
@@ -364,10 +368,11 @@ def _run_protocol(student: LocalStudent, seed: int, protocol: Any) -> Any:
     return protocol.attempt(ctx, StudentSide(ctx, protocol.harness), seed)
 
 
-def _updates_seen(student: LocalStudent, seed: int, lr: float) -> float:
+def _updates_seen(run: Any, seed: int, lr: float) -> float:
+    """How many Adam steps of the scripted loss the evaluated snapshot (the grader's weights) had seen."""
     torch.manual_seed(derive_seed(seed, "init"))
     init = H.make_policy_network()
-    snap = student.call("harness:rlgrade_rl.pg_snapshot_state")["value"]
+    snap = run.evaluated
     steps = [(p.detach().double().numpy() - snap[k]) / lr for k, p in zip(snap, init.parameters(), strict=True)]
     flat = np.concatenate([s.ravel() for s in steps])
     assert np.allclose(flat, flat[0], atol=1e-4)
@@ -381,15 +386,13 @@ def _protocol(**changes: Any) -> Any:
 
 
 def test_training_stops_at_the_target_and_grades_that_snapshot() -> None:
-    protocol = _protocol(max_episodes=300)
-    student = _scripted_student(good=True)
-    run = _run_protocol(student, 11, protocol)
+    protocol = _protocol(max_episodes=300, target=12.0, min_training_mean=0.0)
+    run = _run_protocol(_scripted_student(), 11, protocol)
     training = run.details["training"]
-    # The controller balances the pole for 500 steps: the target is met by the first 100 episodes,
-    # after 9 updates; the 10th batch's update is never applied.
+    # Random play averages about 20: the target is met by the first 100 episodes, after 9 updates; the
+    # 10th batch's update is never applied.
     assert training["target_reached_at"] == 100 == training["graded_snapshot_episode"] == training["episodes"]
-    assert min(training["training_returns"]) == 500
-    assert _updates_seen(student, 11, protocol.lr) == pytest.approx(9, abs=1e-3)
+    assert _updates_seen(run, 11, protocol.lr) == pytest.approx(9, abs=1e-3)
     # The snapshot is what was evaluated, greedily, on grader-seeded episodes.
     assert run.details["seeds"]["evaluation"] == derive_seed(11, "evaluation")
     assert run.details["evaluation"]["episodes"] == 100
@@ -397,15 +400,22 @@ def test_training_stops_at_the_target_and_grades_that_snapshot() -> None:
 
 def test_without_the_target_the_best_moment_is_graded() -> None:
     protocol = _protocol(max_episodes=200)
-    student = _scripted_student(good=False)
-    training = _run_protocol(student, 12, protocol).details["training"]
+    run = _run_protocol(_scripted_student(), 12, protocol)
+    training = run.details["training"]
     returns = training["training_returns"]
     assert training["target_reached_at"] is None and len(returns) == 200
     rolling = [np.mean(returns[i - 100:i]) for i in range(100, 201, 10)]
     assert training["best_rolling_mean"] == pytest.approx(max(rolling))
     best_at = 100 + 10 * int(np.argmax(rolling))
     assert training["graded_snapshot_episode"] == best_at
-    assert _updates_seen(student, 12, protocol.lr) == pytest.approx(best_at // 10 - 1, abs=1e-3)
+    assert _updates_seen(run, 12, protocol.lr) == pytest.approx(best_at // 10 - 1, abs=1e-3)
+
+
+def test_a_controller_that_plays_instead_of_the_network_breaks_the_training_rule() -> None:
+    from grader.checks.rl.audit import TrainingRuleBroken
+
+    with pytest.raises(TrainingRuleBroken, match="the probabilities must come from the network"):
+        _run_protocol(_scripted_student(controller=True), 11, _protocol(max_episodes=300))
 
 
 def test_training_is_deterministic() -> None:
@@ -415,7 +425,7 @@ def test_training_is_deterministic() -> None:
         student = VARIANTS.local_student(VARIANTS.fill({}))
         run = _run_protocol(student, 5, protocol)
         runs.append((run.details["training"]["training_returns"], run.details["evaluation"]["returns"],
-                     student.call("harness:rlgrade_rl.pg_snapshot_state")["value"]))
+                     run.evaluated))
     assert runs[0][:2] == runs[1][:2]
     for k in runs[0][2]:
         np.testing.assert_array_equal(runs[0][2][k], runs[1][2][k])
@@ -502,7 +512,7 @@ def test_sandboxed_grader_agrees_with_the_in_process_checks() -> None:
 def test_a_policy_that_did_not_learn_earns_nothing_however_its_snapshot_plays() -> None:
     # The scripted student plays badly (always left, about 9 steps), so the training returns never
     # show learning; whatever the snapshot's greedy evaluation, the learning check gives 0.
-    result = grade_check(_scripted_student(good=False), "q6_reinforce_learns")
+    result = grade_check(_scripted_student(), "q6_reinforce_learns")
     assert result.score == 0 and "did not learn" in result.output, result.output
     assert all(a["training"]["best_rolling_mean"] < 100 for a in result.details["attempts"])
 
@@ -518,11 +528,11 @@ def test_reinforce_played_ahead_is_the_step_by_step_one(check: str) -> None:
     for ahead in (True, False):
         student = VARIANTS.local_student(VARIANTS.fill({}))
         run = _run_protocol(student, 5, dataclasses.replace(base, play_ahead=ahead))
-        runs.append((run.fraction, run.message, run.details, student.call("harness:rlgrade_rl.pg_snapshot_state")))
+        runs.append((run.fraction, run.message, run.details, run.evaluated))
     assert runs[0][:3] == runs[1][:3]
     assert runs[0][2]["training"]["episodes"] == 120
-    for k in runs[0][3]["value"]:
-        np.testing.assert_array_equal(runs[0][3]["value"][k], runs[1][3]["value"][k])
+    for k in runs[0][3]:
+        np.testing.assert_array_equal(runs[0][3][k], runs[1][3][k])
 
 
 def test_reinforce_sessions_played_in_changed_environments_are_caught(monkeypatch: pytest.MonkeyPatch) -> None:

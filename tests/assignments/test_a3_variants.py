@@ -61,10 +61,9 @@ def student(variant: str) -> LocalStudent:
 
 def grade(variant: str, name: str, student_id: str = "variant-test") -> CheckResult:
     spec = ASSIGNMENT.check(name)
-    ctx = CheckContext(spec=spec, student=student(variant), seed=SeedPlan(ASSIGNMENT.seed, ASSIGNMENT.name,
-                       student_id).check(name), assignment=ASSIGNMENT.name,
-                       deadline=time.monotonic() + (spec.timeout_s or ASSIGNMENT.limits.check_timeout_s),
-                       reference_module=CHECKS.reference if spec.hidden else None, data_dir=ASSIGNMENT.public_dir)
+    ctx = CheckContext.of(ASSIGNMENT, spec, student(variant), SeedPlan(ASSIGNMENT.seed, ASSIGNMENT.name,
+                          student_id).check(name), reference=CHECKS.reference,
+                          deadline=time.monotonic() + (spec.timeout_s or ASSIGNMENT.limits.check_timeout_s))
     return run_check(spec, CHECKS.functions[name], ctx)
 
 

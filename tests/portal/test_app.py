@@ -44,7 +44,8 @@ def test_public_result_hides_everything_about_hidden_checks() -> None:
     result = SubmissionResult("hw", "1", "ana", "a.ipynb", "ab", "graded", [visible, hidden],
                               seeds={"base": 1, "q1": 2, "q1_secret": 3}, raw_output="printed 17")
     public = public_result(result)
-    assert [t.name for t in public.tests] == ["q1"] and public.seeds == {"base": 1, "q1": 2}
+    # No check's seed at all (issue 23: the attempt seed is the staff's), only the notebook run's.
+    assert [t.name for t in public.tests] == ["q1"] and public.seeds == {"base": 1}
     assert public.raw_output == "" and "hidden checks have run too" in public.notes[-1]
     assert visible_points(result) == (1.0, 2.0)
     assert result.tests == [visible, hidden]  # the original is unchanged

@@ -48,6 +48,9 @@ def test_every_course_assignment_releases_cleanly(name, tmp_path):
     assert bundled.solution_notebook is None
     assert not list(out.rglob("hidden_checks.py")) and not list(out.rglob("reference.py"))
     assert not list(out.rglob("*_solution.ipynb"))
+    # Nor the evaluation secret: a student's copy evaluates on other (public) episodes.
+    assert assignment.evaluation_secret and bundled.evaluation_secret is None
+    assert not any(assignment.evaluation_secret in f.read_text(errors="replace") for f in out.rglob("*") if f.is_file())
     manifest = json.loads((out / MARKER_FILE).read_text())
     assert manifest["assignment"] == name and set(manifest["files"]) == set(report.files)
 

@@ -135,11 +135,9 @@ class _Session:
     def run(self, spec: CheckSpec, namespace: dict[str, Any]) -> CheckResult:
         """One check with the namespace as the student, hidden checks comparing with the original reference."""
         budget = spec.timeout_s or self.assignment.limits.check_timeout_s
-        ctx = CheckContext(spec=spec, student=LocalStudent(namespace), seed=self.plan.check(spec.name),
-                           assignment=self.assignment.name, deadline=time.monotonic() + budget,
-                           reference_module=self.checks.reference if spec.hidden else None,
-                           data_dir=self.assignment.public_dir, variant=self.variant,
-                           evaluation_secret=self.assignment.evaluation_secret)
+        ctx = CheckContext.of(self.assignment, spec, LocalStudent(namespace), self.plan.check(spec.name),
+                              reference=self.checks.reference, deadline=time.monotonic() + budget,
+                              variant=self.variant)
         workdir = self.source.workdir if self.source.is_notebook else None
         # In the sandbox a student's prints and warnings are output; here they must not reach the report.
         with _quiet(), contextlib.chdir(workdir) if workdir else contextlib.nullcontext():

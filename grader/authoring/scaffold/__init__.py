@@ -17,6 +17,7 @@ Every file says, in comments, what to change; the walkthrough is ``docs/authorin
 from __future__ import annotations
 
 import hashlib
+import secrets
 import shutil
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -28,7 +29,7 @@ from grader.authoring.scaffold.policy_gradient import POLICY_GRADIENT
 from grader.authoring.scaffold.tabular_rl import TABULAR_RL
 from grader.authoring.strip_solutions import SOLUTION_ONLY_TAG, write_template
 from grader.core.errors import UsageError
-from grader.course.config import NAME_RE, load_assignment
+from grader.course.config import EVALUATION_SECRET_FILE, NAME_RE, load_assignment
 
 if TYPE_CHECKING:  # imported where notebooks are made: `rlgrade --help` lists the kinds without them
     import nbformat
@@ -114,6 +115,8 @@ def new_assignment(course_root: Path, name: str, kind: str = "basic") -> Path:
                            (private_dir / "reference.py", spec.reference),
                            (private_dir / "make_template.py", _MAKE_TEMPLATE)):
             path.write_text(fill(text, **fields), encoding="utf-8")
+        # The course's private evaluation secret: training checks' evaluation episodes derive from it.
+        (private_dir / EVALUATION_SECRET_FILE).write_text(secrets.token_hex(32) + "\n", encoding="utf-8")
         solution = write_notebook(_solution_notebook(spec, name), private_dir / f"{name}_solution.ipynb")
         write_template(solution, public_dir / f"{name}.ipynb")
         load_assignment(public_dir, private_dir)

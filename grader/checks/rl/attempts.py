@@ -41,6 +41,8 @@ class Attempt:
     message: str
     details: dict[str, Any] = field(default_factory=dict)
     """What ``validate --seeds`` reads: ``evaluation`` (``mean_return``, ``standard_error``, ...), ``training``."""
+    evaluated: Any = field(default=None, repr=False, compare=False)
+    """What the grader evaluated (its Q-table, policy table, weights): for tools and tests, never recorded."""
 
 
 def best_of_attempts(ctx: Any, run: Callable[[int], Attempt], attempts: int = 2) -> Partial:

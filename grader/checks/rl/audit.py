@@ -38,7 +38,8 @@ import numpy as np
 from grader.core.outcomes import CheckFailed
 from grader.course.training import UPDATE_RULES
 
-__all__ = ["ExplorationAudit", "TabularRule", "TrainingRuleBroken"]
+__all__ = ["ExplorationAudit", "PolicyAudit", "TabularRule", "TrainingRuleBroken", "audit_tabular_cem",
+           "audit_weights_cem"]
 
 _RULE_TEXT = {
     "q_learning": "Q(s,a) + alpha (r + discount max_a' Q(s',a') - Q(s,a))",
@@ -167,3 +168,176 @@ class ExplorationAudit:
     def details(self) -> dict[str, Any]:
         return {"choices": self.choices, "off_greedy": self.off_greedy, "epsilon_greedy_mean_at_most":
                 round(self.expected, 1)}
+
+
+def _softmax_rows(logits: np.ndarray) -> np.ndarray:
+    shifted = logits - logits.max(axis=1, keepdims=True)
+    e = np.exp(shifted)
+    return e / e.sum(axis=1, keepdims=True)
+
+
+class PolicyAudit:
+    """A policy-gradient training's commitments checked against the network the grader holds.
+
+    * every step's probabilities (``predict_probs``) must be the softmax of the grader's network at the
+      weights it sent, on that step's states (to 1e-4);
+    * the sampled actions (``sample_actions``) must be draws from them: the log-likelihood of the actions
+      taken is compared with its expectation under the probabilities, over the whole training (a z-score
+      beyond 6 cannot come from sampling; always picking the likeliest action, or an oracle's, does);
+    * the gradient of a seeded, private sample of updates must be the declared loss's (the instructor's
+      reference, run here on the grader's own network and the same batch) within 10% of its size: a
+      convention the question text leaves open (the standard deviation's ``ddof``) fits, a gradient made
+      to steer the weights anywhere else does not.
+    """
+
+    def __init__(self, predict: str, sample: str) -> None:
+        self.predict, self.sample = predict, sample
+        self.steps = 0
+        self._loglik = self._expected = self._variance = 0.0
+        self.gradients_checked = 0
+
+    def rollout(self, logits: np.ndarray, states: np.ndarray, probs: Any, actions: np.ndarray, where: str) -> None:
+        """One batch's committed probabilities and actions, against ``logits`` of the grader's network."""
+        want = _softmax_rows(np.asarray(logits, dtype=np.float64))
+        try:
+            got = np.asarray(probs, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise TrainingRuleBroken(f"{where}: {self.predict}(states) did not give numbers.") from None
+        if got.shape != want.shape:
+            raise TrainingRuleBroken(f"{where}: {self.predict}(states) gave shape {got.shape} for {len(states)} "
+                                     f"states; the network's probabilities have shape {want.shape}.")
+        bad = np.flatnonzero(~np.all(np.abs(got - want) <= 1e-4, axis=1))
+        if bad.size:
+            k = int(bad[0])
+            raise TrainingRuleBroken(
+                f"{where}: {self.predict} gave {np.round(got[k], 6).tolist()} for the state "
+                f"{np.round(states[k], 4).tolist()}, but the network with the weights the grader sent gives "
+                f"{np.round(want[k], 6).tolist()} ({bad.size} of {len(states)} states differ): the probabilities "
+                "must come from the network.")
+        p = np.clip(want, 1e-12, 1.0)
+        logp = np.log(p)
+        taken = logp[np.arange(len(actions)), actions]
+        mean = (p * logp).sum(axis=1)
+        self._loglik += float(taken.sum())
+        self._expected += float(mean.sum())
+        self._variance += float(((p * logp * logp).sum(axis=1) - mean * mean).clip(0.0).sum())
+        self.steps += len(actions)
+
+    def check_sampling(self, where: str) -> None:
+        """The z-score of the actions' log-likelihood over the training so far (see the class docstring)."""
+        if self._variance <= 1e-9:
+            return
+        z = (self._loglik - self._expected) / math.sqrt(self._variance)
+        if abs(z) > 6.0:
+            how = "more" if z > 0 else "less"
+            raise TrainingRuleBroken(
+                f"{where}: the actions {self.sample} chose over {self.steps:,} steps are far {how} likely under "
+                f"the probabilities {self.predict} gave than draws from them can be (z = {z:.1f}): "
+                f"{self.sample} must sample each action from its row of probabilities.")
+
+    def gradient(self, got: list[np.ndarray], want: list[np.ndarray], what: str, where: str) -> None:
+        """One audited update: the committed gradient against the declared loss's."""
+        diff = math.sqrt(sum(float(((np.asarray(g, np.float64) - w) ** 2).sum()) for g, w in zip(got, want,
+                                                                                               strict=True)))
+        size = math.sqrt(sum(float((np.asarray(w, np.float64) ** 2).sum()) for w in want))
+        n = sum(int(np.size(w)) for w in want)
+        self.gradients_checked += 1
+        if diff > 0.1 * size and diff > 1e-5 * math.sqrt(n):
+            raise TrainingRuleBroken(
+                f"{where}: the gradient of {what} at the grader's weights on this batch of sessions differs from "
+                f"the declared loss's by {diff / max(size, 1e-12):.0%} of its size.")
+
+    def details(self) -> dict[str, Any]:
+        z = (self._loglik - self._expected) / math.sqrt(self._variance) if self._variance > 1e-9 else 0.0
+        return {"steps_checked": self.steps, "sampling_z": round(z, 2), "gradients_checked": self.gradients_checked}
+
+
+def _pair_counts(states: np.ndarray, actions: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    counts = np.zeros(shape)
+    np.add.at(counts, (states, actions), 1.0)
+    return counts
+
+
+def audit_tabular_cem(policy: np.ndarray, states: np.ndarray, actions: np.ndarray, lengths: np.ndarray,
+                      returns: np.ndarray, percentile: float, learning_rate: float, elite_states: Any,
+                      elite_actions: Any, new_policy: np.ndarray, smoothed: np.ndarray, names: list[str],
+                      where: str) -> None:
+    """One tabular CEM iteration's three results against the declared rule, on exactly its sessions.
+
+    * ``select_elites``: the state-action pairs of the sessions whose return is at least the
+      ``percentile``-th percentile of the returns (``>`` is accepted too: both readings of "the best");
+    * ``get_new_policy``: the share of those pairs in each state that took each action, unvisited states
+      uniform;
+    * ``smooth_policy``: ``learning_rate * new + (1 - learning_rate) * policy``.
+    """
+    shape = policy.shape
+    try:
+        got_s = np.asarray(elite_states, dtype=np.int64).reshape(-1)
+        got_a = np.asarray(elite_actions, dtype=np.int64).reshape(-1)
+    except (TypeError, ValueError):
+        raise TrainingRuleBroken(f"{where}: {names[0]} did not return states and actions as integers.") from None
+    if got_s.shape != got_a.shape or (got_s.size and (got_s.min() < 0 or got_s.max() >= shape[0] or
+                                                      got_a.min() < 0 or got_a.max() >= shape[1])):
+        raise TrainingRuleBroken(f"{where}: {names[0]} returned elite states and actions that are not pairs of "
+                                 "this environment's states and actions.")
+    got = _pair_counts(got_s, got_a, shape)
+    threshold = np.percentile(returns, percentile)
+    session_of = np.repeat(np.arange(len(lengths)), lengths)
+    readings = []
+    for keep in (returns >= threshold, returns > threshold):
+        mask = keep[session_of]
+        readings.append(_pair_counts(states[mask], actions[mask], shape))
+    if not any(np.array_equal(got, want) for want in readings):
+        raise TrainingRuleBroken(
+            f"{where}: {names[0]} returned {int(got.sum())} elite pairs, which are not the pairs of the sessions "
+            f"whose return is at least the {percentile:g}th percentile of this batch ({threshold:g}: "
+            f"{int(readings[0].sum())} pairs).")
+    visits = got.sum(axis=1, keepdims=True)
+    want_new = np.where(visits > 0, got / np.maximum(visits, 1.0), 1.0 / shape[1])
+    if not np.allclose(new_policy, want_new, rtol=0.0, atol=1e-6):
+        s = int(np.argwhere(~np.isclose(new_policy, want_new, rtol=0.0, atol=1e-6))[0][0])
+        raise TrainingRuleBroken(
+            f"{where}: {names[1]} gave the row {np.round(new_policy[s], 6).tolist()} for state {s}, but the elite "
+            f"pairs it was given make it {np.round(want_new[s], 6).tolist()} (the share of each action among the "
+            "state's elite pairs; uniform where no elite visited).")
+    want_smooth = learning_rate * new_policy + (1.0 - learning_rate) * policy
+    if not np.allclose(smoothed, want_smooth, rtol=0.0, atol=1e-6):
+        s = int(np.argwhere(~np.isclose(smoothed, want_smooth, rtol=0.0, atol=1e-6))[0][0])
+        raise TrainingRuleBroken(
+            f"{where}: {names[2]} gave the row {np.round(smoothed[s], 6).tolist()} for state {s}, but "
+            f"{learning_rate:g} * new + {1 - learning_rate:g} * old is {np.round(want_smooth[s], 6).tolist()}.")
+
+
+def _elite_sets(returns: np.ndarray, elite_frac: float) -> list[np.ndarray]:
+    """The index sets the usual readings of "the best ``elite_frac``" pick (ties broken the usual ways)."""
+    n = len(returns)
+    sets = []
+    counts = {min(n, max(1, f(elite_frac * n))) for f in (math.floor, round, math.ceil)}
+    for count in sorted(counts):
+        sets.append(np.argsort(returns)[n - count:])
+        sets.append(np.argsort(returns, kind="stable")[n - count:])
+        sets.append(np.argsort(-returns, kind="stable")[:count])
+        sets.append(np.argsort(-returns)[:count])
+    sets.append(np.flatnonzero(returns >= np.percentile(returns, 100.0 * (1.0 - elite_frac))))
+    return sets
+
+
+def audit_weights_cem(population: np.ndarray, returns: np.ndarray, elite_frac: float, mu: np.ndarray,
+                      sigma: np.ndarray, function: str, where: str) -> None:
+    """``cem_update``'s ``mu`` and ``sigma`` against the mean and standard deviation of the population's elites.
+
+    The elites are the best ``elite_frac`` of the population: ``floor``, ``round`` or ``ceil`` of
+    ``elite_frac * N`` weight vectors (at least one), ties at the boundary broken any of the usual ways, or
+    every vector at or above the ``1 - elite_frac`` percentile; ``sigma`` with ``ddof`` 0 or 1.
+    """
+    for elite in _elite_sets(returns, elite_frac):
+        chosen = population[elite]
+        if not np.allclose(mu, chosen.mean(axis=0), rtol=1e-6, atol=1e-9):
+            continue
+        for ddof in (0, 1):
+            if len(chosen) > ddof and np.allclose(sigma, chosen.std(axis=0, ddof=ddof), rtol=1e-6, atol=1e-9):
+                return
+    raise TrainingRuleBroken(
+        f"{where}: {function} returned mu = {np.round(mu, 4).tolist()} and sigma = {np.round(sigma, 4).tolist()}, "
+        f"which are not the mean and standard deviation of the best {elite_frac:g} of the population it was "
+        "given.")

@@ -20,6 +20,8 @@ Three protocols, the three variants of the course's lectures:
 
 from __future__ import annotations
 
+import itertools
+import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -27,6 +29,7 @@ import numpy as np
 
 from grader.checks.numeric import expect_shape
 from grader.checks.rl.attempts import Attempt, score_thresholds
+from grader.checks.rl.audit import TrainingRuleBroken, audit_tabular_cem, audit_weights_cem
 from grader.checks.rl.calls import StudentSide
 from grader.checks.rl.curves import add_curve
 from grader.checks.rl.evaluation import EvalResult, evaluate_policy, greedy_from_probs, greedy_from_table
@@ -49,14 +52,18 @@ def _round(values: Sequence[float] | np.ndarray, digits: int = 3) -> list[float]
     return [round(float(v), digits) for v in values]
 
 
-def _scored(ctx: Any, seed: int, ev: EvalResult, thresholds: Sequence[float], what: str,
-            training: dict[str, Any]) -> Attempt:
-    """Score one run and say in the check's output (shown to the student) what the evaluation returned."""
+def _scored(ctx: Any, seed: int, number: int, ev: EvalResult, thresholds: Sequence[float], what: str,
+            training: dict[str, Any], evaluated: Any = None) -> Attempt:
+    """Score one run and say in the check's output (shown to the student) what the evaluation returned.
+
+    The output names the attempt, not its seed: seeds are recorded in the result for staff only.
+    """
     partial = score_thresholds(ev.mean, thresholds, what=what)
-    ctx.log(f"Run with seed {seed}: {training['env_steps']:,} environment steps of training; evaluation over "
+    ctx.log(f"Attempt {number}: {training['env_steps']:,} environment steps of training; evaluation over "
             f"{len(ev.returns)} episodes: mean {ev.mean:.2f} (standard error {ev.sem:.2f}), min {ev.returns.min():g}, "
             f"max {ev.returns.max():g}.\n  returns: " + " ".join(f"{r:g}" for r in ev.returns))
-    return Attempt(seed, partial.fraction, partial.message, {"training": training, "evaluation": ev.details()})
+    return Attempt(seed, partial.fraction, partial.message, {"training": training, "evaluation": ev.details()},
+                   evaluated=evaluated)
 
 
 def _distribution_table(value: Any, shape: tuple[int, int], what: str, hint: str = "") -> np.ndarray:
@@ -96,7 +103,7 @@ class TabularCEM(TabularCEMDeclaration):
         return _env_rollouts(envs, policy, seeds, rng)
 
     def attempt(self, ctx: Any, side: StudentSide, seed: int, number: int = 1) -> Attempt:
-        ctx.student.seed(seed)
+        ctx.student.seed(derive_seed(seed, "student-rng"))  # says nothing of the attempt seed
         deterministic = TabularModel.deterministic(self.env, self.env_kwargs)
         model = TabularModel.of(self.env, tuple(sorted(self.env_kwargs.items()))) if deterministic else None
         envs = None if deterministic else fast_env_pool(self.env, self.n_sessions, self.env_kwargs)
@@ -120,31 +127,36 @@ class TabularCEM(TabularCEMDeclaration):
             budget.spend(int(lengths.sum()))
             ran = np.arange(states.shape[1])[None, :] < lengths[:, None]  # row-major: sessions stay in order
             where = f"In the grader's CEM training, iteration {it + 1}"
-            new_policy, smoothed, n_states, n_actions = side.call(
+            new_policy, smoothed, n_states, n_actions, elite_states, elite_actions = side.call(
                 "cem_iteration", *(Ref(n) for n in names), names, policy, states[ran], actions[ran], lengths, returns,
                 self.percentile, self.learning_rate, where=where)
             try:
                 if n_states != n_actions:
                     raise CheckFailed(f"{names[0]} returned {n_states} elite states but {n_actions} elite actions")
-                _distribution_table(new_policy, shape, f"the policy {names[1]} returned",
-                                    " Rows of states no elite visited should stay uniform.")
-                policy = _distribution_table(smoothed, shape, f"the policy {names[2]} returned")
+                new_policy = _distribution_table(new_policy, shape, f"the policy {names[1]} returned",
+                                                 " Rows of states no elite visited should stay uniform.")
+                smoothed = _distribution_table(smoothed, shape, f"the policy {names[2]} returned")
             except CheckFailed as exc:
                 raise _in_training(where, exc) from None
+            audit_tabular_cem(policy, states[ran], actions[ran], lengths, returns, self.percentile,
+                              self.learning_rate, elite_states, elite_actions, new_policy, smoothed, names, where)
+            policy = smoothed
             curve.append(float(returns.mean()))
             elites.append(int(n_states))
-        ev = evaluate_policy(greedy_from_table(policy), self.env, derive_seed(seed, "evaluation"), self.eval_episodes,
-                             ctx=ctx, env_kwargs=self.env_kwargs, who="the greedy policy of your CEM table")
+        ev = evaluate_policy(greedy_from_table(policy), self.env, ctx.private_seed(seed, "evaluation"),
+                             self.eval_episodes, ctx=ctx, env_kwargs=self.env_kwargs,
+                             who="the greedy policy of your CEM table")
         training = {"iterations": self.n_iterations, "env_steps": budget.used, "batch_mean_return": _round(curve),
                     "elite_pairs": elites}
-        add_curve(ctx, f"cem_{self.env}_seed{seed}.svg", curve, title=f"Tabular CEM on {self.env} (seed {seed}): "
+        add_curve(ctx, f"cem_{self.env}_attempt{number}.svg", curve,
+                  title=f"Tabular CEM on {self.env} (attempt {number}): "
                   f"greedy evaluation {ev.mean:.2f}", xlabel=f"CEM iteration ({self.n_sessions} sessions)",
                   ylabel="mean session reward", thresholds=self.thresholds, caption=f"Mean reward of the "
                   f"{self.n_sessions} sampled sessions per iteration. Dashed lines: the thresholds "
                   f"{list(self.thresholds)} for the greedy policy's mean return over {self.eval_episodes} episodes "
                   f"after training ({ev.mean:.2f}).")
-        return _scored(ctx, seed, ev, self.thresholds, f"Greedy mean return of your CEM policy after "
-                       f"{self.n_iterations} iterations, over {self.eval_episodes} episodes", training)
+        return _scored(ctx, seed, number, ev, self.thresholds, f"Greedy mean return of your CEM policy after "
+                       f"{self.n_iterations} iterations, over {self.eval_episodes} episodes", training, policy)
 
 
 def _env_rollouts(envs: list[Any], policy: np.ndarray, seeds: list[int], rng: np.random.Generator
@@ -195,7 +207,7 @@ class WeightsCEM(WeightsCEMDeclaration):
     """How the grader trains and scores the protocol :class:`~grader.course.training.WeightsCEMDeclaration` declares."""
 
     def attempt(self, ctx: Any, side: StudentSide, seed: int, number: int = 1) -> Attempt:
-        ctx.student.seed(seed)
+        ctx.student.seed(derive_seed(seed, "student-rng"))  # says nothing of the attempt seed
         envs = fast_env_pool(self.env, self.population, self.env_kwargs)
         dim = int(envs[0].observation_space.shape[0]) + 1
         step_limit = int(envs[0].spec.max_episode_steps or 10**4)
@@ -222,27 +234,30 @@ class WeightsCEM(WeightsCEMDeclaration):
             if not (np.isfinite(new_mu).all() and np.isfinite(new_sigma).all()) or (new_sigma < 0).any():
                 raise CheckFailed(f"{what} returned mu = {describe(new_mu)}, sigma = {describe(new_sigma)}: both must "
                                   "be finite and sigma non-negative.")
+            audit_weights_cem(weights, returns, self.elite_frac, new_mu, new_sigma, self.function,
+                              f"In the grader's CEM training, iteration {it + 1}")
             mu, sigma = new_mu, new_sigma
             if returns.mean() >= self.target:
                 reached = it + 1
                 break
         final_mu = mu.copy()
         ev = evaluate_policy(lambda o: linear_actions(np.repeat(final_mu[None], len(o), 0), o), self.env,
-                             derive_seed(seed, "evaluation"), self.eval_episodes, ctx=ctx, env_kwargs=self.env_kwargs,
+                             ctx.private_seed(seed, "evaluation"), self.eval_episodes, ctx=ctx,
+                             env_kwargs=self.env_kwargs,
                              who="the linear policy of mu")
         stop = f"reached the target {self.target:g} at iteration {reached}" if reached else \
             f"did not reach the target {self.target:g} in {self.max_iterations} iterations"
         training = {"iterations": len(curve), "reached_target_at": reached, "env_steps": budget.used,
                     "population_mean_return": _round(curve), "final_mu": _round(final_mu, 5),
                     "final_sigma": _round(sigma, 5)}
-        add_curve(ctx, f"weights_cem_seed{seed}.svg", curve, title=f"CEM over linear-policy weights on {self.env} "
-                  f"(seed {seed}): evaluation of mu {ev.mean:.1f}", xlabel=f"CEM iteration (population "
+        add_curve(ctx, f"weights_cem_attempt{number}.svg", curve, title=f"CEM over linear-policy weights on {self.env} "
+                  f"(attempt {number}): evaluation of mu {ev.mean:.1f}", xlabel=f"CEM iteration (population "
                   f"{self.population})", ylabel="mean population return", thresholds=self.thresholds, marker=reached,
                   caption=f"Mean return of the {self.population} sampled weight vectors per iteration; training "
                   f"{stop}. Dashed lines: the thresholds {list(self.thresholds)} for the mean return of the policy "
                   f"with weights mu over {self.eval_episodes} episodes ({ev.mean:.1f}).")
-        return _scored(ctx, seed, ev, self.thresholds, f"Mean return of the linear policy with your final mu "
-                       f"(training {stop}), over {self.eval_episodes} episodes", training)
+        return _scored(ctx, seed, number, ev, self.thresholds, f"Mean return of the linear policy with your final mu "
+                       f"(training {stop}), over {self.eval_episodes} episodes", training, final_mu)
 
 
 def _linear_rollouts(ctx: Any, envs: list[Any], seeds: Sequence[int], weights: np.ndarray,
@@ -270,10 +285,11 @@ class MlpCEM(MlpCEMDeclaration):
     """How the grader trains and scores the protocol :class:`~grader.course.training.MlpCEMDeclaration` declares."""
 
     def attempt(self, ctx: Any, side: StudentSide, seed: int, number: int = 1) -> Attempt:
-        return with_play_ahead(ctx, seed, self.play_ahead, lambda ahead: self._attempt(ctx, side, seed, ahead=ahead))
+        return with_play_ahead(ctx, seed, self.play_ahead,
+                               lambda ahead: self._attempt(ctx, side, seed, number, ahead=ahead))
 
-    def _attempt(self, ctx: Any, side: StudentSide, seed: int, *, ahead: bool) -> Attempt:
-        ctx.student.seed(seed)
+    def _attempt(self, ctx: Any, side: StudentSide, seed: int, number: int, *, ahead: bool) -> Attempt:
+        ctx.student.seed(derive_seed(seed, "student-rng"))  # says nothing of the attempt seed
         envs = fast_env_pool(self.env, self.n_sessions, self.env_kwargs)
         obs_dim, n_actions = int(envs[0].observation_space.shape[0]), int(envs[0].action_space.n)
         step_limit = int(envs[0].spec.max_episode_steps or 10**4)
@@ -286,9 +302,14 @@ class MlpCEM(MlpCEMDeclaration):
             raise _in_training(f"Creating {self.agent}({args})", exc) from None
         ahead = ahead and start_playing(side, self.env, self.env_kwargs, self.n_sessions, derive_seed(seed, "actions"),
                                         where=f"Creating {self.agent}({args})")
+        held = HeldMLP(self, obs_dim, n_actions, side.call("mlp_weights", agent.ref,
+                                                          where=f"Creating {self.agent}({args})"))
+        committed: list[tuple[np.ndarray, np.ndarray]] = []
 
         def sample(batch: np.ndarray, probs: Any) -> np.ndarray:
-            return sample_actions(checked_probabilities(probs, len(batch), n_actions, self.predict), rng)
+            checked = checked_probabilities(probs, len(batch), n_actions, self.predict)
+            committed.append((batch, checked))
+            return sample_actions(checked, rng)
 
         def sessions(seeds: list[int]) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
             if not ahead:
@@ -308,8 +329,10 @@ class MlpCEM(MlpCEMDeclaration):
             for it in range(self.max_iterations):
                 where = f"In the grader's CEM training, iteration {it + 1}"
                 try:
+                    committed.clear()
                     states, actions, returns = sessions(
                         episode_seeds(derive_seed(seed, "iteration", it), self.n_sessions))
+                    held.audit_probabilities(committed, where)
                     curve.append(float(returns.mean()))
                     if returns.mean() >= self.target:
                         reached = it + 1
@@ -319,7 +342,8 @@ class MlpCEM(MlpCEMDeclaration):
                     elite_actions = np.concatenate([actions[i] for i in np.flatnonzero(elite)])
                     out = side.call("fit_steps", agent.ref, self.fit, elite_states, elite_actions, self.fit_steps,
                                     where=where)
-                    losses.append(round(as_number(out[-1], what=f"the loss {self.fit} returned"), 5))
+                    losses.append(round(as_number(out["losses"][-1], what=f"the loss {self.fit} returned"), 5))
+                    held.audit_fit(elite_states, elite_actions, out["weights"], where)
                 except CheckFailed as exc:
                     if not exc.message.startswith("In the grader"):
                         exc = _in_training(where, exc)
@@ -330,21 +354,125 @@ class MlpCEM(MlpCEMDeclaration):
         except Diverged:
             agent.release()
             raise
-        ev = evaluate_policy(greedy_from_probs(lambda o: side.call("probs_of", agent.ref, self.predict, o,
-                                                                   where="Evaluating your trained policy"),
-                                               who=f"the greedy policy argmax {self.predict}(s)"),
-                             self.env, derive_seed(seed, "evaluation"), self.eval_episodes, ctx=ctx,
+        ev = evaluate_policy(greedy_from_probs(held.probs, who=f"the greedy policy argmax {self.predict}(s)"),
+                             self.env, ctx.private_seed(seed, "evaluation"), self.eval_episodes, ctx=ctx,
                              env_kwargs=self.env_kwargs, who=f"the greedy policy argmax {self.predict}(s)")
         stop = f"reached the target {self.target:g} at iteration {reached}" if reached else \
             f"did not reach the target {self.target:g} in {self.max_iterations} iterations"
         training = {"iterations": len(curve), "reached_target_at": reached, "env_steps": budget.used,
-                    "batch_mean_return": _round(curve), "last_loss": losses}
-        add_curve(ctx, f"mlp_cem_seed{seed}.svg", curve, title=f"Approximate CEM on {self.env} (seed {seed}): greedy "
+                    "batch_mean_return": _round(curve), "last_loss": losses, "audit": held.details()}
+        add_curve(ctx, f"mlp_cem_attempt{number}.svg", curve,
+                  title=f"Approximate CEM on {self.env} (attempt {number}): greedy "
                   f"evaluation {ev.mean:.1f}", xlabel=f"CEM iteration ({self.n_sessions} sessions)",
                   ylabel="mean session return", thresholds=self.thresholds, marker=reached, caption=f"Mean return of "
                   f"the {self.n_sessions} sampled sessions per iteration; training {stop}. Dashed lines: the "
                   f"thresholds {list(self.thresholds)} for the greedy policy's mean return over {self.eval_episodes} "
                   f"episodes ({ev.mean:.1f}).")
         agent.release()
-        return _scored(ctx, seed, ev, self.thresholds, f"Greedy mean return of your {self.agent} (training {stop}), "
-                       f"over {self.eval_episodes} episodes", training)
+        return _scored(ctx, seed, number, ev, self.thresholds,
+                       f"Greedy mean return of your {self.agent} (training {stop}), "
+                       f"over {self.eval_episodes} episodes", training, held.weights())
+
+
+class HeldMLP:
+    """The grader's copy of an ``mlp_cem`` agent's network: the declared MLP, with the weights the agent reports.
+
+    Every iteration's probabilities (``predict_probs``) must be the softmax of this network on the
+    iteration's states (to 1e-4); every fit must be the declared one: the grader takes the same
+    ``fit_steps`` Adam steps on the elites' mean cross-entropy from the same weights, with its own
+    optimiser state, and the weights the agent reports after its ``partial_fit`` calls must land where
+    the grader's did (within 5% of the step's size: float rounding and the order of sums differ; a
+    different optimiser, loss or a hand-written controller do not). The grader then keeps the
+    reported weights, and evaluates this network, not the agent.
+    """
+
+    def __init__(self, protocol: MlpCEM, obs_dim: int, n_actions: int, weights: Any) -> None:
+        import torch  # noqa: PLC0415 - as in grader.checks.rl.networks: only this protocol needs torch
+
+        self.torch, self.protocol = torch, protocol
+        sizes = [obs_dim, *protocol.agent_kwargs["hidden_sizes"], n_actions]
+        activation = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}[protocol.activation]
+        layers: list[Any] = []
+        for k, (a, b) in enumerate(itertools.pairwise(sizes)):
+            layers.append(torch.nn.Linear(a, b))
+            if k < len(sizes) - 2:
+                layers.append(activation())
+        self.net = torch.nn.Sequential(*layers)
+        self.fits = self.steps_checked = 0
+        self._load(weights, f"Creating {protocol.agent}")
+        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=float(protocol.agent_kwargs["learning_rate"]))
+
+    def _load(self, weights: Any, where: str) -> None:
+        torch = self.torch
+        shapes = [list(p.shape) for p in self.net.parameters()]
+        try:
+            arrays = [np.asarray(w, dtype=np.float32) for w in weights]
+        except (TypeError, ValueError):
+            raise TrainingRuleBroken(f"{where}: the agent's weights are not numbers.") from None
+        if [list(a.shape) for a in arrays] != shapes:
+            raise CheckFailed(
+                f"{where}: the grader evaluates the declared network ({self._declared()}), whose parameters have "
+                f"shapes {shapes}; your {self.protocol.agent}'s parameters have shapes "
+                f"{[list(a.shape) for a in arrays]}. Build the layers in order, as the question says.")
+        if not all(np.isfinite(a).all() for a in arrays):
+            raise CheckFailed(f"{where}: the agent's weights hold inf or NaN.")
+        with torch.no_grad():
+            for p, a in zip(self.net.parameters(), arrays, strict=True):
+                p.copy_(torch.as_tensor(a))
+
+    def _declared(self) -> str:
+        sizes = self.protocol.agent_kwargs["hidden_sizes"]
+        return f"Linear layers of widths {list(sizes)} with {self.protocol.activation} between them, then the logits"
+
+    def probs(self, states: np.ndarray) -> np.ndarray:
+        """The network's action probabilities (what the grader samples from and evaluates)."""
+        torch = self.torch
+        with torch.no_grad():
+            logits = self.net(torch.as_tensor(np.asarray(states, dtype=np.float32)))
+            return torch.softmax(logits, dim=-1).double().numpy()
+
+    def audit_probabilities(self, committed: list[tuple[np.ndarray, np.ndarray]], where: str) -> None:
+        """An iteration's probabilities against the network, in one forward pass."""
+        if not committed:
+            return
+        states = np.concatenate([b for b, _ in committed])
+        got = np.concatenate([p for _, p in committed])
+        want = self.probs(states)
+        bad = np.flatnonzero(~np.all(np.abs(got - want) <= 1e-4, axis=1))
+        self.steps_checked += len(states)
+        if bad.size:
+            k = int(bad[0])
+            raise TrainingRuleBroken(
+                f"{where}: {self.protocol.predict} gave {np.round(got[k], 6).tolist()} for the state "
+                f"{np.round(states[k], 4).tolist()}, but the declared network with your agent's weights gives "
+                f"{np.round(want[k], 6).tolist()} ({bad.size} of {len(states)} states differ): the probabilities "
+                f"must be the softmax of the network ({self._declared()}).")
+
+    def audit_fit(self, elite_states: np.ndarray, elite_actions: np.ndarray, reported: Any, where: str) -> None:
+        """The grader's own ``fit_steps`` Adam steps, compared with where the agent's ``partial_fit`` went."""
+        torch = self.torch
+        before = [p.detach().clone() for p in self.net.parameters()]
+        x = torch.as_tensor(np.asarray(elite_states, dtype=np.float32))
+        y = torch.as_tensor(np.asarray(elite_actions, dtype=np.int64))
+        for _ in range(self.protocol.fit_steps):
+            self.optimizer.zero_grad()
+            torch.nn.functional.cross_entropy(self.net(x), y).backward()
+            self.optimizer.step()
+        expected = [p.detach().clone() for p in self.net.parameters()]
+        self._load(reported, where)
+        got = list(self.net.parameters())
+        step = math.sqrt(sum(float(((e - b) ** 2).sum()) for e, b in zip(expected, before, strict=True)))
+        off = math.sqrt(sum(float(((g.detach() - e) ** 2).sum()) for g, e in zip(got, expected, strict=True)))
+        self.fits += 1
+        if off > 0.05 * step + 1e-6:
+            raise TrainingRuleBroken(
+                f"{where}: after {self.protocol.fit_steps} calls of {self.protocol.fit}, your {self.protocol.agent}'s "
+                f"weights are {off:.3g} away from where {self.protocol.fit_steps} Adam steps "
+                f"(learning rate {self.protocol.agent_kwargs['learning_rate']:g}) on the elites' mean cross-entropy "
+                f"take the same network (a step of {step:.3g}): {self.protocol.fit} must take exactly that step.")
+
+    def weights(self) -> list[np.ndarray]:
+        return [p.detach().double().numpy() for p in self.net.parameters()]
+
+    def details(self) -> dict[str, Any]:
+        return {"probabilities_checked": self.steps_checked, "fits_checked": self.fits}

@@ -43,7 +43,7 @@ def with_play_ahead(ctx: Any, seed: int, play_ahead: bool | None, train: Callabl
     except Diverged as exc:
         if not ahead:
             raise
-        ctx.log(f"In the run with seed {seed}, {exc}; the training was run again from the start, one round "
+        ctx.log(f"In this attempt, {exc}; the training was run again from the start, one round "
                 "trip per step.")
         return train(False)
 

@@ -93,7 +93,8 @@ class TabularTD(TabularTDDeclaration):
                 f"{len(ev.returns)} episodes: mean {ev.mean:.2f} (standard error {ev.sem:.2f}), min "
                 f"{ev.returns.min():g}, max {ev.returns.max():g}.\n  returns: "
                 + " ".join(f"{r:g}" for r in ev.returns))
-        return Attempt(seed, partial.fraction, partial.message, {"training": training, "evaluation": ev.details()})
+        return Attempt(seed, partial.fraction, partial.message, {"training": training, "evaluation": ev.details()},
+                       evaluated=table)
 
     def _evaluation_policy(self, table: np.ndarray, exploration_seed: int, n_actions: int) -> Any:
         greedy = greedy_from_table(table)
