@@ -52,6 +52,8 @@ import difflib
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
+from grader.core.code_form import has_docstring, is_literal
+
 __all__ = ["BODY_DEPTH", "BODY_MIN_TOKENS", "BODY_THRESHOLD", "MIN_TOKENS", "THRESHOLD", "CodeUnit", "Likeness",
            "find_alike", "units_of"]
 
@@ -155,19 +157,6 @@ def _is_module(node: ast.expr) -> bool:
     return isinstance(node, ast.Name) and node.id in _MODULES
 
 
-def _literal(node: ast.AST) -> bool:
-    """A constant, a negated constant, or a container of them: data, not computation."""
-    if isinstance(node, ast.Constant):
-        return True
-    if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
-        return _literal(node.operand)
-    if isinstance(node, (ast.List, ast.Tuple, ast.Set)):
-        return all(_literal(e) for e in node.elts)
-    if isinstance(node, ast.Dict):
-        return all(k is not None and _literal(k) for k in node.keys) and all(_literal(v) for v in node.values)
-    return False
-
-
 def _rebinding(target: ast.Tuple, value: ast.expr) -> bool:
     """A tuple assignment that rebinds names to functions of themselves (a conversion idiom)."""
     names = [e.id for e in target.elts if isinstance(e, ast.Name)]
@@ -220,7 +209,7 @@ class _Tokens:
             self._depth -= 1
 
     def _expr(self, node: ast.AST, called: bool) -> None:
-        if _literal(node):
+        if is_literal(node):
             self.out.append("lit")
             return
         if isinstance(node, ast.Name):
@@ -245,7 +234,7 @@ class _Tokens:
             for arg in node.args:
                 self.expr(arg)
             for kw in node.keywords:
-                if not _literal(kw.value):  # `axis=-1, keepdims=True`: options, not the computation
+                if not is_literal(kw.value):  # `axis=-1, keepdims=True`: options, not the computation
                     self.out.append(f"{kw.arg or '**'}=")
                     self.expr(kw.value)
             return
@@ -352,12 +341,6 @@ class _Normaliser:
             env.pop(name, None)
 
 
-def _docstring(node: ast.AST) -> bool:
-    body = getattr(node, "body", None)
-    return bool(isinstance(body, list) and body and isinstance(body[0], ast.Expr)
-                and isinstance(body[0].value, ast.Constant) and isinstance(body[0].value.value, str))
-
-
 def _functions(tree: ast.Module) -> Iterator[tuple[str, ast.FunctionDef | ast.AsyncFunctionDef]]:
     for node in tree.body:
         if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
@@ -369,7 +352,7 @@ def _functions(tree: ast.Module) -> Iterator[tuple[str, ast.FunctionDef | ast.As
 
 
 def _statements(func: ast.FunctionDef | ast.AsyncFunctionDef) -> list[ast.stmt]:
-    return func.body[1:] if _docstring(func) else func.body
+    return func.body[1:] if has_docstring(func) else func.body
 
 
 def _normalise(func: ast.FunctionDef | ast.AsyncFunctionDef, helpers: Helpers,
