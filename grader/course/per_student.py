@@ -32,10 +32,11 @@ from typing import Any
 
 import nbformat
 
+from grader.core.code_form import data_form
 from grader.core.errors import ConfigError
 from grader.course.notebook import cell_checksum
 
-__all__ = ["SOURCE_KEY", "data_fingerprint", "format_value", "parameterised_cells", "parameters_id",
+__all__ = ["SOURCE_KEY", "cell_values", "data_fingerprint", "format_value", "parameterised_cells", "parameters_id",
            "placeholders", "render_parameters", "render_text", "rendered_fingerprint"]
 
 SOURCE_KEY = "parameterised_source"
@@ -155,12 +156,14 @@ def render_parameters(nb: Any, values: Mapping[str, Any], *, student: str | None
 
 
 def data_fingerprint(nb: Any, template: Any) -> str:
-    """A digest of the data cells of ``nb``: its code cells that are parameterised in ``template``.
+    """A digest of the values in the data cells of ``nb``: its code cells that are parameterised in ``template``.
 
-    Cells are found by cell id and compared by :func:`grader.course.notebook.cell_checksum`
-    (so trailing whitespace does not count); a missing cell counts as missing.
-    Two notebooks rendered from ``template`` with the same parameters have the
-    same fingerprint.
+    Cells are found by cell id and compared by what they define (:func:`cell_values`), not by their text:
+    a comment, layout, parentheses, a no-op statement, another spelling of a literal (``4.25``,
+    ``4.250``) or keyword arguments in another order do not change the fingerprint, so a notebook
+    carrying another student's numbers is known for it however they were retouched. A cell that is not
+    Python counts by its text; a missing cell counts as missing. Two notebooks rendered from
+    ``template`` with the same parameters have the same fingerprint.
     """
     by_id = {c.get("id"): c for c in nb.get("cells", []) if isinstance(c.get("id"), str)}
     parts = []
@@ -168,7 +171,7 @@ def data_fingerprint(nb: Any, template: Any) -> str:
         if cell.get("cell_type") != "code":
             continue
         found = by_id.get(cell.get("id"))
-        parts.append(f"{cell.get('id')}={cell_checksum(found) if found is not None else 'missing'}")
+        parts.append(f"{cell.get('id')}={cell_values(_source(found)) if found is not None else 'missing'}")
     return hashlib.sha256("\n".join(parts).encode("utf-8")).hexdigest()[:16]
 
 
@@ -179,5 +182,23 @@ def rendered_fingerprint(template: Any, values: Mapping[str, Any]) -> str:
         if cell.get("cell_type") != "code":
             continue
         source = render_text(text, values, where=f"cell {index}")
-        parts.append(f"{cell.get('id')}={cell_checksum({'cell_type': 'code', 'source': source})}")
+        parts.append(f"{cell.get('id')}={cell_values(source)}")
     return hashlib.sha256("\n".join(parts).encode("utf-8")).hexdigest()[:16]
+
+
+def cell_values(source: str) -> str:
+    """A short digest of what a code cell defines (:func:`grader.core.code_form.data_form`), or of its text
+    (:func:`grader.course.notebook.cell_checksum`) when it is not Python.
+
+    >>> cell_values("X = 4.25") == cell_values("X = 4.250  # mine\\n") != cell_values("X = 4.26")
+    True
+    """
+    form = data_form(source)
+    if form is None:
+        return "text:" + cell_checksum({"cell_type": "code", "source": source})
+    return hashlib.sha256(form.encode("utf-8")).hexdigest()[:16]
+
+
+def _source(cell: Mapping[str, Any]) -> str:
+    source = cell.get("source", "")
+    return "".join(source) if isinstance(source, list) else str(source)
