@@ -10,8 +10,8 @@ code all come from students, so every string goes through :func:`html.escape`.
 Sections: summary (submissions, mean, median, highest and lowest score),
 score histogram, pass rate per check (table and chart), failures by kind per
 check (wrong answer, error, timeout, not run), the slowest submissions,
-submissions that could not be graded, similar pairs with their shared code
-side by side (and, for an assignment with per-student parameters, the
+submissions that could not be graded, groups of submissions sharing one source
+(clusters), similar pairs with their shared code side by side (and, for an assignment with per-student parameters, the
 submissions holding another student's numbers or answers,
 :mod:`grader.outputs.copies`), late submissions, and the written answers graded by TAs (per
 manual part: how many are graded, the mean score, and how often each rubric
@@ -36,7 +36,7 @@ from grader.core.results import CheckResult, SubmissionResult, write_bytes_atomi
 from grader.course.config import Assignment
 from grader.outputs.copies import class_parameters
 from grader.outputs.exports import final_score
-from grader.outputs.similarity import Pair, find_similar, template_code
+from grader.outputs.similarity import Cluster, Pair, compare, template_code
 from grader.records.gradebook import Gradebook
 from grader.records.manual_store import ManualBook
 from grader.records.scoring import format_duration
@@ -51,6 +51,7 @@ FAILURE_KINDS = ("wrong answer", "error", "timeout", "not run")
 _MAX_TEXT = 4_000
 _MAX_PAIRS = 50
 _MAX_FRAGMENTS = 5
+_MAX_MEMBERS = 100
 _SLOWEST = 10
 _CONTROL_RE = re.compile(r"\x1b\[[0-?]*[ -/]*[@-~]|[\x00-\x08\x0b-\x1f\x7f]")
 _CSP = "default-src 'none'; img-src data:; style-src 'unsafe-inline'; base-uri 'none'; form-action 'none'"
@@ -101,13 +102,16 @@ def render_class_report(assignment: Assignment, rows: Sequence[SubmissionResult]
                         grades: Mapping[str, Mapping[str, Any]] | None = None,
                         generated_at: str | None = None, manual: Sequence[Mapping[str, Any]] = (),
                         regrades: Mapping[str, Mapping[str, int]] | None = None,
-                        parameter_matches: Sequence[ParameterMatch] | None = None) -> str:
+                        parameter_matches: Sequence[ParameterMatch] | None = None,
+                        clusters: Sequence[Cluster] = ()) -> str:
     """Render the class report as a self-contained HTML document.
 
     Args:
         assignment: the assignment (title, checks in order, max score).
         rows: the result of each student's current submission.
         similar_pairs: from :func:`grader.outputs.similarity.find_similar`.
+        clusters: groups of submissions sharing one source (:func:`grader.outputs.similarity.compare`),
+            shown before the pairs.
         parameter_matches: submissions holding another student's per-student parameters or
             answers (:meth:`grader.outputs.copies.ClassParameters.matches`); ``None`` when the assignment
             has no per-student parameters.
@@ -131,7 +135,7 @@ def render_class_report(assignment: Assignment, rows: Sequence[SubmissionResult]
         _checks(assignment, results),
         _slowest(results),
         _failed(results),
-        _similarity(similar_pairs),
+        _similarity(similar_pairs, clusters),
         _parameter_matches(parameter_matches, rows),
         _manual(manual, regrades or {}),
     ]
@@ -167,17 +171,19 @@ def write_class_report(book: Gradebook, assignment: Assignment, out_dir: Path,
     grades = {g["student"]: g for g in current}
     rows = [r for g in current if (r := book.result(assignment.name, g["student"], g["sha256"])) is not None]
     pairs: list[Pair] = []
+    clusters: list[Cluster] = []
     if submissions_code:
         code = {s: c for s, c in submissions_code.items() if s in grades}
         given = template if template is not None else template_code(assignment.template_notebook)
-        pairs = find_similar(code, given, **similarity_settings(assignment))
+        found = compare(code, given, **similarity_settings(assignment))
+        pairs, clusters = found.pairs, found.clusters
     matches = None
     if assignment.parameters is not None:
         known = class_parameters(assignment, sorted({*grades, *students}))
         matches = [m for r in rows for m in known.matches(r.student, r.parameters)] if known is not None else []
     summary, regrades = manual_summary(book, assignment)
     page = render_class_report(assignment, rows, pairs, grades=grades, generated_at=generated_at, manual=summary,
-                               regrades=regrades, parameter_matches=matches)
+                               regrades=regrades, parameter_matches=matches, clusters=clusters)
     path = Path(out_dir) / "report.html"
     write_bytes_atomic(path, page.encode("utf-8"))
     return path
@@ -296,12 +302,13 @@ def _failed(results: list[SubmissionResult]) -> str:
             f"<th>File</th><th>Error</th></tr></thead><tbody>{rows}</tbody></table>")
 
 
-def _similarity(pairs: Sequence[Pair]) -> str:
+def _similarity(pairs: Sequence[Pair], clusters: Sequence[Cluster] = ()) -> str:
+    groups = _clusters(clusters)
     if not pairs:
-        return ("<h2>Similar submissions</h2><p>No pair of submissions is above the similarity threshold "
-                "(or the check was not run).</p>")
+        return groups + ("<h2>Similar submissions</h2><p>No pair of submissions is above the similarity threshold "
+                         "(or the check was not run)" + (", outside the groups above" if clusters else "") + ".</p>")
     count = f"{len(pairs)} pair{'s' if len(pairs) != 1 else ''}"
-    parts = [f"<h2>Similar submissions ({count})</h2><p class=\"muted\">Code compared after "
+    parts = [groups, f"<h2>Similar submissions ({count})</h2><p class=\"muted\">Code compared after "
              "renaming every identifier and literal, with the template's own code and code shared by many "
              "students left out. A high score is a reason to look, not proof of copying.</p>"]
     for pair in list(pairs)[:_MAX_PAIRS]:
@@ -320,6 +327,30 @@ def _similarity(pairs: Sequence[Pair]) -> str:
         parts.append("</div>")
     if len(pairs) > _MAX_PAIRS:
         parts.append(f'<p class="muted">{len(pairs) - _MAX_PAIRS} more pairs not shown.</p>')
+    return "".join(parts)
+
+
+def _clusters(clusters: Sequence[Cluster]) -> str:
+    if not clusters:
+        return ""
+    count = f"{len(clusters)} group{'s' if len(clusters) != 1 else ''}"
+    parts = [f"<h2>Groups sharing one source ({count})</h2><p class=\"muted\">Submissions linked to one another "
+             "by similar code, counting code shared by many (which the pairs below leave out) but weighting each "
+             "stretch by how rare it is in the class, so that what everybody writes counts little. The source is "
+             "the member closest to all the others: the original, or the copy nearest to it. A group is a reason "
+             "to look, not proof of copying.</p>"]
+    for cluster in list(clusters)[:_MAX_PAIRS]:
+        near = ", ".join(f"{_esc(s)} ({100 * v:.0f}%)" for s, v in cluster.similarity[:_MAX_MEMBERS])
+        more = len(cluster.similarity) - _MAX_MEMBERS
+        parts.append(f'<div class="pair"><h3>{len(cluster.members)} submissions around {_esc(cluster.source)}</h3>'
+                     f"<p>Similarity to {_esc(cluster.source)}: {near}"
+                     + (f" and {more} more" if more > 0 else "") + ".</p>")
+        for shared in cluster.shared[:_MAX_FRAGMENTS]:
+            parts.append(f'<div class="muted">{_esc(cluster.source)}, lines {_span(shared.lines)}, held by '
+                         f"{shared.holders} of {len(cluster.members)}</div>{_pre(shared.text)}")
+        parts.append("</div>")
+    if len(clusters) > _MAX_PAIRS:
+        parts.append(f'<p class="muted">{len(clusters) - _MAX_PAIRS} more groups not shown.</p>')
     return "".join(parts)
 
 
