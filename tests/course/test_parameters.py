@@ -320,3 +320,28 @@ def test_validate_variants_on_a1_with_its_written_part() -> None:
 
     summary, deterministic = parameter_sweep(Course(Path(__file__).resolve().parents[2]).load("a1_math"), 2)
     assert summary.ok and deterministic.ok, summary.details
+
+
+def test_data_fingerprints_compare_values_not_text(course: Course) -> None:
+    """Issue 23, B3: a comment or a respelt literal in a data cell no longer hides whose numbers it holds."""
+    template = nbformat.read(course.load("vary").template_notebook, as_version=4)
+    values = {"x": 4.25, "k": 3, "k_times_3": 9}
+    nb = render_parameters(template, values, student="alice")
+    expected = rendered_fingerprint(template, values)
+    original = nb.cells[2].source
+    for retouched in (original + "  # alice's", original + "\n0\n", original.replace("4.25", "4.250"),
+                      original.replace("4.25", "(425e-2)"), original.replace("X = ", "X=") + "\n\n\n",
+                      "'''my numbers'''\n" + original):
+        nb.cells[2].source = retouched
+        assert data_fingerprint(nb, template) == expected, retouched
+    for other in (original.replace("4.25", "4.26"), original + "\nY = 1", "X = (", ""):
+        nb.cells[2].source = other
+        assert data_fingerprint(nb, template) != expected, other
+    # Keyword arguments in another order and dict entries in another order are the same values.
+    from grader.course.per_student import cell_values
+
+    assert cell_values("env = make('FrozenLake-v1', is_slippery=True, map_name='4x4')") == \
+        cell_values("env = make('FrozenLake-v1', map_name='4x4', is_slippery=True)")
+    assert cell_values("P = {'a': [1, 2], 'b': -1}") == cell_values("P = {'b': -1.0, 'a': (1, 2.0)}")
+    assert cell_values("A = 1\nB = 2") == cell_values("B = 2\nA = 1") != cell_values("A = 2\nB = 1")
+    assert cell_values("x = 1\nx = 2") != cell_values("x = 2\nx = 1")  # the order of redefinitions counts

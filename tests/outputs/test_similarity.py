@@ -11,6 +11,7 @@ from conftest import make_notebook
 
 from grader.outputs.similarity import (
     collect_solution_code,
+    compare,
     find_similar,
     fingerprints,
     normalise,
@@ -220,3 +221,124 @@ def test_collect_solution_code_skips_unreadable_notebooks(tmp_path):
     assert template_code(tmp_path / "hw.ipynb") == "import numpy as np"
     assert template_code(tmp_path / "missing.ipynb") == ""
     assert isinstance(template, nbformat.NotebookNode)
+
+
+# -- padding, groups (issue 23, B3) -----------------------------------------------------
+
+PADDED = '''
+import numpy as np
+0
+
+def discounted_returns(rewards, gamma):
+    """Return the discounted return of every step."""
+    "my own notes"
+    returns = (np.zeros(len(rewards)))
+    0
+    unused = 12
+    running = 0.0
+    pass
+    for t in reversed(range(len(rewards))):
+        running = ((rewards[t]) + gamma * running)
+        ...
+        returns[t] = running
+        if False:
+            print("never")
+    return returns
+    0
+
+def greedy_action(q_values, state):
+    best = None
+    id(0)
+    best_value = -float("inf")
+    for action, value in enumerate(q_values[state]):
+        0
+        if value > best_value:
+            best, best_value = action, value
+            q_values
+    return best
+'''
+
+
+def test_no_op_padding_and_respellings_do_not_change_the_normal_form():
+    assert [t.text for t in normalise(PADDED)] == [t.text for t in normalise(SOLUTION)]
+    assert [t.text for t in normalise("x = 1\nx += 2\ny = [x]\ny[0] -= 1\n")] == \
+        [t.text for t in normalise("x = 1\nx = x + 2\ny = [x]\ny[0] = y[0] - 1\n")]
+    # A body that is nothing but padding reads as `pass`, as an honest empty body does.
+    assert [t.text for t in normalise("for x in y:\n    0\n    'note'\n")] == ["for", "V", "in", "V", ":", "pass"]
+    # Assignments at the top level are what a notebook defines: even unused ones count.
+    assert [t.text for t in normalise("ANSWER = 42\n")] == ["V", "=", "L"]
+
+
+def test_the_normal_form_keeps_each_statement_on_its_own_lines():
+    tokens = normalise(PADDED)
+    lines = PADDED.splitlines()
+    for token in tokens:
+        assert 1 <= token.line <= token.end_line <= len(lines)
+    running = [t for t in tokens if t.text == "V" and "running = ((rewards[t])" in lines[t.line - 1]]
+    assert running, "the loop's statement keeps its line"
+    (pair,) = find_similar({"ana": SOLUTION, "ben": PADDED}, TEMPLATE, k=10, w=5)
+    assert pair.similarity == 1.0
+    for frag in pair.fragments:
+        assert lines[frag.b_lines[0] - 1: frag.b_lines[1]] == frag.b_text.splitlines()
+
+
+def test_a_cell_that_does_not_parse_is_tokenized_alone():
+    broken = "# cell 1\nx = !ls\n0\ny = x\n\n# cell 2\n" + PADDED
+    tokens = normalise(broken)
+    # The second cell is read in the normal form, the first as tokens (its lone `0` dropped all the same).
+    assert [t.text for t in tokens if t.line > 6] == [t.text for t in normalise(PADDED)]
+    assert "L" not in [t.text for t in tokens if t.line <= 4]
+    assert {t.line for t in tokens if t.line <= 4} >= {4}
+
+
+def _random_code(rng: random.Random, lines: int = 40) -> str:
+    """Code of one student's own: statements of varied shapes (once normalised, few runs of 10 tokens repeat)."""
+    words = [f"{rng.choice('abcdefgh')}{rng.randrange(1000)}" for _ in range(10)]
+
+    def expr() -> str:
+        parts = [rng.choice(words) if rng.random() < 0.6 else str(rng.randrange(100)) for _ in range(rng.randint(1, 4))]
+        text = parts[0]
+        for part in parts[1:]:
+            text += f" {rng.choice(['+', '-', '*', '/', '%', '**'])} {part}"
+        if rng.random() < 0.7:
+            return text
+        return f"{rng.choice(words)}({text}{', ' + expr() if rng.random() < 0.3 else ''})"
+
+    out = []
+    for _ in range(lines):
+        a, b = rng.sample(words, 2)
+        out.append(rng.choice([f"{a} = {expr()}", f"for {a} in range({expr()}):\n    {b} = {expr()}",
+                               f"if {expr()} > {expr()}:\n    {a} = [{expr()}]", f"{a}[{expr()}] = {expr()}"]))
+    return "\n".join(out) + "\n"
+
+
+def test_a_source_copied_by_many_is_a_cluster_not_nothing():
+    rng = random.Random(3)
+    subs = {f"h{i:02d}": _random_code(rng) for i in range(30)}
+    subs.update({f"c{i:02d}": SOLUTION if i % 2 else PADDED for i in range(12)})
+    group = {f"c{i:02d}" for i in range(12)}
+    # Twelve holders of each fingerprint are more than max_shared: no pair, as before ...
+    assert not [p for p in find_similar(subs, TEMPLATE, k=10, w=5) if p.a in group or p.b in group]
+    # ... but one cluster.
+    found = compare(subs, TEMPLATE, k=10, w=5)
+    (cluster,) = found.clusters
+    assert set(cluster.members) == group and len(cluster.similarity) == 11
+    assert all(value == 1.0 for _, value in cluster.similarity)
+    assert cluster.shared and cluster.shared[0].holders == 12
+    source = subs[cluster.source].splitlines()
+    assert all(source[s.lines[0] - 1: s.lines[1]] == s.text.splitlines() for s in cluster.shared)
+    assert found.pairs == find_similar(subs, TEMPLATE, k=10, w=5)
+    # Below the threshold, or with a smaller group than asked for, there is none.
+    assert compare(subs, TEMPLATE, k=10, w=5, min_cluster=13).clusters == []
+    with pytest.raises(ValueError, match="at least 3"):
+        compare(subs, TEMPLATE, min_cluster=2)
+
+
+def test_random_classes_form_no_cluster_and_compare_is_fast():
+    rng = random.Random(11)
+    subs = {f"s{i:03d}": _random_code(rng, 60) for i in range(300)}
+    subs.update({f"t{i:02d}": subs["s042"] for i in range(3)})
+    started = time.monotonic()
+    found = compare(subs, "")
+    assert time.monotonic() - started < 30
+    assert [c.members for c in found.clusters] == [("s042", "t00", "t01", "t02")]
