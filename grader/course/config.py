@@ -75,6 +75,9 @@ class Limits:
     """Size of the private working directory (and of its /tmp)."""
     max_output_kb: int = 64
     """Captured output kept per cell; the rest is replaced by a marker."""
+    max_cells: int = 2000
+    """Most cells a submitted notebook may have; one with more is refused, with a message, before it is
+    checked or run (the course's largest template has 36 cells)."""
 
     @property
     def memory_bytes(self) -> int:

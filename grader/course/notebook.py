@@ -26,12 +26,15 @@ from pathlib import Path
 from typing import Any
 
 import nbformat
-from nbformat.validator import iter_validate
+from nbformat import ValidationError
+from nbformat.validator import get_validator, iter_validate
 
 from grader.core.errors import NotebookError
 
 __all__ = [
+    "MAX_CELLS",
     "MAX_NOTEBOOK_BYTES",
+    "MAX_STORED_OUTPUTS",
     "CodeCell",
     "cell_checksum",
     "code_cells",
@@ -46,6 +49,16 @@ __all__ = [
 
 MAX_NOTEBOOK_BYTES = 100 * 1024 * 1024
 """Largest notebook file accepted; bigger files are almost always stored outputs gone wild."""
+
+MAX_CELLS = 2000
+"""Most cells a notebook may have (the assignment's ``limits.max_cells`` when it is graded). The course's
+largest template has 36 cells; a notebook of thousands is an accident or an attack, and every cell costs
+the grader work before any budget is counted (reading, checking, running, recording)."""
+
+MAX_STORED_OUTPUTS = 10_000
+"""Most stored outputs kept when a notebook is read; the outputs of the cells past it are dropped (with a
+note) before the schema is checked, since checking each costs time and the grader runs the notebook
+again anyway. Cells that print in a loop still hold one output each."""
 
 SKIP_TAG = "skip-grading"
 """Cell tag marking a cell the grader does not execute (long training runs)."""
@@ -64,9 +77,9 @@ _CELL_ID_RE = re.compile(r"^[a-zA-Z0-9_-]{1,64}$")
 _STUDENT_ID_BAD_RUN_RE = re.compile(r"[^A-Za-z0-9._-]+")
 _STUDENT_ID_MAX = 64
 _STUDENT_ID_STRIP = "_.-"
-# Each validation pass removes one damaged piece; a notebook needing more
-# repairs than this is damaged beyond what is safe to fix silently.
-_MAX_REPAIR_PASSES = 200
+# Each round repairs every damaged piece the schema finds; a repair that uncovers more damage needs
+# another round, and a notebook still invalid after a few is damaged beyond what is safe to fix silently.
+_MAX_REPAIR_ROUNDS = 3
 _HASH_CHUNK = 1024 * 1024
 
 # Files students upload by mistake instead of the .ipynb, recognised by their first bytes.
@@ -106,11 +119,12 @@ def file_sha256(path: Path) -> str:
     return digest.hexdigest()
 
 
-def read_notebook(path: Path) -> tuple[nbformat.NotebookNode, list[str]]:
+def read_notebook(path: Path, *, max_cells: int = MAX_CELLS) -> tuple[nbformat.NotebookNode, list[str]]:
     """Read a notebook file, checking its size before reading it all.
 
     Args:
         path: The ``.ipynb`` file.
+        max_cells: Most cells accepted (see :func:`read_notebook_bytes`).
 
     Returns:
         The notebook in nbformat v4 and the notes for the student (see
@@ -134,10 +148,11 @@ def read_notebook(path: Path) -> tuple[nbformat.NotebookNode, list[str]]:
         raise NotebookError(f"`{path}` does not exist. Check the file name and path.") from exc
     except OSError as exc:
         raise NotebookError(f"Could not read `{path}`: {_os_reason(exc)}.") from exc
-    return read_notebook_bytes(data, name=name)
+    return read_notebook_bytes(data, name=name, max_cells=max_cells)
 
 
-def read_notebook_bytes(data: bytes, *, name: str = "notebook") -> tuple[nbformat.NotebookNode, list[str]]:
+def read_notebook_bytes(data: bytes, *, name: str = "notebook", max_cells: int = MAX_CELLS
+                        ) -> tuple[nbformat.NotebookNode, list[str]]:
     """Parse, upgrade and validate a notebook given as raw bytes.
 
     Older formats (nbformat 1-3) are upgraded to v4. Small structural damage
@@ -146,9 +161,15 @@ def read_notebook_bytes(data: bytes, *, name: str = "notebook") -> tuple[nbforma
     repair adds a note. Damage that would mean guessing at the student's code
     is an error.
 
+    The number of cells is checked as soon as the JSON is parsed, and stored
+    outputs past :data:`MAX_STORED_OUTPUTS` are dropped, both before the schema
+    is checked: that check is the costly step, and its cost grows with both.
+
     Args:
         data: The file's bytes.
         name: File name used in messages, e.g. ``"hw1.ipynb"``.
+        max_cells: Most cells accepted (the assignment's ``limits.max_cells``);
+            a notebook with more is an error.
 
     Returns:
         ``(notebook, notes)``: a valid nbformat v4 notebook and a list of
@@ -166,7 +187,7 @@ def read_notebook_bytes(data: bytes, *, name: str = "notebook") -> tuple[nbforma
         text = _decode(data, name)
         raw = _parse_json(text, name)
         notes: list[str] = []
-        nb = _to_v4(raw, name, notes)
+        nb = _to_v4(raw, name, notes, max_cells)
         _validate_and_repair(nb, name, notes)
     except NotebookError:
         raise
@@ -519,13 +540,14 @@ def _json_error_message(text: str, exc: json.JSONDecodeError, name: str) -> str:
     return f"`{name}` is not valid JSON: {problem}. Was it edited by hand? " + _REDOWNLOAD_HINT
 
 
-def _to_v4(raw: Any, name: str, notes: list[str]) -> nbformat.NotebookNode:
+def _to_v4(raw: Any, name: str, notes: list[str], max_cells: int) -> nbformat.NotebookNode:
     if not isinstance(raw, dict):
         raise NotebookError(
             f"`{name}` contains valid JSON, but a {_json_kind(raw)} rather than a notebook (a notebook is "
             "a JSON object with a `cells` list). Did you submit the right file? Submit the .ipynb file "
             "you worked on in Jupyter."
         )
+    _check_cell_count(raw, name, max_cells)
     major = raw.get("nbformat")
     if major is None and "cells" not in raw and "worksheets" not in raw:
         keys = ", ".join(f"`{key}`" for key in list(raw)[:5]) or "no keys at all"
@@ -555,6 +577,21 @@ def _to_v4(raw: Any, name: str, notes: list[str]) -> nbformat.NotebookNode:
         return _upgrade(raw, major, name, notes)
     _repair_structure(raw, name, notes)
     return nbformat.v4.to_notebook_json(raw)
+
+
+def _check_cell_count(raw: dict[str, Any], name: str, max_cells: int) -> None:
+    """Refuse a notebook with more than ``max_cells`` cells, before anything costly is done with them."""
+    cells = raw.get("cells")
+    count = len(cells) if isinstance(cells, list) else 0
+    worksheets = raw.get("worksheets")
+    if isinstance(worksheets, list):  # nbformat 3 and older
+        count += sum(len(ws["cells"]) for ws in worksheets
+                     if isinstance(ws, dict) and isinstance(ws.get("cells"), list))
+    if count > max_cells:
+        raise NotebookError(
+            f"`{name}` has {count:,} cells; the grader accepts notebooks of at most {max_cells:,} cells. "
+            "Delete the cells you do not need (or merge small ones), save the notebook, and submit it again."
+        )
 
 
 def _upgrade(raw: dict[str, Any], major: int, name: str, notes: list[str]) -> nbformat.NotebookNode:
@@ -611,11 +648,32 @@ def _repair_structure(nb: dict[str, Any], name: str, notes: list[str]) -> None:
             raise NotebookError(
                 f"`{name}` is damaged: cell {index + 1} is a {_json_kind(cell)}, not a cell. " + _REDOWNLOAD_HINT
             )
+    _cap_stored_outputs(cells, notes)
+    for index, cell in enumerate(cells):
         for problem in _repair_cell(cell, index, name):
             repaired.setdefault(problem, []).append(index + 1)
     for problem, numbers in repaired.items():
         notes.append(f"Repaired {problem} in cell{'s' if len(numbers) > 1 else ''} {_number_list(numbers)}.")
     _repair_cell_ids(nb, notes)
+
+
+def _cap_stored_outputs(cells: list[dict[str, Any]], notes: list[str]) -> None:
+    """Drop the stored outputs of the cells past :data:`MAX_STORED_OUTPUTS` outputs in total."""
+    total, dropped = 0, []
+    for index, cell in enumerate(cells):
+        outputs = cell.get("outputs")
+        if not isinstance(outputs, list) or not outputs:
+            continue
+        total += len(outputs)
+        if total > MAX_STORED_OUTPUTS:
+            cell["outputs"] = []
+            dropped.append(index + 1)
+    if dropped:
+        notes.append(
+            f"Removed the stored outputs of cell{'s' if len(dropped) > 1 else ''} {_number_list(dropped)}: the "
+            f"notebook held {total:,} stored outputs and the grader keeps at most {MAX_STORED_OUTPUTS:,} "
+            "(it runs the notebook again anyway)."
+        )
 
 
 def _repair_cell(cell: dict[str, Any], index: int, name: str) -> list[str]:
@@ -737,44 +795,122 @@ def _repair_cell_ids(nb: dict[str, Any], notes: list[str]) -> None:
 
 
 def _validate_and_repair(nb: nbformat.NotebookNode, name: str, notes: list[str]) -> None:
-    """Validate against the nbformat schema, dropping damaged metadata and outputs.
+    """Validate against the nbformat schema, dropping damaged metadata, outputs and attachments.
+
+    One round finds every error at once: the whole notebook is checked first
+    (nbformat's compiled validator, all a valid notebook needs); when it is
+    invalid, its metadata and each of its cells are checked on their own, and
+    every error of a damaged cell is listed (``iter_validate`` with the cell's
+    ``ref``). All of them are repaired together, then the whole notebook is
+    checked once more. Repairing one error per full validation, as before, cost
+    a second of CPU per damaged cell of a large notebook.
 
     Uses ``iter_validate`` rather than ``nbformat.validate``: the latter mutates
     the notebook (random cell ids) and emits warnings.
     """
-    for _ in range(_MAX_REPAIR_PASSES):
-        error = next(iter_validate(nb), None)
-        if error is None:
+    for _ in range(_MAX_REPAIR_ROUNDS):
+        if _is_valid(nb, nb):
             return
-        path = list(error.relative_path)
-        note = _drop_invalid_part(nb, path)
-        if note is None:
-            raise NotebookError(
-                f"`{name}` is not a valid notebook: {_describe_path(path)}: {_short(error.message)}. "
-                + _REDOWNLOAD_HINT
-            )
-        notes.append(note)
+        repairs = _Repairs()
+        for path, message in _every_error(nb):
+            if not _drop_invalid_part(nb, path, repairs):
+                raise NotebookError(
+                    f"`{name}` is not a valid notebook: {_describe_path(path)}: {_short(message)}. "
+                    + _REDOWNLOAD_HINT
+                )
+        notes.extend(repairs.notes())
     raise NotebookError(f"`{name}` is damaged in too many places to repair safely. " + _REDOWNLOAD_HINT)
 
 
-def _drop_invalid_part(nb: nbformat.NotebookNode, path: list[Any]) -> str | None:
-    """Remove the invalid piece at ``path`` if that is safe; return a note, or None."""
+def _every_error(nb: nbformat.NotebookNode) -> list[tuple[list[Any], str]]:
+    """Every schema error of ``nb`` as ``(path, message)``, found in one pass over its parts.
+
+    The whole notebook's errors stop at the first error inside each cell (nbformat narrows a cell's
+    ``oneOf`` error to one); a cell validated against its own definition lists them all.
+    """
+    found: list[tuple[list[Any], str]] = []
+    rest = {key: value for key, value in nb.items() if key != "cells"}
+    for error in iter_validate({**rest, "cells": []}):
+        found.append((list(error.relative_path), error.message))
+    minor = nb.get("nbformat_minor")
+    for index, cell in enumerate(nb.cells):
+        # The compiled validator answers for a valid cell in microseconds; only a damaged one is listed.
+        if _is_valid({**rest, "metadata": {}, "cells": [cell]}, nb):
+            continue
+        ref = f"{cell.get('cell_type')}_cell"
+        for error in iter_validate(cell, ref=ref, version=_SUPPORTED_MAJOR, version_minor=minor):
+            found.append((["cells", index, *error.relative_path], error.message))
+    if not found:
+        # Every part is valid on its own: what is wrong lies between them.
+        found = [(list(error.relative_path), error.message) for error in iter_validate(nb)]
+    return found
+
+
+def _is_valid(instance: dict[str, Any], nb: nbformat.NotebookNode) -> bool:
+    """Whether ``instance`` (``nb`` or a notebook made of a part of it) is valid under ``nb``'s schema.
+
+    Only a verdict: nbformat's compiled validator gives it without the pure-Python
+    pass that ``iter_validate`` starts on an invalid notebook to describe its first error.
+    """
+    validator = get_validator(_SUPPORTED_MAJOR, nb.get("nbformat_minor"))
+    if validator is None:  # no schema for this version: let iter_validate say so
+        return next(iter_validate(instance), None) is None
+    try:
+        validator.validate(instance)
+    except ValidationError:
+        return False
+    return True
+
+
+class _Repairs:
+    """The repairs of one round, collected so that each kind of repair is one note listing its cells."""
+
+    def __init__(self) -> None:
+        self._cells: dict[str, list[int]] = {}
+        self._notebook: list[str] = []
+
+    def notebook(self, note: str) -> None:
+        if note not in self._notebook:
+            self._notebook.append(note)
+
+    def cell(self, what: str, number: int) -> None:
+        numbers = self._cells.setdefault(what, [])
+        if number not in numbers:
+            numbers.append(number)
+
+    def notes(self) -> list[str]:
+        notes = list(self._notebook)
+        for what, numbers in self._cells.items():
+            cells = f"cell{'s' if len(numbers) > 1 else ''} {_number_list(numbers)}"
+            notes.append(what.format(cells=cells))
+        return notes
+
+
+def _drop_invalid_part(nb: nbformat.NotebookNode, path: list[Any], repairs: _Repairs) -> bool:
+    """Remove the invalid piece at ``path`` if that is safe and note it; ``False`` when it is not safe."""
     if len(path) >= 2 and path[0] == "metadata":
         nb.metadata.pop(path[1], None)
-        return f"Removed invalid notebook metadata `{path[1]}`."
+        repairs.notebook(f"Removed invalid notebook metadata `{path[1]}`.")
+        return True
     if len(path) < 3 or path[0] != "cells" or not isinstance(path[1], int):
-        return None
+        return False
     cell, number, part = nb.cells[path[1]], path[1] + 1, path[2]
     if part == "metadata" and len(path) >= 4:
         cell.metadata.pop(path[3], None)
-        return f"Removed invalid metadata `{path[3]}` from cell {number}."
+        # Braces in a key must not reach str.format.
+        key = str(path[3]).replace("{", "{{").replace("}", "}}")
+        repairs.cell(f"Removed invalid metadata `{key}` from {{cells}}.", number)
+        return True
     if part == "outputs":
         cell.outputs = []
-        return f"Removed the unreadable stored outputs of cell {number} (the grader runs the notebook again anyway)."
+        repairs.cell("Removed the unreadable stored outputs of {cells} (the grader runs the notebook again anyway).",
+                     number)
+        return True
     if part == "attachments":
         cell.pop("attachments", None)
-        return f"Removed unreadable attachments (images) from cell {number}."
-    return None
+        repairs.cell("Removed unreadable attachments (images) from {cells}.", number)
+        return True
+    return False
 
 
 # --- small helpers -----------------------------------------------------------
