@@ -11,7 +11,16 @@ machine is. What a budget counts is the work done for one submission:
   side reports;
 - the CPU time of the grading thread itself (grader-side environments,
   evaluation and training loops), from ``time.thread_time``: per thread, so
-  the other threads of a multi-threaded Dask worker do not count.
+  the other threads of a multi-threaded Dask worker do not count;
+- a fixed charge for every cell the grader runs, :data:`CELL_CHARGE_S`
+  (:meth:`CpuMeter.charge`). A cell costs the grading machine more than the CPU
+  time those two clocks see: the round trip to the sandbox (each side waits
+  for the other: no CPU clock counts it), and the grader's work on the cell
+  before and after the run (reading and checking it, its record, its part of
+  the feedback page), all outside any budget. For a notebook of ordinary cells
+  this is nothing; 100,000 one-line cells held a grading worker for 17 minutes
+  on under 100 s of measured CPU time. The charge is work done, not time
+  measured: the same notebook is charged the same however loaded the machine.
 
 Code that waits (``time.sleep``, ``input()``, a lock) uses no CPU time, so
 every budget also has a wall-clock *safety cap* of ``Limits.wall_cap_factor``
@@ -42,6 +51,10 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+CELL_CHARGE_S = 0.01
+"""What every cell run counts against its submission's budget besides the CPU time measured (10 ms: about
+ten times what the unmeasured part of a one-line cell costs on a grading machine). 18 cells: 0.18 s of a
+300 s budget; 100,000 one-line cells: 1,000 s, so they stop at a 300 s budget after about 30,000 cells."""
 SAMPLE_INTERVAL_S = 0.02
 """CPU time is read at most this often (reading a sandbox's ``/proc`` entries costs tens of microseconds)."""
 WAIT_SLICE_S = 0.1
@@ -52,7 +65,7 @@ _MAX_STRIDE = 4096
 
 
 class CpuMeter:
-    """CPU seconds spent so far on one submission: its sandboxes' processes plus the grading thread.
+    """CPU seconds spent so far on one submission: its sandboxes' processes, the grading thread, and the charges.
 
     Args:
         wall_only: measure wall-clock seconds instead (where the sandbox's CPU
@@ -71,6 +84,7 @@ class CpuMeter:
         self._sandbox: Callable[[], float] | None = None
         self._sandbox_last = 0.0
         self._retired = 0.0
+        self._charged = 0.0
         self._value = 0.0
         self._sampled_at = -math.inf
 
@@ -83,16 +97,30 @@ class CpuMeter:
         self._sandbox = sandbox_cpu
         self._sampled_at = -math.inf
 
+    def charge(self, seconds: float) -> None:
+        """Count ``seconds`` of work that no clock read here measures (:data:`CELL_CHARGE_S` per cell run).
+
+        It counts at once, in every budget of this meter.
+        """
+        self._charged += seconds
+        self._value += seconds
+
+    @property
+    def charged(self) -> float:
+        """The seconds charged so far with :meth:`charge`."""
+        return self._charged
+
     def now(self, *, fresh: bool = False) -> float:
         """Seconds spent so far, sampled at most every :data:`SAMPLE_INTERVAL_S` unless ``fresh``."""
         t = time.monotonic()
         if fresh or t - self._sampled_at >= SAMPLE_INTERVAL_S:
             if self.wall_only:
-                self._value = t - self._wall0
+                self._value = t - self._wall0 + self._charged
             else:
                 if self._sandbox is not None:
                     self._sandbox_last = self._sandbox()
-                self._value = self._retired + self._sandbox_last + (time.thread_time() - self._thread0)
+                self._value = (self._retired + self._sandbox_last + (time.thread_time() - self._thread0)
+                               + self._charged)
             self._sampled_at = t
         return self._value
 

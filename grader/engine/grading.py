@@ -17,10 +17,12 @@ The order of work for one submission:
 
 Time budgets (:mod:`grader.core.budgets`) count CPU time: a cell's, a check's and
 the submission's, so that a busy machine cannot make a correct submission time
-out. Each has a wall-clock safety cap; when one runs out during the first
-grading (an *infrastructure timeout*: the machine may have been too busy, or
-the code waited) the submission is graded again from the start, and the result
-says so; in that second grading a cap that runs out is the student's timeout.
+out; every cell run also counts a fixed charge (``CELL_CHARGE_S``), the work of
+driving it that no CPU clock attributes to the submission. Each budget has a
+wall-clock safety cap; when one runs out during the first grading (an
+*infrastructure timeout*: the machine may have been too busy, or the code
+waited) the submission is graded again from the start, and the result says so;
+in that second grading a cap that runs out is the student's timeout.
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ from typing import Any
 
 from grader.boundary.sandboxed import CellOutcome, SandboxStudent, run_cell
 from grader.checks.context import CheckContext
-from grader.core.budgets import Budget, CpuMeter
+from grader.core.budgets import CELL_CHARGE_S, Budget, CpuMeter, Expiry
 from grader.core.errors import ConfigError, NotebookError, ProtocolError, SandboxDied, SandboxError, SandboxTimeout
 from grader.core.outcomes import CheckTimeout
 from grader.core.results import CellRun, CheckResult, SubmissionResult
@@ -153,6 +155,8 @@ class _Run:
         self.outcomes: dict[int, CellOutcome] = {}
         self.raw_output: list[str] = []
         self.death_notes: list[str] = []
+        self.ran_out: tuple[str | None, Expiry] | None = None
+        """Where the submission's budget ran out while cells were left: the label of the last cell run, and why."""
         self.variant: Any = None
         """The student's per-student parameters (``ctx.variant`` of every check)."""
 
@@ -193,6 +197,7 @@ class _Run:
 
     def _run_cells(self, record: bool, upto: int | None) -> None:
         limits = self.grader.assignment.limits
+        last_run: str | None = None
         for cell in self.cells:
             if upto is not None and cell.index >= upto:
                 return
@@ -208,12 +213,17 @@ class _Run:
             expiry = self.budget.expired()
             if expiry is not None:
                 if record:
+                    if self.ran_out is None:
+                        self.ran_out = (last_run, expiry)
                     self.outcomes[cell.index] = CellOutcome(CellRun(
                         cell.index, "not-run", 0.0, f"Not run: {out_of_time(expiry).rstrip('.')}."))
                 continue
             if self.box is None:
                 return
+            # Charged before the cell's own budget starts: it is the submission's cost, not the cell's time.
+            self.meter.charge(CELL_CHARGE_S)
             outcome = run_cell(self.box, cell, self.budget_for(limits.cell_timeout_s, "the cell"))
+            last_run = cell.label
             self.note_cap(f"cell [{cell.label}]")
             if record:
                 self.outcomes[cell.index] = outcome
@@ -327,7 +337,8 @@ class AssignmentGrader:
         started = time.monotonic()
         sha = hashlib.sha256(data).hexdigest()
         try:
-            nb, notes = read_notebook_bytes(data, name=Path(path_label).name)
+            nb, notes = read_notebook_bytes(data, name=Path(path_label).name,
+                                            max_cells=self.assignment.limits.max_cells)
         except NotebookError as exc:
             return self._failed(student, path_label, sha, exc.message, started)
         plan = SeedPlan(self.assignment.seed, self.assignment.name, student)
@@ -524,6 +535,15 @@ def _cell_notes(run: _Run) -> list[str]:
     for outcome in run.outcomes.values():
         if outcome.run.status in ("timeout",) or outcome.fatal:
             notes.append(outcome.run.error)
+    if run.ran_out is not None:
+        last, expiry = run.ran_out
+        left = sum(1 for o in run.outcomes.values() if o.run.status == "not-run")
+        # Labels number every code cell, skipped ones too: so does the total.
+        total = len(run.cells)
+        where = f"after cell [{last}] of {total:,}" if last else f"before its first cell (of {total:,})"
+        notes.append(f"The notebook ran out of its budget {where}: {out_of_time(expiry)}; every cell run also "
+                     f"counts {CELL_CHARGE_S:g} s for the grader's own work on it. The {left:,} cell"
+                     f"{'s' if left != 1 else ''} after it {'were' if left != 1 else 'was'} not run.")
     if run.restarts:
         notes.append(f"The notebook's process had to be restarted {run.restarts} time(s); cells that stopped "
                      "it were left out when the notebook was run again.")

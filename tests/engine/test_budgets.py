@@ -116,6 +116,23 @@ def test_a_wall_only_meter_has_wall_clock_budgets_and_no_cap() -> None:
     assert expiry is not None and not expiry.cap and meter.cap_hit is None
 
 
+@pytest.mark.parametrize("wall_only", [False, True])
+def test_a_charge_counts_at_once_in_every_budget_but_not_in_later_ones(wall_only: bool) -> None:
+    meter = CpuMeter(wall_only=wall_only)
+    meter.attach(None if wall_only else FakeSandbox())
+    submission = Budget(meter, 1.0, what="the submission", cap_factor=1000.0)
+    meter.now()  # a fresh sample, so that the next reads come from the cache
+    for _ in range(99):
+        meter.charge(budgets.CELL_CHARGE_S)
+    assert meter.charged == pytest.approx(0.99)
+    assert submission.expired() is None and submission.remaining() < 0.02
+    cell = Budget(meter, 0.5, what="the cell", cap_factor=1000.0, parent=submission)
+    assert cell.used() < 0.01  # a cell's own budget starts after its charge
+    meter.charge(budgets.CELL_CHARGE_S)
+    expiry = cell.expired()  # without a fresh reading of the clocks
+    assert expiry is not None and expiry.budget is submission and not expiry.cap
+
+
 def test_parents_share_the_meter() -> None:
     with pytest.raises(ValueError, match="same meter"):
         Budget(CpuMeter(), 1.0, what="the check", cap_factor=4.0, parent=Budget.wall(5.0))
