@@ -16,10 +16,14 @@ entry of ``tests`` with ``visibility`` ``manual``; at grading time its status is
 ``pending`` and its score 0, its ``details["answer"]`` holds the student's
 answer cells, and ``pending_points`` (top level) sums the points that wait for
 a TA. Its score is decided later, in the gradebook.
+
+A result's JSON form is kept to :data:`MAX_RESULT_BYTES` (:func:`fit_result`): a notebook of
+100,000 cells, or one that floods its checks' messages, is recorded with what was cut said in a note.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import tempfile
@@ -31,6 +35,15 @@ CHECK_STATUSES = ("passed", "failed", "error", "timeout", "skipped", "pending")
 MANUAL = "manual"
 """The ``visibility`` of a manual part's entry: graded by a TA, not by a check."""
 RESULT_FORMAT_VERSION = 1
+MAX_RESULT_BYTES = 1_000_000
+"""Largest JSON form of a result that is stored (results file, gradebook row) as it is; a larger one is cut
+by :func:`fit_result`. The results of the course's examples take 10-40 KB."""
+MAX_CELL_RECORDS = 2_000
+"""Cell records a cut result keeps (the first ones; ``limits.max_cells`` is 2,000 by default)."""
+MAX_NOTES = 100
+"""Notes a cut result keeps."""
+MAX_TEXT_CHARS = 20_000
+"""Longest note, check output or cell error a cut result keeps (what a feedback page shows of one output)."""
 
 
 @dataclass
@@ -197,6 +210,73 @@ class SubmissionResult:
         for c in data["cells"]:
             c.pop("duration_s")
         return data
+
+
+def fit_result(result: SubmissionResult, limit: int = MAX_RESULT_BYTES) -> SubmissionResult:
+    """``result`` itself when its JSON form fits in ``limit`` bytes, otherwise a copy cut to fit, with a note.
+
+    What is cut, in this order, until it fits: the cell records past the first
+    :data:`MAX_CELL_RECORDS`, the notes past :data:`MAX_NOTES`, every note, check
+    output and cell error past :data:`MAX_TEXT_CHARS` characters, and last the
+    ``details`` of the checks (the largest first). Scores, statuses and the tests'
+    names are never cut. The note says what was cut and how large the result was.
+
+    >>> r = SubmissionResult("a1", "1", "s", "s.ipynb", "0" * 64, "graded", notes=["x" * 50_000])
+    >>> fit_result(r) is r
+    True
+    >>> cut = fit_result(r, limit=30_000)
+    >>> len(cut.notes[0]) < 21_000, cut.notes[-1].startswith("This result was too large")
+    (True, True)
+    """
+    size = _json_size(result)
+    if size <= limit:
+        return result
+    cut: list[str] = []
+    cells = result.cells
+    if len(cells) > MAX_CELL_RECORDS:
+        cut.append(f"kept the records of the first {MAX_CELL_RECORDS:,} of {len(cells):,} cells")
+        cells = cells[:MAX_CELL_RECORDS]
+    notes = result.notes
+    if len(notes) > MAX_NOTES:
+        cut.append(f"kept the first {MAX_NOTES:,} of {len(notes):,} notes")
+        notes = notes[:MAX_NOTES]
+    # New lists throughout: the result given is left as it is.
+    fitted = dataclasses.replace(result, cells=list(cells), notes=list(notes), tests=list(result.tests))
+    fitted_size = _json_size(fitted)
+    if fitted_size > limit:
+        long = sum(len(n) > MAX_TEXT_CHARS for n in notes) + sum(len(t.output) > MAX_TEXT_CHARS for t in result.tests)
+        long += sum(len(c.error) > MAX_TEXT_CHARS for c in cells)
+        if long:
+            cut.append(f"cut {long:,} note{'s' if long > 1 else ''}, outputs or errors to their first "
+                       f"{MAX_TEXT_CHARS:,} characters")
+        fitted.notes = [_clip(n) for n in notes]
+        fitted.cells = [dataclasses.replace(c, error=_clip(c.error)) if len(c.error) > MAX_TEXT_CHARS else c
+                        for c in cells]
+        fitted.tests = [dataclasses.replace(t, output=_clip(t.output)) if len(t.output) > MAX_TEXT_CHARS else t
+                        for t in result.tests]
+        fitted_size = _json_size(fitted)
+    by_size = sorted(range(len(fitted.tests)), key=lambda i: -len(json.dumps(fitted.tests[i].details, default=str)))
+    for i in by_size:
+        if fitted_size <= limit:
+            break
+        test = fitted.tests[i]
+        if test.details:
+            fitted.tests[i] = dataclasses.replace(test, details={"cut": "too large to keep"})
+            cut.append(f"left out the details of check {test.name}")
+            fitted_size = _json_size(fitted)
+    fitted.notes = [*fitted.notes, f"This result was too large to keep whole ({size / 2**20:.1f} MB; the grader "
+                                   f"keeps {limit / 2**20:.1f} MB): {'; '.join(cut) or 'nothing could be cut'}."]
+    return fitted
+
+
+def _json_size(result: SubmissionResult) -> int:
+    return len(json.dumps(result.to_json(), ensure_ascii=False, default=str).encode("utf-8", "surrogatepass"))
+
+
+def _clip(text: str) -> str:
+    if len(text) <= MAX_TEXT_CHARS:
+        return text
+    return text[:MAX_TEXT_CHARS] + f"\n[cut: {len(text) - MAX_TEXT_CHARS:,} more characters not kept]"
 
 
 def write_json_atomic(path: Path, data: Any) -> None:

@@ -78,6 +78,9 @@ class Limits:
     max_cells: int = 2000
     """Most cells a submitted notebook may have; one with more is refused, with a message, before it is
     checked or run (the course's largest template has 36 cells)."""
+    max_total_output_kb: int = 4096
+    """Captured output kept for the whole notebook, every cell together; the outputs of the cells past it
+    are replaced by a marker (what is stored, and shown on feedback pages, stays bounded)."""
 
     @property
     def memory_bytes(self) -> int:

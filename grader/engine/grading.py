@@ -33,6 +33,7 @@ import datetime as dt
 import hashlib
 import importlib.metadata
 import importlib.util
+import json
 import platform
 import re
 import time
@@ -45,7 +46,7 @@ from grader.checks.context import CheckContext
 from grader.core.budgets import CELL_CHARGE_S, Budget, CpuMeter, Expiry
 from grader.core.errors import ConfigError, NotebookError, ProtocolError, SandboxDied, SandboxError, SandboxTimeout
 from grader.core.outcomes import CheckTimeout
-from grader.core.results import CellRun, CheckResult, SubmissionResult
+from grader.core.results import CellRun, CheckResult, SubmissionResult, fit_result
 from grader.core.seeding import SeedPlan
 from grader.course.config import Assignment, CheckSpec, Course, find_course
 from grader.course.notebook import (
@@ -157,6 +158,10 @@ class _Run:
         self.death_notes: list[str] = []
         self.ran_out: tuple[str | None, Expiry] | None = None
         """Where the submission's budget ran out while cells were left: the label of the last cell run, and why."""
+        self.output_bytes = 0
+        """Bytes of cell output kept so far (measured here, whatever the sandbox says it kept)."""
+        self.outputs_cut: list[str] = []
+        """Labels of the cells whose outputs were not kept: the notebook's passed ``limits.max_total_output_kb``."""
         self.variant: Any = None
         """The student's per-student parameters (``ctx.variant`` of every check)."""
 
@@ -226,12 +231,28 @@ class _Run:
             last_run = cell.label
             self.note_cap(f"cell [{cell.label}]")
             if record:
-                self.outcomes[cell.index] = outcome
+                self.outcomes[cell.index] = self._kept(outcome, cell)
             if outcome.fatal:
                 self.fatal.add(cell.index)
                 self.death_notes.append(outcome.run.error)
                 if not self._restart():
                     return
+
+    def _kept(self, outcome: CellOutcome, cell: CodeCell) -> CellOutcome:
+        """The outcome with its outputs, or with a marker once the notebook's outputs pass their limit."""
+        if not outcome.outputs:
+            return outcome
+        limit = self.grader.assignment.limits.max_total_output_kb * 1024
+        size = _output_size(outcome.outputs)
+        if not self.outputs_cut and self.output_bytes + size <= limit:
+            self.output_bytes += size
+            return outcome
+        # Once full, full: the outputs kept are those of the notebook's first cells, in order.
+        self.outputs_cut.append(cell.label)
+        outcome.outputs = [{"output_type": "stream", "name": "stderr",
+                            "text": f"[output not kept ({_kib(size)}): the notebook's outputs passed the "
+                                    f"{_kib(limit)} the grader keeps for a whole notebook]\n"}]
+        return outcome
 
     def _restart(self) -> bool:
         """Replace a dead sandbox: a fresh one with every non-fatal cell replayed."""
@@ -372,7 +393,8 @@ class AssignmentGrader:
             executed_notebook=executed, raw_output="".join(run.raw_output)[-65536:],
             parameters=prepared.record or None,
         )
-        return result
+        # What is stored and shown stays bounded whatever the notebook did (an honest result is far below).
+        return fit_result(result)
 
     def _grade_once(self, nb: Any, files: dict[str, bytes], plan: SeedPlan, prepared: Any, *, final: bool,
                     on_event: OnEvent | None) -> tuple[_Run, list[CheckResult]]:
@@ -544,10 +566,25 @@ def _cell_notes(run: _Run) -> list[str]:
         notes.append(f"The notebook ran out of its budget {where}: {out_of_time(expiry)}; every cell run also "
                      f"counts {CELL_CHARGE_S:g} s for the grader's own work on it. The {left:,} cell"
                      f"{'s' if left != 1 else ''} after it {'were' if left != 1 else 'was'} not run.")
+    if run.outputs_cut:
+        limit = run.grader.assignment.limits.max_total_output_kb
+        cells = ", ".join(f"[{label}]" for label in run.outputs_cut[:8])
+        more = f" and {len(run.outputs_cut) - 8:,} more" if len(run.outputs_cut) > 8 else ""
+        notes.append(f"The outputs of cell{'s' if len(run.outputs_cut) > 1 else ''} {cells}{more} were not kept: the "
+                     f"notebook's outputs passed {limit:,} KB in total, the most the grader keeps (they still ran).")
     if run.restarts:
         notes.append(f"The notebook's process had to be restarted {run.restarts} time(s); cells that stopped "
                      "it were left out when the notebook was run again.")
     return notes
+
+
+def _output_size(outputs: list[dict[str, Any]]) -> int:
+    """Bytes of a cell's outputs as they are stored (JSON), measured on the grader's side."""
+    return len(json.dumps(outputs, ensure_ascii=False, default=repr).encode("utf-8", "surrogatepass"))
+
+
+def _kib(size: float) -> str:
+    return f"{size / 2**20:.1f} MB" if size >= 2**20 else f"{size / 1024:,.0f} KB"
 
 
 def _executed(nb: Any, run: _Run) -> dict[str, Any]:

@@ -38,10 +38,13 @@ from typing import Any
 
 from grader.core.results import CHECK_STATUSES, CheckResult, SubmissionResult, write_bytes_atomic
 
-__all__ = ["MAX_OUTPUT_CHARS", "render_feedback", "write_feedback"]
+__all__ = ["MAX_NOTEBOOK_CHARS", "MAX_OUTPUT_CHARS", "render_feedback", "write_feedback"]
 
 MAX_OUTPUT_CHARS = 20_000
 """Longest text shown for one output (check output, cell output, cell source, raw output)."""
+MAX_NOTEBOOK_CHARS = 1_000_000
+"""Most characters of a page given to the notebook as executed; the cells past it are left out, with a note
+saying how many (the course's examples take 20-60 KB; a notebook of 100,000 cells took 9 MB)."""
 _MAX_IMAGE_BYTES = 2_000_000
 _IMAGE_SIGNATURES = {
     "image/png": (b"\x89PNG\r\n\x1a\n",),
@@ -297,7 +300,14 @@ def _notebook(nb: Mapping[str, Any], statuses: dict[int, str]) -> str:
     if not isinstance(cells, list):
         return ""
     parts = [f'<h2>Your notebook as executed</h2><p class="muted">Cells: {len(cells)}.</p>']
+    size = 0
     for i, cell in enumerate(cells):
+        if size > MAX_NOTEBOOK_CHARS:
+            parts.append(f'<div class="notes" role="note"><strong>Notebook truncated:</strong> this page shows the '
+                         f"notebook up to {MAX_NOTEBOOK_CHARS / 1e6:g} MB, cells 1 to {i:,}; the other "
+                         f"{len(cells) - i:,} of its {len(cells):,} cells are not shown (the results above count "
+                         "them all).</div>")
+            break
         if not isinstance(cell, Mapping):
             continue
         status = statuses.get(i, "")
@@ -313,6 +323,7 @@ def _notebook(nb: Mapping[str, Any], statuses: dict[int, str]) -> str:
             body += "".join(_output(o) for o in cell["outputs"] if isinstance(o, Mapping))
         css = "cell failed-cell" if status in ("error", "timeout") else "cell"
         parts.append(f'<div class="{css}"><div class="muted">{_esc(label)}</div>{body}</div>')
+        size += len(parts[-1])
     return "".join(parts)
 
 

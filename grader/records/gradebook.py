@@ -39,7 +39,7 @@ from types import TracebackType
 from typing import Any, TypeVar
 
 from grader.core.errors import GradebookError
-from grader.core.results import SubmissionResult, write_bytes_atomic
+from grader.core.results import SubmissionResult, fit_result, write_bytes_atomic
 from grader.records import manual_tables
 from grader.records.sqlite import Schema, SqliteFile
 
@@ -255,7 +255,8 @@ class Gradebook:
         if len(set(names)) != len(names):
             dupes = sorted({n for n in names if names.count(n) > 1})
             raise GradebookError(f"result of {result.student} for {result.assignment} has duplicate checks {dupes}")
-        data = result.to_json()
+        # The engine already cuts what it grades; a result from elsewhere (an old file, a test) is cut here.
+        data = fit_result(result).to_json()
         data["graded_at"] = graded
         values = {
             "assignment_version": result.assignment_version,

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from grader.core.results import Artifact, CellRun, CheckResult, SubmissionResult
-from grader.outputs.feedback import MAX_OUTPUT_CHARS, render_feedback, write_feedback
+from grader.outputs.feedback import MAX_NOTEBOOK_CHARS, MAX_OUTPUT_CHARS, render_feedback, write_feedback
 
 XSS = '<script>alert("pwned")</script><img src=x onerror=alert(1)>'
 SECRET = "EXPECTED_VALUE_0.8731"
@@ -290,3 +290,22 @@ def test_write_feedback_rejects_path_like_ids(tmp_path: Path, student: str) -> N
         write_feedback(result(student=student), tmp_path / "out", title="A1")
     assert not (tmp_path / "out").exists()
     assert not (tmp_path / "evil.html").exists()
+
+
+def test_a_huge_executed_notebook_is_cut_with_a_visible_note() -> None:
+    cells = [{"cell_type": "code", "source": "x = 1", "execution_count": i, "outputs": []} for i in range(100_000)]
+    page = render_feedback(result(executed_notebook={"cells": cells}, cells=[CellRun(i, "ok") for i in range(10)]),
+                           title="A1")
+    assert len(page) < MAX_NOTEBOOK_CHARS + 50_000
+    shown = page.count('<div class="cell">')
+    assert 1000 < shown < 100_000
+    assert (f"<strong>Notebook truncated:</strong> this page shows the notebook up to 1 MB, cells 1 to {shown:,}; "
+            f"the other {100_000 - shown:,} of its 100,000 cells are not shown") in page
+    assert_inert(page)
+
+
+def test_an_ordinary_notebook_is_shown_whole() -> None:
+    cells = [{"cell_type": "code", "source": "x = 1\n" * 50, "execution_count": i,
+              "outputs": [{"output_type": "stream", "name": "stdout", "text": "y" * 1000}]} for i in range(40)]
+    page = render_feedback(result(executed_notebook={"cells": cells}), title="A1")
+    assert page.count('<div class="cell">') == 40 and "Notebook truncated" not in page

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import sqlite3
 import subprocess
 import sys
@@ -15,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from grader.core.errors import GradebookError
-from grader.core.results import CheckResult, SubmissionResult
+from grader.core.results import MAX_CELL_RECORDS, MAX_RESULT_BYTES, CellRun, CheckResult, SubmissionResult
 from grader.records.gradebook import SCHEMA_VERSION, Gradebook
 
 # Holds a write lock on the gradebook from another process: it says "locked" once
@@ -381,3 +382,15 @@ def test_check_score_counts_match_effective_scores_with_overrides(gb: Gradebook)
     assert [r["student"] for r in gb.effective_scores("hw1", students=["carol", "nobody", "alice"])] == \
         ["alice", "carol"]
     assert gb.effective_scores("hw1", students=[]) == [] and gb.count_students("hw1") == 3
+
+
+def test_a_result_too_large_to_store_is_stored_cut_with_a_note(gb: Gradebook) -> None:
+    res = result()
+    res.cells = [CellRun(i, "ok", 0.001) for i in range(100_000)]
+    gb.record(res)
+    stored = gb.result("hw1", "alice")
+    assert stored is not None
+    assert len(json.dumps(stored.to_json())) <= MAX_RESULT_BYTES
+    assert len(stored.cells) == MAX_CELL_RECORDS and stored.score == res.score
+    assert stored.notes[0] == "on time" and stored.notes[-1].startswith("This result was too large to keep whole")
+    assert len(res.cells) == 100_000 and res.notes == ["on time"]
