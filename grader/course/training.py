@@ -243,10 +243,11 @@ class ReinforceDeclaration:
     """A public file of the assignment (``harness.py``) installed on the student's side before training; the
     grader imports it too, to build its own copies of ``harness:`` factories' networks."""
     audit_loss: str | None = None
-    """The reference implementation's loss the gradients are audited against (``compute_loss``): called as
-    ``fn(net, states, actions, rewards, gamma=, entropy_coef=)`` it returns ``(loss, gradients)``; with a
-    baseline ``fn(policy, value, ...)`` returns ``{"policy_grads": ..., "value_grads": ...}``. ``None``:
-    the gradients are not audited (:mod:`grader.checks.rl.audit` says what is certified then)."""
+    """The reference implementation's loss the gradients are audited against (``compute_loss``), called as
+    the student's is: ``fn(net, states, actions, rewards, gamma=, entropy_coef=)`` returns the loss tensor
+    (or ``(loss, gradients)``); with a baseline ``fn(policy, value, ...)`` returns ``(policy_loss,
+    value_loss)`` (or ``{"policy_grads": ..., "value_grads": ...}``). ``None``: the gradients are not
+    audited (docs/authoring.md, *What a training check certifies*)."""
     predict: str = "predict_probs"
     sample: str = "sample_actions"
     lr: float = 0.03

@@ -91,6 +91,7 @@ model_factory = "make_policy_network"   # the instructor cell's factory (a locke
 predict = "predict_probs"               # the student's functions
 sample = "sample_actions"
 loss = "compute_loss"
+audit_loss = "compute_loss"  # reference.py's: a private sample of the gradients is checked against it
 lr = 0.03                    # the grader's Adam
 gamma = 0.99
 entropy_coef = 0.01

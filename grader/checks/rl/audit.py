@@ -59,11 +59,6 @@ class TrainingRuleBroken(CheckFailed):
             "whoever calls them.")
 
 
-def _close(got: float, want: float) -> bool:
-    # Float64 updates agree to ~1e-15 whatever the order of operations; 1e-6 also admits float32 tables.
-    return math.isfinite(got) and abs(got - want) <= 1e-6 + 1e-6 * abs(want)
-
-
 class TabularRule:
     """The grader's Q-table, built from the values a tabular TD agent reported, each checked against its rule.
 
@@ -106,27 +101,32 @@ class TabularRule:
         if len(values) != len(states):
             raise TrainingRuleBroken(f"{where}: the student side reported {len(values)} Q-values for "
                                      f"{len(states)} updates.")
+        rows, alpha, discount, rule = self._rows, self.alpha, self.discount, self.rule
         for k, (s, a, r, s2, term, got) in enumerate(zip(states, actions, rewards, next_states, terminated, values,
                                                          strict=True)):
             a2 = next_actions[k] if next_actions is not None else -1
-            before = self._rows[s][a]
-            target = r if (term and self.terminated_keyword) else r + self.discount * self._value(s2, epsilon, a2)
-            want = before + self.alpha * (target - before)
-            if not _close(got, want):
+            before = rows[s][a]
+            if term and self.terminated_keyword:
+                target = r
+            elif rule == "q_learning":  # the common case inline: this loop runs once per training step
+                target = r + discount * max(rows[s2])
+            else:
+                target = r + discount * self._value(s2, epsilon, a2)
+            want = before + alpha * (target - before)
+            if not abs(got - want) <= 1e-6 + 1e-6 * abs(want):  # also false for NaN
                 raise TrainingRuleBroken(
                     f"{where}: after update(state={s}, action={a}, reward={r:g}, next_state={s2}"
                     + (f", next_action={a2}" if self.rule == "sarsa" else "") + f") of {self.label}, "
                     f"get_qvalue({s}, {a}) is {got!r}, but the declared {self.rule.replace('_', ' ')} rule "
                     f"{_RULE_TEXT[self.rule]} on the Q-values your agent held before this step (Q(s,a) = {before:.6g}) "
                     f"gives {want:.10g}.")
-            self._rows[s][a] = got
-            self.updates += 1
+            rows[s][a] = got
+        self.updates += len(values)
 
-    def greedy(self, state: int) -> set[int]:
-        """The actions of largest Q-value in ``state`` (ties included), in the grader's table."""
-        row = self._rows[state]
-        best = max(row)
-        return {a for a, q in enumerate(row) if q == best}
+    def off_greedy(self, states: list[int], actions: list[int]) -> int:
+        """How many of these actions are not of largest Q-value in their state (ties count as greedy)."""
+        rows = self._rows
+        return sum(rows[s][a] != max(rows[s]) for s, a in zip(states, actions, strict=True))
 
     def result(self) -> np.ndarray:
         """The table the training built: what the grader evaluates."""
@@ -151,11 +151,12 @@ class ExplorationAudit:
         self.variance = 0.0
         self.choices = 0
 
-    def record(self, off_greedy: bool, epsilon: float) -> None:
-        self.choices += 1
+    def record(self, choices: int, off_greedy: int, epsilon: float) -> None:
+        """``choices`` actions chosen with ``epsilon``, ``off_greedy`` of them outside the greedy set."""
+        self.choices += choices
         self.off_greedy += off_greedy
-        self.expected += epsilon
-        self.variance += epsilon * (1.0 - epsilon)
+        self.expected += epsilon * choices
+        self.variance += epsilon * (1.0 - epsilon) * choices
 
     def check(self, where: str) -> None:
         bound = self.expected + 5.0 * math.sqrt(self.variance) + 20.0

@@ -253,14 +253,19 @@ class Reinforce(ReinforceDeclaration):
         value_sum: list[np.ndarray] | None = None
         for states, actions, rewards in sessions:
             if held.value is None:
-                _, ref = reference(held.policy, states, actions, rewards, gamma=self.gamma,
-                                   entropy_coef=self.entropy_coef)
-                policy_sum = _add(policy_sum, ref)
+                out = reference(held.policy, states, actions, rewards, gamma=self.gamma,
+                                entropy_coef=self.entropy_coef)
+                policy_sum = _add(policy_sum, held.reference_gradients(out, held.policy))
             else:
                 out = reference(held.policy, held.value, states, actions, rewards, gamma=self.gamma,
                                 entropy_coef=self.entropy_coef)
-                policy_sum = _add(policy_sum, out["policy_grads"])
-                value_sum = _add(value_sum, out["value_grads"])
+                if isinstance(out, dict):
+                    policy_grads, value_grads_ref = out["policy_grads"], out["value_grads"]
+                else:  # (policy_loss, value_loss) tensors, as the student's function returns them
+                    policy_grads = held.reference_gradients(out[0], held.policy)
+                    value_grads_ref = held.reference_gradients(out[1], held.value)
+                policy_sum = _add(policy_sum, policy_grads)
+                value_sum = _add(value_sum, value_grads_ref)
         n = len(sessions)
         audit.gradient(grads, [g / n for g in policy_sum or []], f"your {self.loss}" +
                        (" (policy_loss)" if held.value is not None else ""), where)
@@ -289,6 +294,16 @@ class _Held:
 
     def weights(self) -> list[np.ndarray]:
         return flat_weights(self.policy)
+
+    def reference_gradients(self, out: Any, net: Any) -> list[np.ndarray]:
+        """The gradients a reference loss gives towards ``net``: it returns them (``(loss, gradients)``, as
+        the course's references do) or it returns the loss tensor (as the student's function does)."""
+        torch = self.torch
+        if isinstance(out, torch.Tensor):
+            grads = torch.autograd.grad(out.reshape(()), list(net.parameters()), allow_unused=True)
+            return [np.zeros(tuple(p.shape)) if g is None else g.detach().double().numpy()
+                    for g, p in zip(grads, net.parameters(), strict=True)]
+        return [np.asarray(g, dtype=np.float64) for g in out[1]]
 
     def value_weights(self) -> list[np.ndarray] | None:
         return flat_weights(self.value) if self.value is not None else None
