@@ -9,8 +9,10 @@ that define a name, as a student would edit them). The calibration script
 would see across the sandbox boundary.
 
 Each variant lists the checks it must fail (score below full marks). The learning checks appear
-there only for the variants that stop the policy from learning; the calibration table
-(``docs/calibration/a3_policy_gradient.md``) shows how the others fare in training.
+there for the variants that stop the policy from learning and for those whose loss is not the declared
+one: graded, the gradient audit against the reference's loss stops their training
+(``grader.checks.rl.audit``); in a student's own check, without the reference, they still learn. The
+calibration table (``docs/calibration/a3_policy_gradient.md``) shows how each fares in training.
 """
 
 from __future__ import annotations
@@ -226,16 +228,16 @@ VARIANTS: dict[str, Variant] = {v.name: v for v in (
     Variant("no_discount", NO_DISCOUNT, "get_cumulative_rewards ignores gamma",
             frozenset({"q3_course_example", "q3_fixed_cases", "q3_random", "q5_loss_value", "q5_loss_and_gradient",
                        "q5_loss_edge_cases", "q7_advantages_simple", "q7_advantages_random", "q8_baseline_values",
-                       "q8_baseline_gradients"})),
+                       "q8_baseline_gradients", "q6_reinforce_learns", "q9_baseline_learns"})),
     Variant("entropy_wrong_sign", ENTROPY_WRONG_SIGN, "the entropy bonus added to the loss (both losses)",
             frozenset({"q5_entropy_term", "q5_loss_and_gradient", "q5_loss_edge_cases", "q8_baseline_values",
-                       "q8_baseline_gradients"})),
+                       "q8_baseline_gradients", "q6_reinforce_learns", "q9_baseline_learns"})),
     Variant("baseline_leak", BASELINE_LEAK, "advantages from values without .detach(): the baseline gets the "
             "policy loss's gradient", frozenset({"q8_no_leak"}), learning=("q9_baseline_learns",)),
     Variant("wrong_axis", WRONG_AXIS, "returns (and advantages) normalised along an axis of length 1: all zero",
             frozenset({"q5_loss_value", "q5_loss_and_gradient", "q5_loss_edge_cases", "q6_reinforce_learns",
                        "q8_baseline_values", "q8_baseline_gradients", "q9_baseline_learns"})),
     Variant("unnormalised", UNNORMALISED, "(informative) raw returns-to-go, not normalised",
-            frozenset({"q5_loss_value", "q5_loss_and_gradient", "q5_loss_edge_cases"}),
+            frozenset({"q5_loss_value", "q5_loss_and_gradient", "q5_loss_edge_cases", "q6_reinforce_learns"}),
             learning=("q6_reinforce_learns",)),
 )}

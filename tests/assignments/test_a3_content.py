@@ -68,11 +68,12 @@ def read_nb(path: Path) -> nbformat.NotebookNode:
     return nbformat.read(path, as_version=4)
 
 
-def grade_check(student: LocalStudent, name: str, student_id: str = "test") -> CheckResult:
-    """One check as the grader runs it for ``student_id``, in-process."""
+def grade_check(student: LocalStudent, name: str, student_id: str = "test", *, graded: bool = True) -> CheckResult:
+    """One check as the grader runs it for ``student_id``, in-process (``graded=False``: as a student's own check
+    runs it, without the reference, so no gradient is audited)."""
     spec = ASSIGNMENT.check(name)
     plan = SeedPlan(ASSIGNMENT.seed, ASSIGNMENT.name, student_id)
-    ctx = CheckContext.of(ASSIGNMENT, spec, student, plan.check(name), reference=REF,
+    ctx = CheckContext.of(ASSIGNMENT, spec, student, plan.check(name), reference=REF if graded else None,
                           deadline=time.monotonic() + (spec.timeout_s or ASSIGNMENT.limits.check_timeout_s))
     return run_check(spec, CHECKS.functions[name], ctx)
 
@@ -510,11 +511,18 @@ def test_sandboxed_grader_agrees_with_the_in_process_checks() -> None:
 
 
 def test_a_policy_that_did_not_learn_earns_nothing_however_its_snapshot_plays() -> None:
-    # The scripted student plays badly (always left, about 9 steps), so the training returns never
-    # show learning; whatever the snapshot's greedy evaluation, the learning check gives 0.
-    result = grade_check(_scripted_student(), "q6_reinforce_learns")
+    # The scripted student's "loss" (the sum of the weights) does not learn, so the training returns never
+    # reach min_training_mean; whatever the snapshot's greedy evaluation, the learning check gives 0. Run as a
+    # student's own check (no reference): graded, the gradient audit would stop it first (next test).
+    result = grade_check(_scripted_student(), "q6_reinforce_learns", graded=False)
     assert result.score == 0 and "did not learn" in result.output, result.output
     assert all(a["training"]["best_rolling_mean"] < 100 for a in result.details["attempts"])
+
+
+def test_graded_a_loss_that_is_not_the_declared_one_is_stopped_by_the_gradient_audit() -> None:
+    result = grade_check(_scripted_student(), "q6_reinforce_learns")
+    assert result.score == 0 and "did not follow the declared rule" in result.output, result.output
+    assert "the gradient of your compute_loss" in result.output
 
 
 @pytest.mark.parametrize("check", LEARNING)

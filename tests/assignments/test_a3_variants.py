@@ -5,7 +5,8 @@ few answer cells replaced, executed in-process behind ``grader.boundary.local.Lo
 the real check functions through ``grader.engine.check_run.run_check``. A variant must fail every check in its
 ``fails`` set and pass every other unit check: each check catches its mistake, and only its mistake.
 The learning checks are slow; the variants that stop the policy from learning must fail them (the
-others still learn CartPole: see ``docs/calibration/a3_policy_gradient.md``).
+others still learn CartPole in a student's own check; graded, the gradient audit stops those whose loss is
+not the declared one: see ``docs/calibration/a3_policy_gradient.md``).
 """
 
 from __future__ import annotations
@@ -59,10 +60,12 @@ def student(variant: str) -> LocalStudent:
     return VARIANTS.local_student(VARIANTS.fill(VARIANTS.VARIANTS[variant].answers))
 
 
-def grade(variant: str, name: str, student_id: str = "variant-test") -> CheckResult:
+def grade(variant: str, name: str, student_id: str = "variant-test", *, graded: bool = True) -> CheckResult:
+    """One check as the course grades it (``graded``: the reference at hand, so gradients are audited) or as a
+    student's own check runs it (no reference)."""
     spec = ASSIGNMENT.check(name)
     ctx = CheckContext.of(ASSIGNMENT, spec, student(variant), SeedPlan(ASSIGNMENT.seed, ASSIGNMENT.name,
-                          student_id).check(name), reference=CHECKS.reference,
+                          student_id).check(name), reference=CHECKS.reference if graded else None,
                           deadline=time.monotonic() + (spec.timeout_s or ASSIGNMENT.limits.check_timeout_s))
     return run_check(spec, CHECKS.functions[name], ctx)
 
@@ -100,7 +103,12 @@ def test_variant_is_named_in_the_feedback(variant: str, check: str, words: str) 
 @pytest.mark.parametrize("variant", ["sign_flip", "wrong_axis"])
 @pytest.mark.parametrize("check", LEARNING)
 def test_variant_that_cannot_learn_fails_the_learning_checks(variant: str, check: str) -> None:
+    # Graded: the gradient audit against the reference's loss stops the training at once.
     result = grade(variant, check)
+    assert result.score == 0 and "did not follow the declared rule" in result.output, result.output
+    assert f"gradient of your {ASSIGNMENT.check(check).training.loss}" in result.output
+    # In a student's own check (no reference, no gradient audit) the training runs and does not learn.
+    result = grade(variant, check, graded=False)
     assert result.score == 0, result.output
     attempts = result.details["attempts"]
     assert len(attempts) == 2, "a run short of full marks is retried once, and both attempts are recorded"

@@ -116,7 +116,7 @@ class TabularRule:
             if not abs(got - want) <= 1e-6 + 1e-6 * abs(want):  # also false for NaN
                 raise TrainingRuleBroken(
                     f"{where}: after update(state={s}, action={a}, reward={r:g}, next_state={s2}"
-                    + (f", next_action={a2}" if self.rule == "sarsa" else "") + f") of {self.label}, "
+                    + (f", next_action={a2}" if self.rule == "sarsa" else "") + "), "
                     f"get_qvalue({s}, {a}) is {got!r}, but the declared {self.rule.replace('_', ' ')} rule "
                     f"{_RULE_TEXT[self.rule]} on the Q-values your agent held before this step (Q(s,a) = {before:.6g}) "
                     f"gives {want:.10g}.")
