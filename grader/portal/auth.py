@@ -1,8 +1,10 @@
 """Who is signed in: sessions, sign-in and sign-out, CSRF, and the route decorators (as in Flask's tutorial).
 
 - sessions are Flask's signed cookies (HttpOnly, SameSite=Lax, Secure when the request came over https,
-  directly or through a trusted proxy), holding the user id and the user's *session epoch*: issuing a new
-  token to someone ends every session they had;
+  directly or through a trusted proxy), holding the user id and the user's *session epoch*, which every
+  request compares with the database: signing out, a new token (``rlgrade roster reset``) and staff's
+  "sign out everywhere" (:func:`end_sessions`) bump it, so every session of that user ends server-side,
+  on every browser, and a copy of the cookie saved before is refused;
 - every POST must carry the session's CSRF token (a form field or an ``X-CSRF-Token`` header), compared in
   constant time;
 - :func:`signed_in` and :func:`staff_only` guard every route.
@@ -108,8 +110,22 @@ def _signin() -> Any:
 
 
 def _signout() -> Any:
+    # Clearing the cookie alone would leave a copy of it (a shared computer, a stolen cookie) valid for the
+    # rest of its 14 days: the epoch goes up, and every session of this user ends.
+    user: User | None = g.get("user")
+    if user is not None:
+        end_sessions(user.id)
     session.clear()
     return redirect(url_for("signin"), 303)
+
+
+def end_sessions(user_id: str) -> None:
+    """End every session of a user, server-side (sign-out, and staff's "sign out everywhere").
+
+    Raises:
+        UsageError: no such user.
+    """
+    portal().store.end_sessions(user_id)
 
 
 def signed_in(view: _F) -> _F:

@@ -33,6 +33,8 @@ def cmd_roster(args: argparse.Namespace) -> int:
         return roster.roster_add_staff(db, args.name, email=args.email, user_id=args.id, base_url=args.url)
     if args.roster_command == "reset":
         return roster.roster_reset(db, args.id, base_url=args.url)
+    if args.roster_command == "sign-out":
+        return roster.roster_sign_out(db, args.id)
     return roster.roster_list(db)
 
 
@@ -62,7 +64,8 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
                    help="grade even where namespaces are unavailable (only for trusted notebooks)")
     p.set_defaults(func=cmd_serve)
 
-    r = sub.add_parser("roster", help="who can sign in to the portal: import students, add staff, reset links")
+    r = sub.add_parser("roster", help="who can sign in to the portal: import students, add staff, reset links, "
+                                      "sign people out")
     actions = r.add_subparsers(dest="roster_command", metavar="ACTION")
     actions.required = True
     common = argparse.ArgumentParser(add_help=False)
@@ -82,6 +85,9 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
     a.add_argument("--email", default="")
     a.add_argument("--id", help="their id (default: made from the name)")
     a = actions.add_parser("reset", parents=[common, with_url], help="issue a new sign-in link (the old one stops)")
+    a.add_argument("id")
+    a = actions.add_parser("sign-out", parents=[common],
+                           help="sign someone out everywhere: end all their sessions (their link keeps working)")
     a.add_argument("id")
     actions.add_parser("list", parents=[common], help="everyone who can sign in")
     r.set_defaults(func=cmd_roster)

@@ -9,7 +9,8 @@ portal's ids are the gradebook's.
 
 Importing is idempotent: a student already in the database keeps their
 token (their name and e-mail are updated); only new students get one. A lost
-link is replaced with :func:`reset_token`, which also ends the old link's sessions.
+link is replaced with :func:`reset_token`, which also ends the old link's sessions;
+:func:`sign_out_everywhere` ends someone's sessions and keeps their link.
 
 >>> sign_in_link("https://grader.example.edu/", "abc")
 'https://grader.example.edu/signin#token=abc'
@@ -32,7 +33,8 @@ from grader.portal.context import DEFAULT_BASE_URL
 from grader.records.portal_store import PortalStore
 
 __all__ = ["DEFAULT_BASE_URL", "Issued", "add_staff", "import_roster", "read_roster", "reset_token",
-           "roster_add_staff", "roster_import", "roster_list", "roster_reset", "sign_in_link"]
+           "roster_add_staff", "roster_import", "roster_list", "roster_reset", "roster_sign_out", "sign_in_link",
+           "sign_out_everywhere"]
 
 @dataclass(frozen=True)
 class Issued:
@@ -84,6 +86,16 @@ def reset_token(db_path: Path, user_id: str, *, base_url: str = DEFAULT_BASE_URL
     if user is None:
         raise UsageError(f"no one has the id {user_id!r}")
     return Issued(user.id, user.name, user.email, user.role, token, sign_in_link(base_url, token))
+
+
+def sign_out_everywhere(db_path: Path, user_id: str) -> None:
+    """End every session of someone, on every browser; their sign-in link keeps working.
+
+    Raises:
+        UsageError: no such person.
+    """
+    with PortalStore(db_path) as store:
+        store.end_sessions(user_id)
 
 
 def write_links(issued: list[Issued], out: Path) -> int:
@@ -149,6 +161,15 @@ def roster_reset(db_path: Path, user_id: str, *, base_url: str = DEFAULT_BASE_UR
     issued = reset_token(db_path, user_id, base_url=base_url)
     print(f"{issued.role} {issued.id}: {issued.link}", file=stream)
     print("The previous link no longer works; sessions signed in with it have ended.", file=stream)
+    return 0
+
+
+def roster_sign_out(db_path: Path, user_id: str, *, stream: TextIO | None = None) -> int:
+    """``rlgrade roster sign-out``: end every session of someone (their link keeps working); exit status."""
+    stream = stream or sys.stdout
+    sign_out_everywhere(db_path, user_id)
+    print(f"{user_id} is signed out everywhere: every browser signed in as them must sign in again. Their link "
+          "still works; if it may be in the wrong hands, issue a new one with `rlgrade roster reset`.", file=stream)
     return 0
 
 

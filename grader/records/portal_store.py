@@ -139,7 +139,8 @@ class User:
     role: str
     """``student`` or ``staff``."""
     session_epoch: int
-    """Bumped when a new token is issued: sessions signed in with an older one end."""
+    """Bumped when a new token is issued, when they sign out and when staff sign them out everywhere: every
+    session signed in before (each cookie carries the epoch it was signed in with) ends."""
     created_at: str
     token_issued_at: str | None
     last_login_at: str | None
@@ -362,6 +363,22 @@ class PortalStore:
 
         self._write(write)
         return token
+
+    def end_sessions(self, user_id: str) -> None:
+        """End every session of a user, on every browser (their sign-in link keeps working).
+
+        Each session cookie carries the epoch it was signed in with; bumping it refuses them all from the
+        next request on, including a cookie copied before (sign-out, "sign out everywhere").
+
+        Raises:
+            UsageError: no such user.
+        """
+        def write(conn: sqlite3.Connection) -> None:
+            cur = conn.execute("UPDATE portal_users SET session_epoch = session_epoch + 1 WHERE id = ?", (user_id,))
+            if cur.rowcount != 1:
+                raise UsageError(f"no one has the id {user_id!r} (see the roster with `rlgrade roster list`)")
+
+        self._write(write)
 
     def user_by_token(self, token: str) -> User | None:
         """The user a token belongs to, or ``None``."""

@@ -11,7 +11,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from flask import Blueprint, Response, abort, flash, g, redirect, render_template, request, send_file, url_for
+from flask import Blueprint, Response, abort, flash, g, redirect, render_template, request, send_file, session, url_for
 
 from grader.core.errors import GraderError, NotebookError
 from grader.course.config import Assignment
@@ -19,7 +19,7 @@ from grader.course.notebook import read_notebook, read_notebook_bytes
 from grader.outputs.exports import write_grades_csv
 from grader.outputs.feedback import render_feedback
 from grader.outputs.similarity import solution_code
-from grader.portal.auth import staff_only
+from grader.portal.auth import end_sessions, staff_only
 from grader.portal.context import FEEDBACK_CSP, portal
 from grader.portal.pages import read_page, with_bar
 from grader.portal.queue_worker import feedback_folder
@@ -253,6 +253,24 @@ def roster() -> Any:
     pages = _pages(store.count_users(search=search))
     people = store.users(search=search, limit=PAGE_SIZE, offset=(pages["page"] - 1) * PAGE_SIZE)
     return render_template("staff/roster.html", people=people, pages=pages, search=search or "")
+
+
+@bp.post("/people/<uid>/sign-out")
+@staff_only
+def sign_out_everywhere(uid: str) -> Any:
+    """End every session of someone, on every browser (their sign-in link keeps working)."""
+    if portal().store.user(uid) is None:
+        abort(404)
+    end_sessions(uid)
+    flash(f"{uid} is signed out everywhere: every browser signed in as them must sign in again with their link "
+          "(`rlgrade roster reset` if the link itself may be in the wrong hands).")
+    if uid == g.user.id:
+        session.clear()
+        return redirect(url_for("signin"), 303)
+    back = request.form.get("next", "")
+    if back.startswith("/staff/") and "//" not in back and "\\" not in back:
+        return redirect(back, 303)
+    return redirect(url_for("staff.roster"), 303)
 
 
 @bp.get("/students/<sid>")
