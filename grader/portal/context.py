@@ -10,6 +10,7 @@ from typing import Any
 from grader.core.errors import GraderError
 from grader.course.config import Assignment, Course
 from grader.portal.deadlines import Schedule, schedule
+from grader.portal.upload_check import NotebookChecker
 from grader.records.gradebook import Gradebook
 from grader.records.portal_store import PortalStore
 
@@ -93,6 +94,8 @@ class Portal:
         self.book = book
         self.service = service
         self.assignments = _Assignments(Course(settings.course_root))
+        self.checker = NotebookChecker()
+        """Checks uploads off the request threads (its processes start with the first upload)."""
 
     def schedule(self, assignment: Assignment) -> Schedule:
         return schedule(assignment)
@@ -100,6 +103,10 @@ class Portal:
     def notify(self) -> None:
         if self.service is not None:
             self.service.notify()
+
+    def close(self) -> None:
+        """Stop the upload checkers (the store, gradebook and grading service belong to the caller)."""
+        self.checker.close()
 
 
 def portal() -> Portal:

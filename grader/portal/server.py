@@ -101,6 +101,8 @@ def serve(course: Course | str | os.PathLike[str] | None, db_path: str | os.Path
         service.start()
         try:
             app = create_app(settings, store, book, service)
+            shared = app.extensions["rlgrade_portal"]
+            shared.checker.start()  # the upload checkers import the notebook reader while the server starts
             # waitress reads a whole body before the application sees it: bodies a little over the limit reach
             # the application, which explains the limit; absurd ones are cut off by waitress itself.
             body_limit = max(4 * settings.max_upload_bytes, settings.max_upload_bytes + 16 * 2**20)
@@ -131,6 +133,7 @@ def serve(course: Course | str | os.PathLike[str] | None, db_path: str | os.Path
             finally:
                 signal.signal(signal.SIGTERM, previous)
                 server.close()
+                shared.close()
         finally:
             service.stop()
             book.close()

@@ -45,7 +45,7 @@ from grader.records.sqlite import Schema, SqliteFile
 __all__ = ["ROLES", "STATES", "Job", "PortalStore", "PortalSubmission", "RateLimited", "Release", "User",
            "hash_token", "new_token"]
 
-PORTAL_SCHEMA_VERSION = 1
+PORTAL_SCHEMA_VERSION = 2
 ROLES = ("student", "staff")
 STATES = ("queued", "running", "graded", "failed")
 """A submission waits (``queued``), is graded (``running``), then is ``graded`` or ``failed`` (the grader,
@@ -115,6 +115,22 @@ _MIGRATIONS: tuple[tuple[str, ...], ...] = (
             released_at TEXT NOT NULL,
             released_by TEXT NOT NULL
         )""",
+    ),
+    (
+        # Every upload a student sends takes one of their uploads for the hour *before* it is checked, so
+        # that a notebook refused as damaged (or too costly to check) still counts: a student cannot make
+        # the portal check notebooks without limit. A row is 'checking' while its notebook is checked,
+        # then 'refused' (it counts on its own) or 'accepted' (its submission counts instead).
+        """CREATE TABLE portal_upload_attempts (
+            id INTEGER PRIMARY KEY,
+            student TEXT NOT NULL REFERENCES portal_users (id),
+            assignment TEXT NOT NULL,
+            sent_at TEXT NOT NULL,
+            outcome TEXT NOT NULL DEFAULT 'checking' CHECK (outcome IN ('checking', 'refused', 'accepted')),
+            submission_id INTEGER,
+            reason TEXT
+        )""",
+        "CREATE INDEX portal_upload_attempts_by_student ON portal_upload_attempts (student, sent_at)",
     ),
 )
 SCHEMA = Schema("the portal tables", PORTAL_SCHEMA_VERSION, _MIGRATIONS, "portal_meta", "schema_version")
@@ -207,7 +223,7 @@ class Release:
 
 
 class RateLimited(GraderError):
-    """A student reached the uploads-per-hour limit.
+    """A student reached the uploads-per-hour limit (refused uploads count too).
 
     Attributes:
         next_allowed: when the next upload will be accepted (UTC).
@@ -218,8 +234,9 @@ class RateLimited(GraderError):
     def __init__(self, limit: int, next_allowed: datetime) -> None:
         super().__init__(
             f"You have uploaded {limit} notebook{'s' if limit != 1 else ''} in the last hour, the most the course "
-            f"allows. You can upload again at {next_allowed:%H:%M} UTC ({next_allowed:%Y-%m-%d}). Meanwhile, "
-            "run the public checks yourself: rlgrade check NOTEBOOK.ipynb"
+            "allows (uploads the portal refused count too). You can upload again at "
+            f"{next_allowed:%H:%M} UTC ({next_allowed:%Y-%m-%d}). Meanwhile, run the public checks yourself: "
+            "rlgrade check NOTEBOOK.ipynb"
         )
         self.limit = limit
         self.next_allowed = next_allowed
@@ -430,12 +447,48 @@ class PortalStore:
 
     # -- the queue ---------------------------------------------------------
 
+    def begin_upload(self, assignment: str, student: str, *, max_per_hour: int | None) -> int:
+        """Take one of the student's uploads for the hour before their notebook is checked; return its attempt id.
+
+        The attempt counts against the allowance from now on, whatever the check finds: pass its id to
+        :meth:`enqueue` (``attempt=``) when the notebook is accepted, or to :meth:`refuse_upload` when not.
+
+        Raises:
+            RateLimited: ``max_per_hour`` uploads (accepted or refused) of this student in the last hour already.
+        """
+        now = self.clock()
+
+        def write(conn: sqlite3.Connection) -> int:
+            if max_per_hour is not None:
+                recent = _recent_uploads(conn, student, now)
+                if len(recent) >= max_per_hour:
+                    raise RateLimited(max_per_hour, parse_iso(recent[-max_per_hour]) + _HOUR)
+            cur = conn.execute("INSERT INTO portal_upload_attempts (student, assignment, sent_at) VALUES (?, ?, ?)",
+                               (student, assignment, iso(now)))
+            return int(cur.lastrowid or 0)
+
+        return self._write(write)
+
+    def refuse_upload(self, attempt: int, reason: str) -> None:
+        """Mark an upload refused (it keeps counting against the student's allowance for the hour)."""
+        self._write(lambda c: c.execute(
+            "UPDATE portal_upload_attempts SET outcome = 'refused', reason = ? WHERE id = ? AND outcome = 'checking'",
+            (reason[:2000], attempt)))
+
+    def refused_uploads(self, student: str) -> list[tuple[str, str, str | None]]:
+        """``(assignment, sent_at, reason)`` of the student's refused uploads, newest first (for staff)."""
+        return self._read(lambda c: [tuple(r) for r in c.execute(
+            "SELECT assignment, sent_at, reason FROM portal_upload_attempts WHERE student = ? AND outcome = 'refused' "
+            "ORDER BY id DESC", (student,))])
+
     def enqueue(self, assignment: str, student: str, filename: str, data: bytes, *,
-                max_per_hour: int | None) -> int:
+                max_per_hour: int | None, attempt: int | None = None) -> int:
         """Store an upload and queue it for grading; return its submission id.
 
         The rate limit is checked in the same transaction as the insert, so two
-        uploads sent at once cannot both slip under it.
+        uploads sent at once cannot both slip under it. An upload that took its
+        place in the allowance already (``attempt``, from :meth:`begin_upload`)
+        is not counted twice: the attempt becomes this submission.
 
         Raises:
             RateLimited: ``max_per_hour`` uploads of this student in the last hour already.
@@ -444,7 +497,10 @@ class PortalStore:
         sha = hashlib.sha256(data).hexdigest()
 
         def write(conn: sqlite3.Connection) -> int:
-            if max_per_hour is not None:
+            taken = attempt is not None and conn.execute(
+                "SELECT 1 FROM portal_upload_attempts WHERE id = ? AND student = ? AND outcome = 'checking'",
+                (attempt, student)).fetchone() is not None
+            if max_per_hour is not None and not taken:
                 recent = _recent_uploads(conn, student, now)
                 if len(recent) >= max_per_hour:
                     raise RateLimited(max_per_hour, parse_iso(recent[-max_per_hour]) + _HOUR)
@@ -454,6 +510,9 @@ class PortalStore:
                 (assignment, student, filename, sha, len(data), iso(now), iso(now), student))
             sid = int(cur.lastrowid or 0)
             conn.execute("INSERT INTO portal_uploads (submission_id, data) VALUES (?, ?)", (sid, data))
+            if taken:
+                conn.execute("UPDATE portal_upload_attempts SET outcome = 'accepted', submission_id = ? WHERE id = ?",
+                             (sid, attempt))
             return sid
 
         return self._write(write)
@@ -698,10 +757,13 @@ _INFRA_MESSAGE = ("The grader could not finish this submission. It is not your f
 
 
 def _recent_uploads(conn: sqlite3.Connection, student: str, now: datetime) -> list[str]:
-    """Upload times of the student in the hour before ``now``, oldest first."""
+    """Upload times of the student in the hour before ``now``, oldest first: their submissions, and the uploads
+    refused or still being checked (an accepted attempt is counted as its submission)."""
+    since = iso(now - _HOUR)
     return [r[0] for r in conn.execute(
-        "SELECT submitted_at FROM portal_submissions WHERE student = ? AND submitted_at > ? ORDER BY submitted_at",
-        (student, iso(now - _HOUR)))]
+        "SELECT submitted_at AS t FROM portal_submissions WHERE student = ? AND submitted_at > ? "
+        "UNION ALL SELECT sent_at AS t FROM portal_upload_attempts WHERE student = ? AND sent_at > ? "
+        "AND outcome != 'accepted' ORDER BY t", (student, since, student, since))]
 
 
 def _user_filter(role: str | None, search: str | None) -> tuple[str, tuple[str, ...]]:

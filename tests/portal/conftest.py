@@ -103,7 +103,8 @@ def start_portal(course: Path, db: Path, files: Path, *, max_per_hour: int | Non
         time.sleep(0.05)
     settings = PortalSettings(course_root=course, db_path=db, files_dir=files, title="RL 101",
                               max_per_hour=max_per_hour, max_upload_mb=max_upload_mb)
-    server = make_server("127.0.0.1", 0, create_app(settings, store, book, service), threaded=True)
+    app = create_app(settings, store, book, service)
+    server = make_server("127.0.0.1", 0, app, threaded=True)
     thread = threading.Thread(target=server.serve_forever, daemon=True)
     thread.start()
     try:
@@ -111,6 +112,7 @@ def start_portal(course: Path, db: Path, files: Path, *, max_per_hour: int | Non
     finally:
         server.shutdown()
         thread.join(10)
+        app.extensions["rlgrade_portal"].close()  # the upload checker processes
         service.stop()
         book.close()
         store.close()

@@ -12,9 +12,8 @@ from typing import Any
 
 from flask import Blueprint, Response, abort, g, redirect, render_template, request, url_for
 
-from grader.core.errors import NotebookError
 from grader.course.config import Assignment
-from grader.course.notebook import read_notebook_bytes, sanitize_student_id
+from grader.course.notebook import sanitize_student_id
 from grader.outputs.feedback import render_feedback
 from grader.portal.auth import signed_in
 from grader.portal.context import FEEDBACK_CSP, portal
@@ -125,12 +124,21 @@ def submit(name: str) -> Any:
     filename = Path(upload.filename).name[:200] or "notebook.ipynb"
     if len(data) > limit:
         abort(413)
+    # The upload takes its place in the allowance before it is checked: a refused notebook counts too, so
+    # no one can make the portal check notebooks without limit.
     try:
-        read_notebook_bytes(data, name=filename)
-    except NotebookError as exc:
-        return _assignment_page(assignment, status=400, error=exc.message)
+        attempt = p.store.begin_upload(assignment.name, g.user.id, max_per_hour=p.settings.max_per_hour)
+    except RateLimited as exc:
+        return _assignment_page(assignment, status=429, error=exc.message)
+    # Checked in a checker process with a CPU budget: this thread only waits (see grader.portal.upload_check).
+    verdict = p.checker.check(data, filename, owner=g.user.id)
+    if not verdict.ok:
+        message = verdict.message or "This notebook could not be read."
+        p.store.refuse_upload(attempt, message)
+        return _assignment_page(assignment, status=400, error=message)
     try:
-        sid = p.store.enqueue(assignment.name, g.user.id, filename, data, max_per_hour=p.settings.max_per_hour)
+        sid = p.store.enqueue(assignment.name, g.user.id, filename, data, max_per_hour=p.settings.max_per_hour,
+                              attempt=attempt)
     except RateLimited as exc:
         return _assignment_page(assignment, status=429, error=exc.message)
     p.notify()
