@@ -9,10 +9,12 @@ connection, transactions, retries and error messages) on the tables of
   here. A grading stores which items applied, never their points, so changing an
   item's points re-scores every answer that has it. Every change is kept in the
   part's history, with how many gradings it touched.
-- **Two TAs never overwrite each other.** Opening an answer *claims* it for
-  :data:`CLAIM_TTL_S` seconds, and :meth:`ManualBook.next_answer` skips answers
-  someone else holds. Saving is *versioned*: a save names the version it was
-  based on, and if another TA saved in between it is refused with
+- **Two TAs never overwrite each other.** :meth:`ManualBook.next_answer` hands a
+  TA the next answer and *claims* it for :data:`CLAIM_TTL_S` seconds, skipping
+  answers someone else holds; a TA's first edit of an answer claims it too
+  (:meth:`ManualBook.claim`). Merely reading an answer claims nothing. Saving
+  is *versioned*: a save names the version it was based on, and if another TA
+  saved in between it is refused with
   :class:`GradingConflict`, which says who graded and how.
 - **Regrade requests** name one check or manual part of the student's current
   submission. Accepting one records an override (``Gradebook.add_override``)
@@ -47,7 +49,7 @@ __all__ = ["CLAIM_TTL_S", "AnswerRow", "Grading", "GradingConflict", "ManualBook
            "RubricItem"]
 
 CLAIM_TTL_S = 600.0
-"""How long opening an answer keeps other TAs' "next" away from it."""
+"""How long a claim (being handed an answer by "next", or a first edit) keeps other TAs' "next" away from it."""
 MAX_COMMENT_CHARS = 10_000
 MAX_MESSAGE_CHARS = 4_000
 

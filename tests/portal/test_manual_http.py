@@ -91,8 +91,8 @@ def test_students_never_reach_grading_pages_even_by_guessing_ids(portal: Running
                  "/staff/regrades/1", *(f"{BASE}/answers/{i}" for i in range(1, 6))]:
         assert eve.get(path).status == 403, path
     token = eve.csrf("/")
-    for path in [f"{BASE}/answers/1", f"{BASE}/rubric", f"{BASE}/rubric/1", "/staff/regrades/1",
-                 "/staff/assignments/demo/manual/hide-names"]:
+    for path in [f"{BASE}/answers/1", f"{BASE}/answers/1/claim", f"{BASE}/next", f"{BASE}/rubric",
+                 f"{BASE}/rubric/1", "/staff/regrades/1", "/staff/assignments/demo/manual/hide-names"]:
         reply = eve.post(path, {"csrf_token": token, "item": "1", "points": "9", "description": "x",
                                 "action": "accept", "score": "2", "reply": "ok"}, csrf_from=None)
         assert reply.status == 403, path
@@ -110,7 +110,9 @@ def test_students_never_reach_grading_pages_even_by_guessing_ids(portal: Running
 
 def test_two_tas_are_handed_different_answers(portal: RunningPortal) -> None:
     tara, tom = signed_in(portal, "tara"), signed_in(portal, "tom")
-    first, second = tara.get(f"{BASE}/next"), tom.get(f"{BASE}/next")
+    # "next" is a POST (it claims); a GET of it claims nothing and lands on the list.
+    assert tara.get(f"{BASE}/next").location.endswith(BASE)
+    first, second = tara.post(f"{BASE}/next", {}, csrf_from=BASE), tom.post(f"{BASE}/next", {}, csrf_from=BASE)
     assert first.status == second.status == 303
     assert first.location != second.location
     # Tara looking at Tom's answer is told he has it open.
@@ -212,7 +214,7 @@ def test_hidden_names_hide_who_wrote_an_answer(portal: RunningPortal) -> None:
     tara.post("/staff/assignments/demo/manual/hide-names", {"hide": "1", "next": BASE}, csrf_from=BASE)
     listing = tara.get(BASE).text
     assert "Answer 1" in listing and not any(f">{who}<" in listing or f">{who} (" in listing for who in ANSWERS)
-    page = tara.get(tara.get(f"{BASE}/next").location or f"{BASE}/answers/1").text
+    page = tara.get(tara.post(f"{BASE}/next", {}, csrf_from=BASE).location or f"{BASE}/answers/1").text
     assert not any(who.title() in page for who in ANSWERS)
     tara.post("/staff/assignments/demo/manual/hide-names", {"hide": "0", "next": BASE}, csrf_from=BASE)
     assert "alice" in tara.get(BASE).text

@@ -6,7 +6,8 @@ The attacks, built here with nbformat:
   repairs made validation run again and again: 282 s of CPU in a request thread;
 - 100,000 trivial cells (11 MB, under the 20 MB limit): accepted after seconds of CPU in the request thread;
 - refused uploads were never counted against the upload allowance (validation ran before ``enqueue``), so
-  the two above could be sent without limit.
+  the two above could be sent without limit;
+- merely opening a grading page (a GET) claimed that answer for 10 minutes.
 
 The web server of these tests runs in this process (``start_portal``), so this process's CPU time is what
 the request threads spent; the upload checkers are child processes, not counted in it.
@@ -25,6 +26,7 @@ from collections.abc import Iterator
 
 import nbformat
 import pytest
+from manual_course import build_manual_course, student_notebook
 from nbformat.v4 import new_code_cell, new_notebook
 from portal.conftest import RunningPortal, add_people, build_portal_course, start_portal
 from portal.httpclient import Browser, Reply, submission_id
@@ -184,3 +186,74 @@ def test_an_accepted_upload_counts_once(portal: RunningPortal) -> None:
     sid = submission_id(alice.upload("/assignments/demo/submit", "good.ipynb", good_notebook()))
     assert uploads_left(alice) == before - 1
     assert alice.wait_done(sid)["state"] == "graded"
+
+
+# --------------------------------------------------------------------- claims of written answers
+
+
+PART = "q3_explain"
+BASE = f"/staff/assignments/demo/manual/{PART}"
+
+
+@pytest.fixture(scope="module")
+def manual_portal(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RunningPortal]:
+    tmp = tmp_path_factory.mktemp("abuse-manual")
+    course = build_manual_course(tmp / "course")
+    db = tmp / "portal.db"
+    tokens = add_people(db, ["ann", "ben"], ["tara", "tom"])
+    with start_portal(course, db, tmp / "files", max_per_hour=None) as running:
+        running.tokens = tokens
+        for who in ("ann", "ben"):
+            student = signed_in(running, who)
+            sid = submission_id(student.upload("/assignments/demo/submit", "demo.ipynb",
+                                               student_notebook(course, f"{who}: a + b = b + a")))
+            assert student.wait_done(sid)["state"] == "graded"
+        yield running
+
+
+def answer_ids(ta: Browser) -> list[int]:
+    """The answers on the part's list, in its order."""
+    return list(dict.fromkeys(int(i) for i in re.findall(rf'href="{BASE}/answers/(\d+)"', ta.get(BASE).text)))
+
+
+def claims(portal: RunningPortal) -> list[tuple[str, str]]:
+    with sqlite3.connect(portal.db) as conn:
+        return conn.execute("SELECT student, claimed_by FROM manual_claims ORDER BY student").fetchall()
+
+
+def test_opening_grading_pages_claims_nothing(manual_portal: RunningPortal) -> None:
+    tom = signed_in(manual_portal, "tom")
+    ids = answer_ids(tom)
+    assert len(ids) == 2
+    for aid in ids:  # reading every answer, as a TA (or a link prefetcher) might
+        page = tom.get(f"{BASE}/answers/{aid}")
+        assert page.status == 200 and re.search(r'id="claimed"[^>]* hidden>', page.text)  # no one holds it
+    tom.get(f"{BASE}/next")
+    assert claims(manual_portal) == []
+    # So Tara is handed the first answer, which Tom only looked at.
+    tara = signed_in(manual_portal, "tara")
+    first = tara.post(f"{BASE}/next", {}, csrf_from=BASE)
+    assert first.status == 303 and first.location.endswith(f"/answers/{ids[0]}")
+    assert claims(manual_portal) == [("ann", "tara")]
+
+
+def test_the_first_edit_claims_and_next_never_hands_out_the_same_answer(manual_portal: RunningPortal) -> None:
+    tara, tom = signed_in(manual_portal, "tara"), signed_in(manual_portal, "tom")
+    ids = answer_ids(tom)
+    page = tom.get(f"{BASE}/answers/{ids[1]}").text
+    assert f'data-claim="{BASE}/answers/{ids[1]}/claim"' in page
+    token = re.search(r'name="csrf_token" value="([^"]+)"', page).group(1)
+    # What the page's script sends on the first tick of an item:
+    mine = tom.request("POST", f"{BASE}/answers/{ids[1]}/claim", b"",
+                       {"X-CSRF-Token": token, "Accept": "application/json"}).json()
+    assert mine == {"claimed": True, "held_by": None}
+    theirs = tom.request("POST", f"{BASE}/answers/{ids[0]}/claim", b"",
+                         {"X-CSRF-Token": token, "Accept": "application/json"}).json()
+    assert theirs == {"claimed": False, "held_by": "tara"}  # tara holds ann's since the test above
+    assert "tara opened this answer" in tom.get(f"{BASE}/answers/{ids[0]}").text
+    # Both answers are held: "next" hands nothing more to anyone else.
+    una = tara.post(f"{BASE}/next", {"after": str(ids[0])}, csrf_from=BASE)
+    assert una.location.endswith(f"/answers/{ids[0]}")  # her own claim is no obstacle
+    assert tom.post(f"{BASE}/next", {}, csrf_from=BASE).location.endswith(f"/answers/{ids[1]}")
+    # A claim needs the CSRF token like every post.
+    assert tom.request("POST", f"{BASE}/answers/{ids[1]}/claim", b"", {"Accept": "application/json"}).status == 400

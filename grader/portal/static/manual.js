@@ -20,8 +20,30 @@
     total = Math.min(Math.max(total, 0), max);
     score.textContent = String(Math.round(total * 100) / 100);
   };
-  boxes.forEach(function (box) { box.addEventListener("change", update); });
-  adjustment.addEventListener("input", update);
+  // Opening an answer claims nothing (a GET must not); the first edit claims it, so that other TAs'
+  // "next" passes it by while this one is being graded. If another TA holds it, say so.
+  var claimed = form.getAttribute("data-mine") === "1";
+  var claim = function () {
+    if (claimed || !window.fetch) { return; }
+    claimed = true;
+    var token = form.elements.csrf_token.value;
+    fetch(form.getAttribute("data-claim"), {method: "POST", credentials: "same-origin",
+                                            headers: {"X-CSRF-Token": token, "Accept": "application/json"}})
+      .then(function (reply) { return reply.ok ? reply.json() : null; })
+      .then(function (answer) {
+        var note = document.getElementById("claimed");
+        if (answer && answer.held_by && note) {
+          note.textContent = answer.held_by + note.getAttribute("data-note");
+          note.hidden = false;
+        }
+        var button = document.getElementById("claim");
+        if (answer && answer.claimed && button) { button.hidden = true; }
+      })
+      .catch(function () { claimed = false; });
+  };
+  boxes.forEach(function (box) { box.addEventListener("change", function () { claim(); update(); }); });
+  adjustment.addEventListener("input", function () { claim(); update(); });
+  comment.addEventListener("input", claim);
 
   var submit = function (action, target) {
     form.elements.target.value = target || "";
@@ -44,7 +66,7 @@
     }
     if (event.ctrlKey || event.metaKey || event.altKey) { return; }
     var box = boxes.filter(function (b) { return b.getAttribute("data-key") === event.key; })[0];
-    if (box) { event.preventDefault(); box.checked = !box.checked; update(); return; }
+    if (box) { event.preventDefault(); box.checked = !box.checked; claim(); update(); return; }
     if (event.key === "j" || event.key === "ArrowRight") { event.preventDefault(); submit("next"); }
     else if (event.key === "k" || event.key === "ArrowLeft") {
       var prev = document.getElementById("prev");

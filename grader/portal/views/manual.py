@@ -4,10 +4,16 @@ A TA opens one manual part of an assignment and goes through every student's
 answer to it: the answer rendered (markdown with maths, or code with its
 outputs), the rubric items to tick (keys 1 to 9 and 0), a point adjustment, a
 comment, previous / next, the progress, and an option to hide students' names.
-Opening an answer claims it, "next" skips answers another TA holds, and a save
+Opening an answer (a GET) claims nothing; "next" (a POST) claims the answer it
+hands out, so two TAs are never handed the same one, a TA's first edit of an
+answer claims it (the page's script posts to ``claim``; without the script, the
+*Claim* button or the save), "next" skips answers another TA holds, and a save
 names the version it was based on, so two TAs never overwrite each other
-(:mod:`grader.records.manual_store`). Editing a rubric item re-scores every answer
-that has it; the rubric page shows the history.
+(:mod:`grader.records.manual_store`). A GET must not claim: a link prefetcher, a
+TA reading through the answers or a page left open in a tab would otherwise keep
+answers from the others for :data:`~grader.records.manual_store.CLAIM_TTL_S`.
+Editing a rubric item re-scores every answer that has it; the rubric page shows
+the history.
 
 Every route is :func:`~grader.portal.app.staff_only`. Answers are addressed by
 the gradebook id of the student's current submission, so that a URL does not
@@ -37,7 +43,7 @@ from grader.outputs.feedback import render_feedback
 from grader.portal.auth import staff_only
 from grader.portal.context import portal
 from grader.portal.pages import read_executed
-from grader.records.manual_store import AnswerRow, GradingConflict, ManualBook
+from grader.records.manual_store import CLAIM_TTL_S, AnswerRow, GradingConflict, ManualBook
 
 bp = Blueprint("manual", __name__, url_prefix="/staff/assignments/<name>/manual")
 
@@ -146,13 +152,26 @@ def answers(name: str, part: str) -> Any:
 
 @bp.get("/<part>/next")
 @staff_only
+def next_answer_page(name: str, part: str) -> Any:
+    """A GET claims nothing: an old link or bookmark to "next" lands on the list, whose button posts."""
+    _part(_assignment(name), part)
+    return redirect(url_for("manual.answers", name=name, part=part), 303)
+
+
+@bp.post("/<part>/next")
+@staff_only
 def next_answer(name: str, part: str) -> Any:
+    """Claim the next answer to grade for the signed-in TA and go to it."""
     assignment = _assignment(name)
     _part(assignment, part)
+    return _claim_next(name, part, request.form.get("after", type=int) or request.args.get("after", type=int))
+
+
+def _claim_next(name: str, part: str, after_sid: int | None) -> Any:
     book = _book()
     rows = _order(book.answers(name, part), part)
     by_id = {r.submission_id: r for r in rows}
-    after = by_id.get(request.args.get("after", type=int) or -1)
+    after = by_id.get(after_sid or -1)
     student = book.next_answer(name, part, g.user.id, [r.student for r in rows], after=after.student if after else None)
     if student is None:
         flash("Every answer to this part is graded (or being graded by another TA).")
@@ -169,7 +188,8 @@ def _grade_page(assignment: Assignment, spec: ManualPart, sid: int, *, status: i
     if position is None:
         abort(404)
     row = rows[position]
-    holder = book.claim(assignment.name, spec.name, row.student, g.user.id)
+    # Shown, never taken: a GET claims nothing (the first edit does, see claim()).
+    holder = row.claimed_by if row.claimed_by not in (None, g.user.id) and row.status != "graded" else None
     rubric = book.rubric(assignment.name, spec.name)
     grading = row.grading
     applied = set(form["items"]) if form is not None else set(grading.item_ids if grading else ())
@@ -179,7 +199,8 @@ def _grade_page(assignment: Assignment, spec: ManualPart, sid: int, *, status: i
         position=position + 1, progress=_progress(rows), rubric=rubric, applied=applied, grading=grading,
         comment=form["comment"] if form is not None else (grading.comment if grading else ""),
         adjustment=form["adjustment"] if form is not None else (grading.adjustment if grading else 0.0),
-        version=grading.version if grading else 0, holder=holder, hide=_hide(), error=error,
+        version=grading.version if grading else 0, holder=holder, mine=row.claimed_by == g.user.id, hide=_hide(),
+        error=error,
         answer_html=Markup(render_answer(answer)),  # noqa: S704 - render_answer escapes and sanitises everything
         reference_html=_reference(assignment, spec.name),
         prev_sid=rows[position - 1].submission_id if position > 0 else None,
@@ -194,6 +215,22 @@ def _grade_page(assignment: Assignment, spec: ManualPart, sid: int, *, status: i
 def grade(name: str, part: str, sid: int) -> Any:
     assignment = _assignment(name)
     return _grade_page(assignment, _part(assignment, part), sid)
+
+
+@bp.post("/<part>/answers/<int:sid>/claim")
+@staff_only
+def claim(name: str, part: str, sid: int) -> Any:
+    """Claim an answer for the signed-in TA (the grading page's script posts here on the first edit).
+
+    Answers ``{"claimed": true}``, or ``{"claimed": false, "held_by": "tom"}`` when another TA holds it.
+    """
+    _part(_assignment(name), part)
+    book = _book()
+    row = next((r for r in book.answers(name, part) if r.submission_id == sid), None)
+    if row is None:
+        abort(404)
+    holder = book.claim(name, part, row.student, g.user.id)
+    return {"claimed": holder is None, "held_by": holder}
 
 
 @bp.post("/<part>/answers/<int:sid>")
@@ -213,6 +250,12 @@ def save(name: str, part: str, sid: int) -> Any:
         abort(400, description="The grading form was damaged: reload the page and grade again.")
     comment = request.form.get("comment", "")
     action = request.form.get("action", "save")
+    if action == "claim":  # the Claim button (pages without the script): claim, save nothing
+        holder = book.claim(name, part, row.student, g.user.id)
+        flash(f"{holder} holds this answer: your save is refused if they save first." if holder else
+              "You hold this answer: other TAs' \u201cnext\u201d passes it by until you save (or for "
+              f"{CLAIM_TTL_S / 60:g} minutes).")
+        return redirect(url_for("manual.grade", name=name, part=part, sid=sid), 303)
     form = {"items": items, "adjustment": adjustment, "comment": comment}
     old = row.grading
     unchanged = old is not None and row.status == "graded" and (list(old.item_ids), old.adjustment, old.comment) == (
@@ -229,7 +272,8 @@ def save(name: str, part: str, sid: int) -> Any:
     else:
         book.release_claim(name, part, row.student, g.user.id)
     if action == "next":
-        return redirect(url_for("manual.next_answer", name=name, part=part, after=sid), 303)
+        # Claimed here, in this POST: the page it leads to (a GET) claims nothing.
+        return _claim_next(name, part, sid)
     if action in ("prev", "forward"):
         target = request.form.get("target", type=int)
         if target:
