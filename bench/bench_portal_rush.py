@@ -29,7 +29,15 @@ Printed:
   gradebook with one real graded result per student (copied, with distinct
   ids and hashes) and one portal upload per student.
 
-Run: ``.venv/bin/python bench/bench_portal_rush.py [--students 500] [--kill] [--workers N]``
+With ``--abusive``, the rush runs twice in the same invocation, on fresh gradebooks: once as above, then
+with one more, abusive student who, from two threads at once, uploads the red team's costly notebooks
+over and over for the whole rush (1,000 code cells, the last 201 with ``"collapsed": "yes"``, and 100,000
+empty cells; the server's upload allowance is off by default, as in every run here, so nothing but the
+portal's checks stops them; ``--max-per-hour 6`` gives the portal's default). Printed: the other
+students' page loads (every GET but the status polls), uploads and upload-to-feedback, median and p95,
+in both runs, and their ratios; and what the abusive uploads got.
+
+Run: ``.venv/bin/python bench/bench_portal_rush.py [--students 500] [--kill] [--workers N] [--abusive]``
 (the code measured is the ``grader`` package this script imports; the server
 subprocess is given the same one).
 """
@@ -104,9 +112,9 @@ class Server:
     """``time.monotonic()`` when it first answered ``/healthz``."""
 
 
-def start_server(course: Path, db: Path, log: Path, workers: int | None) -> Server:
+def start_server(course: Path, db: Path, log: Path, workers: int | None, max_per_hour: int = 0) -> Server:
     cmd = [sys.executable, "-m", "grader.portal", "serve", "--course", str(course), "--db", str(db), "--port", "0",
-           "--max-per-hour", "0"]
+           "--max-per-hour", str(max_per_hour)]
     if workers:
         cmd += ["--workers", str(workers)]
     err = log.open("ab")
@@ -219,6 +227,11 @@ class Stats:
     lock: threading.Lock = field(default_factory=threading.Lock)
     upload_s: list[float] = field(default_factory=list)
     feedback_s: list[float] = field(default_factory=list)
+    page_s: list[float] = field(default_factory=list)
+    """Every page the students load (GET), status polls excepted."""
+    abusive: dict[str, int] = field(default_factory=dict)
+    """What the abusive student's uploads got: HTTP status (or error) to how many."""
+    abusive_s: list[float] = field(default_factory=list)
     requests: int = 0
     polls: int = 0
     errors: list[str] = field(default_factory=list)
@@ -240,6 +253,34 @@ class Rush:
         self.stats = Stats()
         self.base = ""
         self.down = threading.Event()
+        self.finished = threading.Event()
+
+    def abuser(self, token: str, books: list[tuple[str, bytes]], start_at: float) -> None:
+        """The abusive student: upload the costly notebooks in turn, one after the other, until the rush ends."""
+        time.sleep(max(start_at - time.monotonic(), 0))
+        client = Client(self.base, timeout=600)
+        try:
+            client.get("/signin")
+            client.post_form("/signin", {"token": token})
+            client.get(f"/assignments/{ASSIGNMENT}")
+            k = 0
+            while not self.finished.is_set():
+                name, data = books[k % len(books)]
+                k += 1
+                t0 = time.monotonic()
+                try:
+                    status, _, _ = client.upload(f"/assignments/{ASSIGNMENT}/submit", name, data)
+                    what = str(status)
+                except OSError as exc:
+                    what = type(exc).__name__
+                    client.close()
+                    client.conn = None
+                with self.stats.lock:
+                    self.stats.abusive[what] = self.stats.abusive.get(what, 0) + 1
+                    self.stats.abusive_s.append(time.monotonic() - t0)
+                client.get(f"/assignments/{ASSIGNMENT}")  # a fresh CSRF token, as a browser's reload
+        finally:
+            client.close()
 
     def student(self, sid: str, start_at: float) -> None:
         time.sleep(max(start_at - time.monotonic(), 0))
@@ -318,7 +359,9 @@ class Rush:
             self._target(client)
             try:
                 if method == "GET":
+                    t0 = time.monotonic()
                     status, headers, _ = client.get(path)
+                    self.stats.add("page_s", time.monotonic() - t0)
                 elif method == "UPLOAD":
                     status, headers, _ = client.upload(path, "a1_math.ipynb", data or b"")
                 else:
@@ -352,16 +395,31 @@ def pct(values: list[float], q: float) -> float:
     return ordered[min(int(q * len(ordered)), len(ordered) - 1)]
 
 
-def run_rush(args: argparse.Namespace, course: Path, tmp: Path, books: dict[str, bytes]) -> dict[str, float]:
+def abusive_notebooks() -> list[tuple[str, bytes]]:
+    """The red team's two costly notebooks (issue 23, B5), built with nbformat."""
+    from nbformat.v4 import new_code_cell, new_notebook
+
+    collapsed = new_notebook()
+    collapsed.cells = [new_code_cell(f"x{i} = {i}") for i in range(1000)]
+    for cell in collapsed.cells[-201:]:
+        cell.metadata["collapsed"] = "yes"
+    trivial = new_notebook()
+    trivial.cells = [new_code_cell("") for _ in range(100_000)]
+    return [("collapsed.ipynb", json.dumps(collapsed).encode()), ("many-cells.ipynb", json.dumps(trivial).encode())]
+
+
+def run_rush(args: argparse.Namespace, course: Path, tmp: Path, books: dict[str, bytes], *,
+             abusive: list[tuple[str, bytes]] | None = None, label: str = "rush") -> dict[str, object]:
     from grader.records.portal_store import PortalStore, iso, now_utc
 
-    db = tmp / "rush.db"
+    db = tmp / f"{label}.db"
     with PortalStore(db) as store:
         issued = store.import_students([(sid, sid.upper(), f"{sid}@example.edu") for sid in books])
         staff = store.add_user("ta", "Tara TA", "ta@example.edu", "staff")
+        mallory = store.add_user("mallory", "Mallory", "mallory@example.edu", "student") if abusive else ""
     tokens = {sid: tok for sid, tok in issued.items() if tok}
-    log = tmp / "rush-server.log"
-    server = start_server(course, db, log, args.workers)
+    log = tmp / f"{label}-server.log"
+    server = start_server(course, db, log, args.workers, args.max_per_hour)
     # A deadline rush meets a server that has been up for a while: its workers are warm.
     ta = Client(server.base)
     ta.get("/signin")
@@ -373,8 +431,13 @@ def run_rush(args: argparse.Namespace, course: Path, tmp: Path, books: dict[str,
     start = time.monotonic() + 0.5
     threads = [threading.Thread(target=rush.student, args=(sid, start + args.arrival_s * i / len(books)), daemon=True)
                for i, sid in enumerate(books)]
+    if abusive:
+        # Two at once, as the red team sent them; a little ahead of the rush, so that it meets them.
+        threads += [threading.Thread(target=rush.abuser, args=(mallory, abusive[k:] + abusive[:k], start - 0.3),
+                                     daemon=True) for k in range(2)]
     for t in threads:
         t.start()
+    students = threads[:len(books)]
     restart_to_first = float("nan")
     last_graded_at = time.monotonic()
     seen = 0
@@ -382,7 +445,7 @@ def run_rush(args: argparse.Namespace, course: Path, tmp: Path, books: dict[str,
     n = len(books)
     deadline = time.monotonic() + args.timeout_s + 60
     try:
-        while any(t.is_alive() for t in threads) and time.monotonic() < deadline:
+        while any(t.is_alive() for t in students) and time.monotonic() < deadline:
             done = graded_count(db)
             if done > seen:
                 seen, last_graded_at = done, time.monotonic()
@@ -391,33 +454,40 @@ def run_rush(args: argparse.Namespace, course: Path, tmp: Path, books: dict[str,
                 rush.down.set()
                 stop_server(server, signal.SIGKILL)
                 restarted_at = iso(now_utc())
-                server = start_server(course, db, log, args.workers)
+                server = start_server(course, db, log, args.workers, args.max_per_hour)
                 rush.base = server.base
                 rush.down.clear()
                 while gradings_after(db, restarted_at) == 0 and time.monotonic() < deadline:
                     time.sleep(0.05)
                 restart_to_first = time.monotonic() - server.answered_at
             time.sleep(0.1)
-        for t in threads:
+        for t in students:
             t.join(max(deadline - time.monotonic(), 0.1))
+        rush.finished.set()
+        for t in threads[len(books):]:
+            t.join(120)
         done = graded_count(db)
         if done > seen:
             seen, last_graded_at = done, time.monotonic()
     finally:
         stop_server(server)
     with contextlib.closing(sqlite3.connect(db)) as conn:
-        subs = conn.execute("SELECT COUNT(*), SUM(state = 'graded'), SUM(state = 'failed') FROM portal_submissions"
-                            ).fetchone()
+        subs = conn.execute("SELECT COUNT(*), SUM(state = 'graded'), SUM(state = 'failed') FROM portal_submissions "
+                            "WHERE student != 'mallory'").fetchone()
+        mallory_queued = conn.execute("SELECT COUNT(*) FROM portal_submissions WHERE student = 'mallory'").fetchone()[0]
         twice = conn.execute("SELECT COUNT(*) FROM (SELECT submission_id FROM portal_gradings GROUP BY submission_id "
                              "HAVING COUNT(*) > 1)").fetchone()[0]
         book_rows = conn.execute("SELECT COUNT(*) FROM submissions WHERE assignment = ?", (ASSIGNMENT,)).fetchone()[0]
-        students_graded = conn.execute("SELECT COUNT(DISTINCT student) FROM portal_submissions WHERE state = 'graded'"
-                                       ).fetchone()[0]
+        students_graded = conn.execute("SELECT COUNT(DISTINCT student) FROM portal_submissions WHERE state = 'graded' "
+                                       "AND student != 'mallory'").fetchone()[0]
+        book_rows -= conn.execute("SELECT COUNT(*) FROM submissions WHERE assignment = ? AND student = 'mallory'",
+                                  (ASSIGNMENT,)).fetchone()[0]
     queue_depth = log.read_text(errors="replace").count("Task queue depth")
     st = rush.stats
     drain = seen / max(last_graded_at - st.first_upload, 1e-9)
     polling = f"polling every {args.poll_s:g} s" if args.poll_s else "polling as the page's script does"
-    print(f"Rush: {n} students, arrivals over {args.arrival_s:g} s, {polling}, "
+    print(f"Rush ({label}): {n} students{' and one abusive student' if abusive else ''}, arrivals over "
+          f"{args.arrival_s:g} s, {polling}, "
           f"workers: {args.workers or 'the server default'}{', SIGKILL halfway' if args.kill else ''}")
     print(f"  requests {st.requests} (status polls {st.polls}), HTTP errors {len(st.errors)}"
           + (f" ({', '.join(sorted(set(st.errors))[:5])})" if st.errors else "")
@@ -425,7 +495,14 @@ def run_rush(args: argparse.Namespace, course: Path, tmp: Path, books: dict[str,
           + f", waitress 'Task queue depth' warnings {queue_depth}")
     print(f"  upload p50 {1000 * pct(st.upload_s, 0.5):.0f} ms, p99 {1000 * pct(st.upload_s, 0.99):.0f} ms;"
           f" upload to feedback p50 {pct(st.feedback_s, 0.5):.1f} s, p99 {pct(st.feedback_s, 0.99):.1f} s")
+    print(f"  page loads (GET, status polls excepted) p50 {1000 * pct(st.page_s, 0.5):.0f} ms, "
+          f"p95 {1000 * pct(st.page_s, 0.95):.0f} ms ({len(st.page_s)} pages)")
     print(f"  drain rate {drain:.2f} submissions/s ({seen} graded in {last_graded_at - st.first_upload:.1f} s)")
+    if abusive:
+        answered = ", ".join(f"HTTP {k}: {v}" if k.isdigit() else f"{k}: {v}" for k, v in sorted(st.abusive.items()))
+        print(f"  the abusive student: {sum(st.abusive.values())} costly uploads ({answered}), each answered in "
+              f"p50 {pct(st.abusive_s, 0.5):.2f} s, max {max(st.abusive_s, default=float('nan')):.2f} s; "
+              f"queued for grading: {mallory_queued}")
     if args.kill:
         print(f"  after the restart: first grading finished {restart_to_first:.1f} s after the server answered")
     # An upload cut off by the kill is sent again by its student (the reply was lost): a second, identical
@@ -435,7 +512,21 @@ def run_rush(args: argparse.Namespace, course: Path, tmp: Path, books: dict[str,
           f"students with a grade {students_graded} of {n}, gradebook rows {book_rows}, submissions graded twice "
           f"{twice}, unfinished students {len(st.unfinished)}: "
           + ("nothing lost or graded twice" if ok else "SOMETHING WAS LOST OR GRADED TWICE"))
-    return {"drain": drain, "ok": float(ok)}
+    return {"drain": drain, "ok": float(ok), "page_s": st.page_s, "upload_s": st.upload_s,
+            "feedback_s": st.feedback_s}
+
+
+def compare(calm: dict[str, object], abused: dict[str, object]) -> None:
+    """The other students' latency with the abusive student over without, median and p95."""
+    print("The other students, with the abusive student / without (same invocation, fresh gradebooks):")
+    for key, what, unit in (("page_s", "page loads", 1000), ("upload_s", "uploads", 1000),
+                            ("feedback_s", "upload to feedback", 1)):
+        a, b = abused[key], calm[key]
+        assert isinstance(a, list) and isinstance(b, list)
+        scale = "ms" if unit == 1000 else "s"
+        print(f"  {what:<19} p50 {unit * pct(b, 0.5):8.1f} -> {unit * pct(a, 0.5):8.1f} {scale} "
+              f"(ratio {pct(a, 0.5) / pct(b, 0.5):.2f}),  p95 {unit * pct(b, 0.95):8.1f} -> "
+              f"{unit * pct(a, 0.95):8.1f} {scale} (ratio {pct(a, 0.95) / pct(b, 0.95):.2f})")
 
 
 def run_batch(course: Path, subs_dir: Path, out: Path, n: int) -> float:
@@ -541,6 +632,12 @@ def main() -> int:
     parser.add_argument("--timeout-s", type=float, default=900.0, help="give up on a student after this long")
     parser.add_argument("--workers", type=int, default=None, help="grading workers of the server (default: its own)")
     parser.add_argument("--kill", action="store_true", help="SIGKILL the server when half is graded, restart it")
+    parser.add_argument("--max-per-hour", type=int, default=0,
+                        help="the server's upload allowance per student (default 0: none, so that nothing but the "
+                             "portal's checks stops the abusive student of --abusive; each other student uploads once)")
+    parser.add_argument("--abusive", action="store_true",
+                        help="run the rush again with one abusive student (the red team's costly notebooks, "
+                             "uploaded over and over from two threads) and compare the others' latency")
     parser.add_argument("--staff-sizes", default="200,500,1000")
     parser.add_argument("--page-repeats", type=int, default=5)
     parser.add_argument("--skip-rush", action="store_true", help="only the staff pages (from one small rush)")
@@ -556,6 +653,10 @@ def main() -> int:
         n = 8 if args.skip_rush else args.students
         books = make_notebooks(course, n, tmp / "subs")
         outcome = run_rush(args, course, tmp, books)
+        if args.abusive and not args.skip_rush:
+            abused = run_rush(args, course, tmp, books, abusive=abusive_notebooks(), label="abusive")
+            compare(outcome, abused)
+            outcome["ok"] = float(bool(outcome["ok"]) and bool(abused["ok"]))
         if not args.skip_batch and not args.skip_rush:
             rate = run_batch(course, tmp / "subs", tmp / "batch", n)
             print(f"  portal drain rate / rlgrade grade rate: {outcome['drain'] / rate:.2f}")

@@ -22,12 +22,17 @@ from flask import Flask, Request, abort, g, redirect, render_template, request, 
 from flask.sessions import SecureCookieSessionInterface
 
 from grader.portal.context import portal
-from grader.records.portal_store import User
+from grader.records.portal_store import RateLimited, User
 
 _F = TypeVar("_F", bound=Callable[..., Any])
 
 POLLED_ENDPOINTS = frozenset({"student.submission_status"})
 """Endpoints the pages' script asks every few hundred milliseconds: kept as cheap as possible."""
+UPLOAD_ENDPOINTS = frozenset({"student.submit"})
+"""Endpoints that receive a notebook: a large body from a student whose uploads for the hour are spent is
+refused before it is even parsed (the CSRF check would parse it), so sending more costs next to nothing."""
+EARLY_REFUSAL_BYTES = 1 << 20
+"""Bodies smaller than this are cheap to parse: they go through the usual checks and messages."""
 
 
 class SessionInterface(SecureCookieSessionInterface):
@@ -55,6 +60,7 @@ class SessionInterface(SecureCookieSessionInterface):
 def install(app: Flask) -> None:
     """Load the user and check CSRF before every request; the sign-in routes; ``csrf_token()`` in templates."""
     app.before_request(_load_user)
+    app.before_request(_refuse_spent_uploads)
     app.before_request(_check_csrf)
     app.jinja_env.globals.update(csrf_token=_csrf_token)
     app.add_url_rule("/signin", "signin", _signin, methods=["GET", "POST"])
@@ -71,6 +77,20 @@ def _load_user() -> None:
         session.clear()  # a reset token or a removed user ends the session
         return
     g.user = user
+
+
+def _refuse_spent_uploads() -> None:
+    if request.method != "POST" or request.endpoint not in UPLOAD_ENDPOINTS or \
+            (request.content_length or 0) < EARLY_REFUSAL_BYTES:
+        return
+    user: User | None = g.get("user")
+    if user is None or user.is_staff:
+        return
+    p = portal()
+    limit = p.settings.max_per_hour
+    left, freed = p.store.uploads_left(user.id, limit)
+    if limit is not None and left == 0 and freed is not None:
+        abort(429, description=RateLimited(limit, freed).message)
 
 
 def _csrf_token() -> str:

@@ -13,9 +13,12 @@ holding one of the server's few threads and slowing every other page. So the por
 - **bounded in CPU**: each check may use :data:`CPU_BUDGET_S` seconds of the checker's CPU (a profiling
   timer stops it cleanly; ``RLIMIT_CPU`` a second later kills a check stuck inside C code, and the
   process is replaced) and :data:`WALL_LIMIT_S` seconds in all;
-- **niced**: checkers run at the grading workers' niceness, so the web pages keep the CPU they need;
+- **niced**: checkers run below the grading workers, so the web pages and the grading keep the CPU they need;
 - **one at a time per student**: a second upload while the first is being checked is refused (and
-  counted), so one student holds at most one checker.
+  counted), so one student holds at most one checker;
+- **a CPU allowance per student**: once a student's checks used :data:`STUDENT_CPU_S` seconds within
+  :data:`STUDENT_WINDOW_S`, their next uploads are refused unchecked until that CPU leaves the window
+  (a real notebook's check takes milliseconds; this matters when the upload limit is off or high).
 
 The request thread only waits on a pipe: it spends no CPU on the notebook beyond reading the body.
 """
@@ -35,7 +38,8 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["CPU_BUDGET_S", "MAX_CELLS", "MAX_OUTPUTS", "WALL_LIMIT_S", "NotebookChecker", "Verdict"]
+__all__ = ["CPU_BUDGET_S", "MAX_CELLS", "MAX_OUTPUTS", "STUDENT_CPU_S", "STUDENT_WINDOW_S", "WALL_LIMIT_S",
+           "NotebookChecker", "Verdict"]
 
 MAX_CELLS = 2_000
 """Most cells an uploaded notebook may have (course notebooks have tens to a few hundred)."""
@@ -45,8 +49,14 @@ CPU_BUDGET_S = 2.0
 """CPU seconds one check may take (a 20 MB notebook of real work validates in well under a second)."""
 WALL_LIMIT_S = 60.0
 """Seconds a request waits for its check in all (a loaded machine slows the niced checkers down)."""
-CHECKER_NICE = 5
-"""As the grading workers (:data:`grader.portal.queue_worker.NICE`): the web server's threads win the CPU."""
+STUDENT_CPU_S = 6.0
+"""Checking CPU one student may use within :data:`STUDENT_WINDOW_S` (three notebooks at the budget)."""
+STUDENT_WINDOW_S = 600.0
+CHECKER_NICE = 10
+"""Below the grading workers (:data:`grader.portal.queue_worker.NICE`, 5) and the web server (0): a real
+notebook's check takes milliseconds of CPU, so it hardly waits even on a busy machine, while a student who
+sends costly notebooks over and over (with no upload limit, say) takes CPU from neither the pages nor the
+grading, only what they leave over (measured in ``bench/bench_portal_rush.py --abusive``)."""
 
 
 @dataclass(frozen=True)
@@ -214,11 +224,16 @@ class NotebookChecker:
     """
 
     def __init__(self, *, processes: int | None = None, cpu_budget_s: float = CPU_BUDGET_S,
-                 wall_limit_s: float = WALL_LIMIT_S, nice: int = CHECKER_NICE) -> None:
+                 wall_limit_s: float = WALL_LIMIT_S, nice: int = CHECKER_NICE, student_cpu_s: float = STUDENT_CPU_S,
+                 student_window_s: float = STUDENT_WINDOW_S) -> None:
         self.processes = processes or max(1, min(2, os.cpu_count() or 1))
         self.cpu_budget_s = cpu_budget_s
         self.wall_limit_s = wall_limit_s
         self.nice = nice
+        self.student_cpu_s = student_cpu_s
+        self.student_window_s = student_window_s
+        self._spent: dict[str, list[tuple[float, float]]] = {}
+        """Per owner, ``(time.monotonic(), CPU seconds)`` of their checks within the window."""
         self._ctx = multiprocessing.get_context("spawn")
         self._lock = threading.Lock()
         self._idle: queue.Queue[_Checker | None] = queue.Queue()
@@ -257,13 +272,40 @@ class NotebookChecker:
                     return Verdict(False, "Your previous upload is still being checked: wait for its page, then "
                                           "upload again if you need to (this one was not accepted, and counted as "
                                           "one of your uploads this hour).")
+                wait_s = self._wait_for_cpu(owner)
+                if wait_s > 0:
+                    return Verdict(False, f"Your last uploads took {self.student_cpu_s:g} s of CPU to check, the most "
+                                          f"the portal gives one student in {self.student_window_s / 60:g} minutes: "
+                                          f"this one was not checked. Upload again in {math.ceil(wait_s / 60):g} "
+                                          "minute(s), a notebook as handed out (it counted as one of your uploads "
+                                          "this hour).")
                 self._busy_owners.add(owner)
+        verdict = Verdict(False)
         try:
-            return self._check(data, name)
+            verdict = self._check(data, name)
+            return verdict
         finally:
             if owner is not None:
                 with self._lock:
                     self._busy_owners.discard(owner)
+                    self._spent.setdefault(owner, []).append((time.monotonic(), verdict.cpu_s))
+
+    def _wait_for_cpu(self, owner: str) -> float:
+        """Seconds until ``owner``'s checks within the window use less than their CPU allowance (0: now)."""
+        now = time.monotonic()
+        spent = [(t, c) for t, c in self._spent.get(owner, []) if t > now - self.student_window_s]
+        if not spent:
+            self._spent.pop(owner, None)
+            return 0.0
+        self._spent[owner] = spent
+        total = sum(c for _, c in spent)
+        if total < self.student_cpu_s:
+            return 0.0
+        for t, c in spent:  # oldest first: the allowance is back once enough of it has left the window
+            total -= c
+            if total < self.student_cpu_s:
+                return max(t + self.student_window_s - now, 0.0)
+        return self.student_window_s  # not reached: with every check gone, nothing is spent
 
     def _check(self, data: bytes, name: str) -> Verdict:
         deadline = time.monotonic() + self.wall_limit_s

@@ -475,11 +475,11 @@ class PortalStore:
             "UPDATE portal_upload_attempts SET outcome = 'refused', reason = ? WHERE id = ? AND outcome = 'checking'",
             (reason[:2000], attempt)))
 
-    def refused_uploads(self, student: str) -> list[tuple[str, str, str | None]]:
-        """``(assignment, sent_at, reason)`` of the student's refused uploads, newest first (for staff)."""
+    def refused_uploads(self, student: str, *, limit: int = 20) -> list[tuple[str, str, str | None]]:
+        """``(assignment, sent_at, reason)`` of the student's latest refused uploads, newest first (for staff)."""
         return self._read(lambda c: [tuple(r) for r in c.execute(
             "SELECT assignment, sent_at, reason FROM portal_upload_attempts WHERE student = ? AND outcome = 'refused' "
-            "ORDER BY id DESC", (student,))])
+            "ORDER BY id DESC LIMIT ?", (student, int(limit)))])
 
     def enqueue(self, assignment: str, student: str, filename: str, data: bytes, *,
                 max_per_hour: int | None, attempt: int | None = None) -> int:

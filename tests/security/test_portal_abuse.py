@@ -155,6 +155,25 @@ def test_two_costly_uploads_at_once_hold_one_checker_and_other_pages_stay_fast(p
     assert uploads_left(mo) == MAX_PER_HOUR - 2
 
 
+def test_a_student_who_keeps_sending_costly_notebooks_is_refused_unchecked() -> None:
+    """With the upload limit off or high, a student's checks may still use only so much CPU in ten minutes."""
+    from grader.portal.upload_check import NotebookChecker
+
+    # Tiny budgets, so that a notebook of 1,999 honest cells (tens of milliseconds) stands for a costly one.
+    checker = NotebookChecker(processes=1, cpu_budget_s=0.01, student_cpu_s=0.02)
+    costly = json.dumps(nbformat.v4.new_notebook(cells=[new_code_cell(f"x = {i}") for i in range(1999)])).encode()
+    try:
+        first = [checker.check(costly, "c.ipynb", owner="mallory") for _ in range(2)]
+        assert all(not v.ok and "s of CPU the portal allows" in (v.message or "") for v in first), first
+        start = time.monotonic()
+        third = checker.check(costly, "c.ipynb", owner="mallory")
+        assert not third.ok and "the most the portal gives one student in 10 minutes" in (third.message or "")
+        assert third.cpu_s == 0 and time.monotonic() - start < 0.5
+        assert checker.check(good_notebook(), "good.ipynb", owner="alice").ok  # others are checked as usual
+    finally:
+        checker.close()
+
+
 # --------------------------------------------------------------------- the allowance
 
 
@@ -170,14 +189,19 @@ def test_refused_uploads_count_against_the_allowance(portal: RunningPortal) -> N
     assert reply.status == 429
     assert f"You have uploaded {MAX_PER_HOUR} notebooks in the last hour" in reply.text
     assert "refused count too" in reply.text
-    # Not even checked any more: a costly notebook is turned away before any check.
-    status, page, wall, cpu = timed_upload(mallory, collapsed_notebook(), "again.ipynb")
-    assert status == 429 and wall < 2.0 and cpu < REQUEST_CPU_S
+    # Not even checked any more: costly notebooks are turned away before any check (a big one before its
+    # body is parsed).
+    for data in (collapsed_notebook(), trivial_notebook()):
+        status, page, wall, cpu = timed_upload(mallory, data, "again.ipynb")
+        assert status == 429 and "refused count too" in page and wall < 2.0 and cpu < REQUEST_CPU_S
     with sqlite3.connect(portal.db) as conn:
         assert conn.execute("SELECT COUNT(*) FROM portal_submissions WHERE student = 'mallory'").fetchone()[0] == 0
         refused = conn.execute("SELECT COUNT(*) FROM portal_upload_attempts WHERE student = 'mallory' "
                                "AND outcome = 'refused'").fetchone()[0]
     assert refused == MAX_PER_HOUR
+    # Staff see them on the student's history.
+    history = signed_in(portal, "tara").get("/staff/students/mallory").text
+    assert 'id="refused"' in history and "100,000 cells" in history
 
 
 def test_an_accepted_upload_counts_once(portal: RunningPortal) -> None:

@@ -287,8 +287,9 @@ def student(sid: str) -> Any:
             grades[name] = rows[0]
     if person is None and not subs and not grades:
         abort(404)
+    refused = p.store.refused_uploads(sid, limit=20)
     return render_template("staff/student.html", sid=sid, person=person, subs=subs, grades=grades, only=only,
-                           labels=STATE_LABELS)
+                           labels=STATE_LABELS, refused=refused)
 
 
 @bp.get("/submissions/<int:sid>")
