@@ -256,7 +256,8 @@ class Rush:
         self.finished = threading.Event()
 
     def abuser(self, token: str, books: list[tuple[str, bytes]], start_at: float) -> None:
-        """The abusive student: upload the costly notebooks in turn, one after the other, until the rush ends."""
+        """The abusive student: upload the costly notebooks in turn, one after the other, until the rush ends
+        (``--abusive-pause-s`` between an answer and the next upload)."""
         time.sleep(max(start_at - time.monotonic(), 0))
         client = Client(self.base, timeout=600)
         try:
@@ -279,6 +280,7 @@ class Rush:
                     self.stats.abusive[what] = self.stats.abusive.get(what, 0) + 1
                     self.stats.abusive_s.append(time.monotonic() - t0)
                 client.get(f"/assignments/{ASSIGNMENT}")  # a fresh CSRF token, as a browser's reload
+                self.finished.wait(self.args.abusive_pause_s)
         finally:
             client.close()
 
@@ -377,6 +379,15 @@ class Rush:
             return status, headers
 
 
+def process_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of one process so far (Linux ``/proc``; NaN elsewhere)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return float("nan")
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def graded_count(db: Path) -> int:
     with contextlib.closing(sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=30)) as conn:
         return int(conn.execute("SELECT COUNT(*) FROM portal_submissions WHERE state IN ('graded', 'failed')"
@@ -470,6 +481,7 @@ def run_rush(args: argparse.Namespace, course: Path, tmp: Path, books: dict[str,
         if done > seen:
             seen, last_graded_at = done, time.monotonic()
     finally:
+        web_cpu = process_cpu_s(server.proc.pid)
         stop_server(server)
     with contextlib.closing(sqlite3.connect(db)) as conn:
         subs = conn.execute("SELECT COUNT(*), SUM(state = 'graded'), SUM(state = 'failed') FROM portal_submissions "
@@ -498,6 +510,8 @@ def run_rush(args: argparse.Namespace, course: Path, tmp: Path, books: dict[str,
     print(f"  page loads (GET, status polls excepted) p50 {1000 * pct(st.page_s, 0.5):.0f} ms, "
           f"p95 {1000 * pct(st.page_s, 0.95):.0f} ms ({len(st.page_s)} pages)")
     print(f"  drain rate {drain:.2f} submissions/s ({seen} graded in {last_graded_at - st.first_upload:.1f} s)")
+    print(f"  CPU of the web server's process (request threads and waitress, not the workers or checkers) from its "
+          f"start to the end of the rush: {web_cpu:.1f} s")
     if abusive:
         answered = ", ".join(f"HTTP {k}: {v}" if k.isdigit() else f"{k}: {v}" for k, v in sorted(st.abusive.items()))
         print(f"  the abusive student: {sum(st.abusive.values())} costly uploads ({answered}), each answered in "
@@ -516,9 +530,23 @@ def run_rush(args: argparse.Namespace, course: Path, tmp: Path, books: dict[str,
             "feedback_s": st.feedback_s}
 
 
-def compare(calm: dict[str, object], abused: dict[str, object]) -> None:
+def _pooled(outcomes: list[dict[str, object]]) -> dict[str, object]:
+    """The latencies of several rushes together."""
+    pooled: dict[str, object] = {}
+    for key in ("page_s", "upload_s", "feedback_s"):
+        values: list[float] = []
+        for outcome in outcomes:
+            part = outcome[key]
+            assert isinstance(part, list)
+            values += part
+        pooled[key] = values
+    return pooled
+
+
+def compare(calm: dict[str, object], abused: dict[str, object], *, rounds: int = 1) -> None:
     """The other students' latency with the abusive student over without, median and p95."""
-    print("The other students, with the abusive student / without (same invocation, fresh gradebooks):")
+    print(f"The other students, with the abusive student / without ({rounds} rush(es) each, alternated, in the same "
+          "invocation, fresh gradebooks):")
     for key, what, unit in (("page_s", "page loads", 1000), ("upload_s", "uploads", 1000),
                             ("feedback_s", "upload to feedback", 1)):
         a, b = abused[key], calm[key]
@@ -632,6 +660,10 @@ def main() -> int:
     parser.add_argument("--timeout-s", type=float, default=900.0, help="give up on a student after this long")
     parser.add_argument("--workers", type=int, default=None, help="grading workers of the server (default: its own)")
     parser.add_argument("--kill", action="store_true", help="SIGKILL the server when half is graded, restart it")
+    parser.add_argument("--rounds", type=int, default=1,
+                        help="with --abusive: rushes with and without the abusive student, alternated (default 1)")
+    parser.add_argument("--abusive-pause-s", type=float, default=0.0,
+                        help="the abusive student's pause between an answer and their next upload (default 0)")
     parser.add_argument("--max-per-hour", type=int, default=0,
                         help="the server's upload allowance per student (default 0: none, so that nothing but the "
                              "portal's checks stops the abusive student of --abusive; each other student uploads once)")
@@ -654,9 +686,14 @@ def main() -> int:
         books = make_notebooks(course, n, tmp / "subs")
         outcome = run_rush(args, course, tmp, books)
         if args.abusive and not args.skip_rush:
-            abused = run_rush(args, course, tmp, books, abusive=abusive_notebooks(), label="abusive")
-            compare(outcome, abused)
-            outcome["ok"] = float(bool(outcome["ok"]) and bool(abused["ok"]))
+            # Alternated, so that a change in the machine's load (other jobs) weighs on both sides alike.
+            calm, abused = [outcome], []
+            for k in range(args.rounds):
+                abused.append(run_rush(args, course, tmp, books, abusive=abusive_notebooks(), label=f"abusive-{k}"))
+                if k + 1 < args.rounds:
+                    calm.append(run_rush(args, course, tmp, books, label=f"rush-{k + 1}"))
+            compare(_pooled(calm), _pooled(abused), rounds=args.rounds)
+            outcome["ok"] = float(all(bool(o["ok"]) for o in calm + abused))
         if not args.skip_batch and not args.skip_rush:
             rate = run_batch(course, tmp / "subs", tmp / "batch", n)
             print(f"  portal drain rate / rlgrade grade rate: {outcome['drain'] / rate:.2f}")

@@ -27,6 +27,9 @@ __all__ = ["CONNECTION_LIMIT", "default_files_dir", "serve"]
 
 CONNECTION_LIMIT = 4096
 """Open client connections the web server accepts at once (waitress's default is 100)."""
+RECV_BYTES = 256 * 1024
+"""Bytes waitress reads from a socket at a time (its default is 8 KiB): a 20 MB notebook is read in 80 turns of
+its one I/O loop instead of 2,500, which keeps every other visitor's requests moving while uploads arrive."""
 
 
 def default_files_dir(db_path: Path) -> Path:
@@ -112,7 +115,7 @@ def serve(course: Course | str | os.PathLike[str] | None, db_path: str | os.Path
             connections = _raise_open_files_limit(CONNECTION_LIMIT + 256) - 256
             server: Any = create_server(app, host=host, port=port, threads=threads, ident="rlgrade",
                                         max_request_body_size=body_limit, connection_limit=connections,
-                                        asyncore_use_poll=True, channel_timeout=60)
+                                        asyncore_use_poll=True, channel_timeout=60, recv_bytes=RECV_BYTES)
             address = f"http://{_url_host(server.effective_host)}:{server.effective_port}/"
             if requeued or failed:
                 print(f"{requeued} submission(s) left half-graded by the previous run are back in the queue"
