@@ -160,15 +160,22 @@ def test_a_student_who_keeps_sending_costly_notebooks_is_refused_unchecked() -> 
     from grader.portal.upload_check import NotebookChecker
 
     # Tiny budgets, so that a notebook of 1,999 honest cells (tens of milliseconds) stands for a costly one.
-    checker = NotebookChecker(processes=1, cpu_budget_s=0.01, student_cpu_s=0.02)
+    checker = NotebookChecker(processes=1, cpu_budget_s=0.01, student_cpu_s=0.05)
     costly = json.dumps(nbformat.v4.new_notebook(cells=[new_code_cell(f"x = {i}") for i in range(1999)])).encode()
     try:
-        first = [checker.check(costly, "c.ipynb", owner="mallory") for _ in range(2)]
-        assert all(not v.ok and "s of CPU the portal allows" in (v.message or "") for v in first), first
-        start = time.monotonic()
-        third = checker.check(costly, "c.ipynb", owner="mallory")
-        assert not third.ok and "the most the portal gives one student in 10 minutes" in (third.message or "")
-        assert third.cpu_s == 0 and time.monotonic() - start < 0.5
+        verdicts, answered_s = [], []
+        for _ in range(20):
+            start = time.monotonic()
+            verdicts.append(checker.check(costly, "c.ipynb", owner="mallory"))
+            answered_s.append(time.monotonic() - start)
+            if "the most the portal gives one student in 10 minutes" in (verdicts[-1].message or ""):
+                break
+        *checked, stopped = verdicts
+        assert checked and all(not v.ok and "s of CPU the portal allows" in (v.message or "") for v in checked)
+        # Stopped once the allowance was spent, not before.
+        assert sum(v.cpu_s for v in checked) >= 0.05 > sum(v.cpu_s for v in checked[:-1])
+        assert "the most the portal gives one student" in (stopped.message or ""), verdicts
+        assert not stopped.ok and stopped.cpu_s == 0 and answered_s[-1] < 0.5  # unchecked
         assert checker.check(good_notebook(), "good.ipynb", owner="alice").ok  # others are checked as usual
     finally:
         checker.close()
@@ -249,11 +256,11 @@ def test_opening_grading_pages_claims_nothing(manual_portal: RunningPortal) -> N
     tom = signed_in(manual_portal, "tom")
     ids = answer_ids(tom)
     assert len(ids) == 2
-    for aid in ids:  # reading every answer, as a TA (or a link prefetcher) might
-        page = tom.get(f"{BASE}/answers/{aid}")
-        assert page.status == 200 and re.search(r'id="claimed"[^>]* hidden>', page.text)  # no one holds it
+    pages = [tom.get(f"{BASE}/answers/{aid}") for aid in ids]  # reading every answer, as a TA (or a prefetcher) might
     tom.get(f"{BASE}/next")
     assert claims(manual_portal) == []
+    for page in pages:
+        assert page.status == 200 and re.search(r'id="claimed"[^>]* hidden>', page.text)  # no one holds it
     # So Tara is handed the first answer, which Tom only looked at.
     tara = signed_in(manual_portal, "tara")
     first = tara.post(f"{BASE}/next", {}, csrf_from=BASE)
