@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import hmac
 import secrets
 from collections.abc import Callable
@@ -29,8 +30,8 @@ _F = TypeVar("_F", bound=Callable[..., Any])
 POLLED_ENDPOINTS = frozenset({"student.submission_status"})
 """Endpoints the pages' script asks every few hundred milliseconds: kept as cheap as possible."""
 UPLOAD_ENDPOINTS = frozenset({"student.submit"})
-"""Endpoints that receive a notebook: a large body from a student whose uploads for the hour are spent is
-refused before it is even parsed (the CSRF check would parse it), so sending more costs next to nothing."""
+"""Endpoints that receive a notebook: a large body from a student whose uploads for the hour are spent, or
+whose checks used their CPU allowance, is refused before it is even parsed (the CSRF check would parse it)."""
 EARLY_REFUSAL_BYTES = 1 << 20
 """Bodies smaller than this are cheap to parse: they go through the usual checks and messages."""
 
@@ -91,6 +92,12 @@ def _refuse_spent_uploads() -> None:
     left, freed = p.store.uploads_left(user.id, limit)
     if limit is not None and left == 0 and freed is not None:
         abort(429, description=RateLimited(limit, freed).message)
+    throttled = p.checker.throttled(user.id)
+    if throttled is not None:  # the student's checks used their CPU allowance: refused (and counted) unparsed
+        with contextlib.suppress(RateLimited):
+            attempt = p.store.begin_upload(str((request.view_args or {}).get("name", "")), user.id, max_per_hour=limit)
+            p.store.refuse_upload(attempt, throttled)
+        abort(429, description=throttled)
 
 
 def _csrf_token() -> str:

@@ -272,13 +272,9 @@ class NotebookChecker:
                     return Verdict(False, "Your previous upload is still being checked: wait for its page, then "
                                           "upload again if you need to (this one was not accepted, and counted as "
                                           "one of your uploads this hour).")
-                wait_s = self._wait_for_cpu(owner)
-                if wait_s > 0:
-                    return Verdict(False, f"Your last uploads took {self.student_cpu_s:g} s of CPU to check, the most "
-                                          f"the portal gives one student in {self.student_window_s / 60:g} minutes: "
-                                          f"this one was not checked. Upload again in {math.ceil(wait_s / 60):g} "
-                                          "minute(s), a notebook as handed out (it counted as one of your uploads "
-                                          "this hour).")
+                message = self._throttled(owner)
+                if message is not None:
+                    return Verdict(False, message)
                 self._busy_owners.add(owner)
         verdict = Verdict(False)
         try:
@@ -289,6 +285,23 @@ class NotebookChecker:
                 with self._lock:
                     self._busy_owners.discard(owner)
                     self._spent.setdefault(owner, []).append((time.monotonic(), verdict.cpu_s))
+
+    def throttled(self, owner: str) -> str | None:
+        """Why ``owner``'s uploads are refused unchecked for now (their checks' CPU allowance is spent), or ``None``.
+
+        The web server asks before it even parses a large upload's body.
+        """
+        with self._lock:
+            return self._throttled(owner)
+
+    def _throttled(self, owner: str) -> str | None:
+        wait_s = self._wait_for_cpu(owner)
+        if wait_s <= 0:
+            return None
+        return (f"Your last uploads took {self.student_cpu_s:g} s of CPU to check, the most the portal gives one "
+                f"student in {self.student_window_s / 60:g} minutes: this one was not checked. Upload again in "
+                f"{math.ceil(wait_s / 60):g} minute(s), a notebook as handed out (it counted as one of your uploads "
+                "this hour).")
 
     def _wait_for_cpu(self, owner: str) -> float:
         """Seconds until ``owner``'s checks within the window use less than their CPU allowance (0: now)."""
