@@ -1,8 +1,10 @@
 """Who is signed in: sessions, sign-in and sign-out, CSRF, and the route decorators (as in Flask's tutorial).
 
 - sessions are Flask's signed cookies (HttpOnly, SameSite=Lax, Secure when the request came over https,
-  directly or through a trusted proxy), holding the user id and the user's *session epoch*: issuing a new
-  token to someone ends every session they had;
+  directly or through a trusted proxy), holding the user id and the user's *session epoch*, which every
+  request compares with the database: signing out, a new token (``rlgrade roster reset``) and staff's
+  "sign out everywhere" (:func:`end_sessions`) bump it, so every session of that user ends server-side,
+  on every browser, and a copy of the cookie saved before is refused;
 - every POST must carry the session's CSRF token (a form field or an ``X-CSRF-Token`` header), compared in
   constant time;
 - :func:`signed_in` and :func:`staff_only` guard every route.
@@ -10,6 +12,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import hmac
 import secrets
 from collections.abc import Callable
@@ -20,12 +23,17 @@ from flask import Flask, Request, abort, g, redirect, render_template, request, 
 from flask.sessions import SecureCookieSessionInterface
 
 from grader.portal.context import portal
-from grader.records.portal_store import User
+from grader.records.portal_store import RateLimited, User
 
 _F = TypeVar("_F", bound=Callable[..., Any])
 
 POLLED_ENDPOINTS = frozenset({"student.submission_status"})
 """Endpoints the pages' script asks every few hundred milliseconds: kept as cheap as possible."""
+UPLOAD_ENDPOINTS = frozenset({"student.submit"})
+"""Endpoints that receive a notebook: a large body from a student whose uploads for the hour are spent, or
+whose checks used their CPU allowance, is refused before it is even parsed (the CSRF check would parse it)."""
+EARLY_REFUSAL_BYTES = 1 << 20
+"""Bodies smaller than this are cheap to parse: they go through the usual checks and messages."""
 
 
 class SessionInterface(SecureCookieSessionInterface):
@@ -53,6 +61,7 @@ class SessionInterface(SecureCookieSessionInterface):
 def install(app: Flask) -> None:
     """Load the user and check CSRF before every request; the sign-in routes; ``csrf_token()`` in templates."""
     app.before_request(_load_user)
+    app.before_request(_refuse_spent_uploads)
     app.before_request(_check_csrf)
     app.jinja_env.globals.update(csrf_token=_csrf_token)
     app.add_url_rule("/signin", "signin", _signin, methods=["GET", "POST"])
@@ -69,6 +78,26 @@ def _load_user() -> None:
         session.clear()  # a reset token or a removed user ends the session
         return
     g.user = user
+
+
+def _refuse_spent_uploads() -> None:
+    if request.method != "POST" or request.endpoint not in UPLOAD_ENDPOINTS or \
+            (request.content_length or 0) < EARLY_REFUSAL_BYTES:
+        return
+    user: User | None = g.get("user")
+    if user is None or user.is_staff:
+        return
+    p = portal()
+    limit = p.settings.max_per_hour
+    left, freed = p.store.uploads_left(user.id, limit)
+    if limit is not None and left == 0 and freed is not None:
+        abort(429, description=RateLimited(limit, freed).message)
+    throttled = p.checker.throttled(user.id)
+    if throttled is not None:  # the student's checks used their CPU allowance: refused (and counted) unparsed
+        with contextlib.suppress(RateLimited):
+            attempt = p.store.begin_upload(str((request.view_args or {}).get("name", "")), user.id, max_per_hour=limit)
+            p.store.refuse_upload(attempt, throttled)
+        abort(429, description=throttled)
 
 
 def _csrf_token() -> str:
@@ -108,8 +137,22 @@ def _signin() -> Any:
 
 
 def _signout() -> Any:
+    # Clearing the cookie alone would leave a copy of it (a shared computer, a stolen cookie) valid for the
+    # rest of its 14 days: the epoch goes up, and every session of this user ends.
+    user: User | None = g.get("user")
+    if user is not None:
+        end_sessions(user.id)
     session.clear()
     return redirect(url_for("signin"), 303)
+
+
+def end_sessions(user_id: str) -> None:
+    """End every session of a user, server-side (sign-out, and staff's "sign out everywhere").
+
+    Raises:
+        UsageError: no such user.
+    """
+    portal().store.end_sessions(user_id)
 
 
 def signed_in(view: _F) -> _F:

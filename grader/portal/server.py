@@ -27,6 +27,9 @@ __all__ = ["CONNECTION_LIMIT", "default_files_dir", "serve"]
 
 CONNECTION_LIMIT = 4096
 """Open client connections the web server accepts at once (waitress's default is 100)."""
+RECV_BYTES = 256 * 1024
+"""Bytes waitress reads from a socket at a time (its default is 8 KiB): a 20 MB notebook is read in 80 turns of
+its one I/O loop instead of 2,500, which keeps every other visitor's requests moving while uploads arrive."""
 
 
 def default_files_dir(db_path: Path) -> Path:
@@ -101,6 +104,8 @@ def serve(course: Course | str | os.PathLike[str] | None, db_path: str | os.Path
         service.start()
         try:
             app = create_app(settings, store, book, service)
+            shared = app.extensions["rlgrade_portal"]
+            shared.checker.start()  # the upload checkers import the notebook reader while the server starts
             # waitress reads a whole body before the application sees it: bodies a little over the limit reach
             # the application, which explains the limit; absurd ones are cut off by waitress itself.
             body_limit = max(4 * settings.max_upload_bytes, settings.max_upload_bytes + 16 * 2**20)
@@ -110,7 +115,7 @@ def serve(course: Course | str | os.PathLike[str] | None, db_path: str | os.Path
             connections = _raise_open_files_limit(CONNECTION_LIMIT + 256) - 256
             server: Any = create_server(app, host=host, port=port, threads=threads, ident="rlgrade",
                                         max_request_body_size=body_limit, connection_limit=connections,
-                                        asyncore_use_poll=True, channel_timeout=60)
+                                        asyncore_use_poll=True, channel_timeout=60, recv_bytes=RECV_BYTES)
             address = f"http://{_url_host(server.effective_host)}:{server.effective_port}/"
             if requeued or failed:
                 print(f"{requeued} submission(s) left half-graded by the previous run are back in the queue"
@@ -131,6 +136,7 @@ def serve(course: Course | str | os.PathLike[str] | None, db_path: str | os.Path
             finally:
                 signal.signal(signal.SIGTERM, previous)
                 server.close()
+                shared.close()
         finally:
             service.stop()
             book.close()
