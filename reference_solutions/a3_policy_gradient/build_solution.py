@@ -62,7 +62,7 @@ inside the grader's own loop on `CartPole-v1`, in environments the grader owns, 
 batches of 10 episodes, one Adam step per batch, at most 1500 episodes. Training stops as soon as
 the mean of the last 100 training returns reaches 475, and the network *at that moment* is evaluated
 greedily (the most probable action) on 100 new episodes. Each of the evaluation means 100, 200, 300
-and 400 earns a quarter of the points, provided the training itself shows learning (a mean of 100
+and 350 earns a quarter of the points, provided the training itself shows learning (a mean of 100
 training returns of at least 100; a random policy scores about 22). If the target is not reached, the
 moment with the best mean of 100 is evaluated instead; a run that falls short is repeated once with
 another seed and the better attempt counts. Your feedback shows the learning curves.
