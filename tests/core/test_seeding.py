@@ -164,7 +164,8 @@ def test_a_cell_draws_the_same_numbers_whatever_the_zygote_preloaded(tmp_path: P
         result = grader.grade_file(tmp_path / "alice.ipynb", "alice")
         assert set(grader.host.preloaded) - {"torch warm-up"} == set(preload)
     details = next(t for t in result.tests if t.name == "add_small").details
-    expected = _expected_draws(result.seeds["notebook"], result.seeds["add_small"])
+    # A check's student side is seeded with a seed derived from the check's (issue 23: it says nothing of it).
+    expected = _expected_draws(result.seeds["notebook"], derive_seed(result.seeds["add_small"], "student-rng"))
     assert (details["notebook"], details["check"]) == expected
 
 

@@ -265,13 +265,16 @@ def test_grouping_without_question_list_and_unknown_questions() -> None:
 def test_raw_output_seeds_and_environment_sections() -> None:
     plain = render_feedback(result([check("c")]), title="A1")
     assert "<details>" not in plain
-    page = render_feedback(result([check("c")], raw_output="Segmentation fault\n", seeds={"global": 1234},
-                                  environment={"python": "3.12.1", "gymnasium": "1.4.0", "libs": {"np": "2"}}),
-                           title="A1")
+    graded = result([check("c")], raw_output="Segmentation fault\n", seeds={"base": 1234, "c": 987654},
+                    environment={"python": "3.12.1", "gymnasium": "1.4.0", "libs": {"np": "2"}})
+    page = render_feedback(graded, title="A1")
     assert "<summary>Process output outside cells</summary><pre>Segmentation fault\n</pre>" in page
     assert "<summary>Seeds and environment</summary>" in page
-    assert "<th>global</th><td>1234</td>" in page and "<th>gymnasium</th><td>1.4.0</td>" in page
+    assert "<th>base</th><td>1234</td>" in page and "<th>gymnasium</th><td>1.4.0</td>" in page
     assert "&quot;np&quot;: &quot;2&quot;" in page
+    # A check's seed (its first attempt's) is the staff's: only their copy shows it (issue 23).
+    assert "987654" not in page
+    assert "<th>c</th><td>987654</td>" in render_feedback(graded, title="A1", show_hidden_details=True)
 
 
 def test_write_feedback(tmp_path: Path) -> None:

@@ -151,7 +151,7 @@ class ExplorationAudit:
         self.variance = 0.0
         self.choices = 0
 
-    def record(self, choices: int, off_greedy: int, epsilon: float) -> None:
+    def count(self, choices: int, off_greedy: int, epsilon: float) -> None:
         """``choices`` actions chosen with ``epsilon``, ``off_greedy`` of them outside the greedy set."""
         self.choices += choices
         self.off_greedy += off_greedy

@@ -282,7 +282,7 @@ class _Audit:
 
     def choices(self, states: list[int], actions: list[int]) -> None:
         """Count the actions chosen for a step against the greedy set of the grader's table."""
-        self.exploration.record(len(actions), self.rule.off_greedy(states, actions), self._epsilon_set)
+        self.exploration.count(len(actions), self.rule.off_greedy(states, actions), self._epsilon_set)
 
     def step(self, done: Any, values: list[float], next_actions: list[int], epsilon: float, where: str) -> None:
         """One lockstep step's updates; ``epsilon`` is the one set for the next choices (and, with SARSA, first)."""
