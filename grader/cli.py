@@ -631,7 +631,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_restore)
 
     from grader.portal.cli import add_parsers
-    add_parsers(sub)  # `serve` and `roster import|add-staff|reset|list`
+    add_parsers(sub)  # `serve` and `roster import|add-staff|reset|sign-out|list`
 
     p = sub.add_parser("check", help="run the public checks on your notebook")
     p.add_argument("notebook")
