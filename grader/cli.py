@@ -341,7 +341,10 @@ def cmd_check(args: argparse.Namespace) -> int:
     console.print(f"\n{passed} of {len(checks)} public checks pass ({score:g} of {most:g} points). "
                   f"{HIDDEN_CHECKS_NOTE}")
     sandbox = result.sandbox or {}
-    if sandbox.get("mode") != "namespaces":
+    # Say which mode ran, always (the README promises it): students compare runs on different machines.
+    if sandbox.get("mode") == "namespaces":
+        console.print("[dim]Your notebook ran in the grader's sandbox (Linux namespaces), as the course grades it.[/]")
+    else:
         console.print(f"[dim]Your notebook ran in a plain separate process, not in the grader's sandbox "
                       f"({escape(str(sandbox.get('reason', 'no sandbox on this machine')))}); the checks and their "
                       "scores are the same.[/]")
@@ -611,7 +614,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("notebook")
     p.add_argument("--assignment")
     p.add_argument("--student", help="your student id (written in the manifest)")
-    p.add_argument("--out", help="where to write the archive (default: beside the notebook)")
+    p.add_argument("--out", help="where to write the archive: a folder, or a FILE.zip (default: beside the notebook)")
     p.add_argument("--cell-timeout", type=float, default=None, metavar="SECONDS")
     p.add_argument("--strict", action="store_true",
                    help="refuse a notebook with a cell that raises or times out (default: write it, with warnings)")

@@ -274,6 +274,8 @@ def test_check_runs_only_public_checks(trapped: tuple[Path, Path], tmp_path: Pat
     assert "bad [/] value [b]: q[s][a]" in stdout  # the student's text, not rich markup
     assert "0 of 2 public checks pass" in stdout
     assert "Hidden checks run when the course grades your submission" in stdout
+    # The mode it ran in is always said (issue 24): the grader's sandbox, or a plain process and why.
+    assert "Your notebook ran in the grader's sandbox" in stdout or "Your notebook ran in a plain separate" in stdout
 
 @pytest.mark.slow
 

@@ -263,7 +263,7 @@ def submit_notebook(path: Path, course: Course, out_dir: Path, assignment: str |
     Args:
         path: The student's notebook, as saved.
         course: The course (the released bundle, for a student).
-        out_dir: Folder for the zip (created if missing).
+        out_dir: Folder for the zip (created if missing), or the zip's own path when it ends in ``.zip``.
         assignment: The assignment's name (default: from the notebook's
             metadata or file name).
         student_id: Written to the manifest (and the zip's name) if given.
@@ -318,8 +318,12 @@ def submit_notebook(path: Path, course: Course, out_dir: Path, assignment: str |
         "warnings": warnings,
     }
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    target = out_dir / f"{spec.name}{'-' + student if student else ''}-submission.zip"
+    if out_dir.suffix.lower() == ".zip" and not out_dir.is_dir():
+        target = out_dir  # `--out FILE.zip`: that file (issue 24: it used to become a folder of that name)
+        target.parent.mkdir(parents=True, exist_ok=True)
+    else:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        target = out_dir / f"{spec.name}{'-' + student if student else ''}-submission.zip"
     tmp = target.with_name(f".{target.name}.tmp")
     try:
         with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:

@@ -40,6 +40,16 @@ def edit(path: Path, change) -> Path:
     return path
 
 
+def test_out_ending_in_zip_is_the_archive_itself(course, tmp_path):
+    path = solved(course, tmp_path / "work")
+    done = submit_notebook(path, course, tmp_path / "deliver" / "mine.zip", None, student_id="s1")
+    assert done.path == tmp_path / "deliver" / "mine.zip" and done.path.is_file()
+    assert zipfile.ZipFile(done.path).namelist() == ["a9.ipynb", MANIFEST_NAME]
+    # A folder that happens to end in .zip stays a folder.
+    (tmp_path / "box.zip").mkdir()
+    assert submit_notebook(path, course, tmp_path / "box.zip").path.parent == tmp_path / "box.zip"
+
+
 def test_the_kernel_is_this_python(tmp_path):
     nb = nbformat.v4.new_notebook(cells=[new_code_cell("import sys, os\nprint(sys.executable)\nprint(os.getcwd())")])
     executed, run = run_notebook(nb, tmp_path, cell_timeout_s=60)
