@@ -304,8 +304,11 @@ def cmd_check(args: argparse.Namespace) -> int:
     def on_event(kind: str, data: Any) -> None:
         # One line per check as it finishes: a check that trains an agent takes a while.
         if kind == "executed":
+            skipped = data.get("skipped", 0)
+            left_out = f" ({skipped} skipped: marked skip-grading)" if skipped else ""
             console.print(f"{escape(path.name)} ({escape(assignment)}): ran {data['cells']} code cell(s) from top to "
-                          f"bottom; its public checks{' (without the training checks)' if args.skip_training else ''}:")
+                          f"bottom{left_out}; its public checks"
+                          f"{' (without the training checks)' if args.skip_training else ''}:")
         elif kind == "regrade":
             console.print("  [yellow]the machine was too busy for the time limits: checking again from the start[/]")
         elif kind == "check":

@@ -279,6 +279,19 @@ def test_check_runs_only_public_checks(trapped: tuple[Path, Path], tmp_path: Pat
 
 @pytest.mark.slow
 
+def test_check_counts_cells_as_submit_does(trapped: tuple[Path, Path], tmp_path: Path) -> None:
+    """Issue 24: `check` said "ran 18 code cells" where the submit manifest said 16 executed and 2 skipped."""
+    import nbformat
+
+    root, _ = trapped
+    nb = make_notebook([RIGHT_ADD, "ANSWER = 42", "import time\ntime.sleep(0)  # a demo cell"])
+    nb.cells[2].metadata["tags"] = ["skip-grading"]
+    nbformat.write(nb, str(tmp_path / "mine.ipynb"))
+    code, stdout, _ = rlgrade("--course", str(root), "check", str(tmp_path / "mine.ipynb"), "--assignment", "demo")
+    assert code == 0
+    assert "ran 2 code cell(s) from top to bottom (1 skipped: marked skip-grading)" in stdout, stdout
+
+
 def test_check_one_question(trapped: tuple[Path, Path], tmp_path: Path) -> None:
     root, marker = trapped
     nb = tmp_path / "mine.ipynb"

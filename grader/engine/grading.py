@@ -339,7 +339,7 @@ class AssignmentGrader:
                    ) -> SubmissionResult:
         """Grade a notebook file; never raises for anything the file contains.
 
-        ``on_event(kind, data)`` hears of the progress: ``("executed", {"cells": n})`` once the
+        ``on_event(kind, data)`` hears of the progress: ``("executed", {"cells": n, "skipped": k})`` once the
         notebook has run, then ``("check", CheckResult)`` after each check. If a wall-clock
         safety cap runs out in the first grading, ``("regrade", {"reason": note})`` comes next
         and the events of the second grading follow.
@@ -417,7 +417,9 @@ class AssignmentGrader:
             if run.regrade:
                 return run, tests
             if on_event is not None:
-                on_event("executed", {"cells": len(run.outcomes)})
+                skipped = sum(o.run.status == "skipped" for o in run.outcomes.values())
+                # Counted as `rlgrade submit`'s manifest counts them (issue 24: the two disagreed).
+                on_event("executed", {"cells": len(run.outcomes) - skipped, "skipped": skipped})
             if prepared.record and (proxy := run.student()) is not None:
                 prepared.record["answers"] = self.per_student.answers(proxy)
             for spec in self.assignment.checks:
