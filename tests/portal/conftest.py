@@ -76,6 +76,15 @@ def add_people(db: Path, students: list[str], staff: list[str]) -> dict[str, str
     return tokens
 
 
+def signed_in(portal: RunningPortal, who: str) -> Any:
+    """A :class:`portal.httpclient.Browser` signed in with ``who``'s link (``portal.tokens``)."""
+    from portal.httpclient import Browser
+
+    browser = Browser(portal.base)
+    browser.sign_in(portal.tokens[who])
+    return browser
+
+
 @contextlib.contextmanager
 def start_portal(course: Path, db: Path, files: Path, *, max_per_hour: int | None = 6,
                  max_upload_mb: float = 20.0) -> Iterator[RunningPortal]:

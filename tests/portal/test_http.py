@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 from conftest import make_notebook
 
-from portal.conftest import A1_FULL_MARKS, RunningPortal, add_people, start_portal
+from portal.conftest import A1_FULL_MARKS, RunningPortal, add_people, signed_in, start_portal
 from portal.httpclient import Browser, submission_id
 
 STUDENTS = ["alice", "bob", "carol", "dave", "erin", "rita"]
@@ -28,12 +28,6 @@ def portal(portal_course: Path, tmp_path_factory: pytest.TempPathFactory) -> Ite
                       max_upload_mb=MAX_UPLOAD_MB) as running:
         running.tokens = tokens
         yield running
-
-
-def signed_in(portal: RunningPortal, who: str) -> Browser:
-    browser = Browser(portal.base)
-    browser.sign_in(portal.tokens[who])
-    return browser
 
 
 def demo_notebook(tmp_path: Path, answer: int = 42, name: str = "demo.ipynb") -> bytes:

@@ -14,7 +14,7 @@ from collections.abc import Iterator
 import pytest
 from manual_course import MODEL_ANSWER, build_manual_course, student_notebook
 
-from portal.conftest import RunningPortal, add_people, start_portal
+from portal.conftest import RunningPortal, add_people, signed_in, start_portal
 from portal.httpclient import Browser, submission_id
 
 PART = "q3_explain"
@@ -39,12 +39,6 @@ def portal(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RunningPortal]:
             assert signed_in(running, who).wait_done(sid)["state"] == "graded"
         running.subs = subs  # type: ignore[attr-defined]
         yield running
-
-
-def signed_in(portal: RunningPortal, who: str) -> Browser:
-    browser = Browser(portal.base)
-    browser.sign_in(portal.tokens[who])
-    return browser
 
 
 def answer_ids(ta: Browser) -> dict[str, int]:

@@ -28,7 +28,7 @@ import nbformat
 import pytest
 from manual_course import build_manual_course, student_notebook
 from nbformat.v4 import new_code_cell, new_notebook
-from portal.conftest import RunningPortal, add_people, build_portal_course, start_portal
+from portal.conftest import RunningPortal, add_people, build_portal_course, signed_in, start_portal
 from portal.httpclient import Browser, Reply, submission_id
 
 MAX_PER_HOUR = 4
@@ -71,12 +71,6 @@ def portal(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RunningPortal]:
     with start_portal(course, db, tmp / "files", max_per_hour=MAX_PER_HOUR) as running:
         running.tokens = tokens
         yield running
-
-
-def signed_in(portal: RunningPortal, who: str) -> Browser:
-    browser = Browser(portal.base)
-    browser.sign_in(portal.tokens[who])
-    return browser
 
 
 def timed_upload(browser: Browser, data: bytes, name: str, *, timeout: float = 40.0) -> tuple[int, str, float, float]:

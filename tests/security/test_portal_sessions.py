@@ -12,7 +12,14 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from portal.conftest import RunningPortal, add_people, build_portal_course, run_portal_command, start_portal
+from portal.conftest import (
+    RunningPortal,
+    add_people,
+    build_portal_course,
+    run_portal_command,
+    signed_in,
+    start_portal,
+)
 from portal.httpclient import Browser
 
 
@@ -25,12 +32,6 @@ def portal(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RunningPortal]:
     with start_portal(course, db, tmp / "files") as running:
         running.tokens = tokens
         yield running
-
-
-def signed_in(portal: RunningPortal, who: str) -> Browser:
-    browser = Browser(portal.base)
-    browser.sign_in(portal.tokens[who])
-    return browser
 
 
 def replay(portal: RunningPortal, saved: dict[str, str]) -> Browser:

@@ -12,7 +12,6 @@ rebuilt layer by layer: no code of the student's runs here).
 from __future__ import annotations
 
 import hashlib
-import importlib.util
 import sys
 from pathlib import Path
 from types import ModuleType
@@ -21,22 +20,14 @@ from typing import Any
 import numpy as np
 
 from grader.core.outcomes import CheckFailed
+from grader.course.loading import load_module
 
 __all__ = ["flat_weights", "grader_network", "harness_module", "shapes_of"]
 
 def harness_module(path: Path) -> ModuleType:
     """The assignment's harness file imported in the grader's process (once per file content)."""
-    text = path.read_bytes()
-    name = "rlgrade_harness_" + hashlib.sha256(text).hexdigest()[:16]
-    if name in sys.modules:
-        return sys.modules[name]
-    spec = importlib.util.spec_from_file_location(name, path)
-    if spec is None or spec.loader is None:
-        raise CheckFailed(f"the training's harness module {path} cannot be imported")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
+    name = "rlgrade_harness_" + hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+    return sys.modules.get(name) or load_module(path, name)
 
 
 def _layer(torch: Any, spec: Any) -> Any:
